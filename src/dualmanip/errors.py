@@ -1,0 +1,57 @@
+"""One exception hierarchy for the whole package.
+
+Every error a user can cause (bad names, bad numbers, unreachable targets, missing GL) is a subclass of
+:class:`DualManipError`, and its message says what was wrong and what to do. The CLI turns these into one
+line on stderr and a non-zero exit code.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Iterable
+
+
+class DualManipError(Exception):
+    """Root of every error raised on purpose by DualManip."""
+
+
+class ConfigError(DualManipError):
+    """A configuration value is missing, malformed or inconsistent."""
+
+
+class UnknownNameError(DualManipError, KeyError):
+    """A name (camera, task, method, object …) is not registered; suggests the closest ones."""
+
+    def __init__(self, kind: str, name: str, known: Iterable[str]) -> None:
+        self.kind, self.name, self.known = kind, name, sorted(known)
+        close = difflib.get_close_matches(name, self.known, n=3, cutoff=0.5)
+        hint = f" Did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
+        super().__init__(f"unknown {kind} {name!r}.{hint} Known: {', '.join(self.known) or '(none)'}.")
+
+    def __str__(self) -> str:  # KeyError would repr() the message otherwise
+        return str(self.args[0])
+
+
+class InvalidInputError(DualManipError, ValueError):
+    """An input array or value is malformed: NaN/inf, wrong shape, empty."""
+
+
+class WorkspaceError(DualManipError):
+    """A commanded target lies outside the robot's workspace."""
+
+
+class UnreachableError(DualManipError):
+    """Inverse kinematics found no joint configuration within tolerance and limits."""
+
+
+class RenderBackendError(DualManipError):
+    """No OpenGL backend could be initialised for off-screen rendering."""
+
+
+def require_finite(name: str, value: object) -> None:
+    """Raise :class:`InvalidInputError` if ``value`` (array-like) holds NaN or inf."""
+    import numpy as np
+
+    arr = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(f"{name} contains NaN or inf: {np.array2string(arr, precision=4)}")

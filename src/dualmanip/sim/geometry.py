@@ -1,0 +1,57 @@
+"""Small rigid-body helpers shared by MJCF authoring, cameras and control (NumPy only)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from dualmanip.types import FloatArray
+
+
+def make_T(R: FloatArray, t: FloatArray) -> FloatArray:
+    """4x4 transform from a 3x3 rotation and a translation."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def invert_T(T: FloatArray) -> FloatArray:
+    """Inverse of a rigid 4x4 transform."""
+    R, t = T[:3, :3], T[:3, 3]
+    return make_T(R.T, -R.T @ t)
+
+
+def transform_points(T: FloatArray, points: FloatArray) -> FloatArray:
+    """Apply a 4x4 transform to (N, 3) points."""
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def look_at_rotation(eye: FloatArray, target: FloatArray, up: FloatArray = np.array([0.0, 0.0, 1.0])) -> FloatArray:
+    """Rotation whose columns are a MuJoCo camera's x (right), y (up) and z (backwards) axes.
+
+    A MuJoCo camera looks along its -z axis with +y up in the image.
+    """
+    forward = np.asarray(target, float) - np.asarray(eye, float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, up)
+    if np.linalg.norm(right) < 1e-9:  # looking along `up`: pick any perpendicular
+        right = np.cross(forward, np.array([1.0, 0.0, 0.0]))
+    right /= np.linalg.norm(right)
+    cam_up = np.cross(right, forward)
+    return np.stack([right, cam_up, -forward], axis=1)
+
+
+def xyaxes_attr(R: FloatArray) -> str:
+    """MJCF ``xyaxes`` attribute for a rotation (its first two columns)."""
+    return " ".join(f"{v:.6f}" for v in np.concatenate([R[:, 0], R[:, 1]]))
+
+
+def rotation_angle_rad(R_a: FloatArray, R_b: FloatArray) -> float:
+    """Geodesic angle between two rotations."""
+    cos = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
+    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def random_rotation(rng: np.random.Generator) -> FloatArray:
+    return Rotation.random(random_state=rng).as_matrix()
