@@ -53,5 +53,6 @@ def require_finite(name: str, value: object) -> None:
     import numpy as np
 
     arr = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise InvalidInputError(f"{name} contains NaN or inf: {np.array2string(arr, precision=4)}")
+    bad = ~np.isfinite(arr)
+    if np.any(bad):
+        raise InvalidInputError(f"{name} contains NaN or inf ({int(bad.sum())} of {arr.size} values); refusing it.")

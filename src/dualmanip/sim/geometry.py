@@ -27,11 +27,12 @@ def transform_points(T: FloatArray, points: FloatArray) -> FloatArray:
     return points @ T[:3, :3].T + T[:3, 3]
 
 
-def look_at_rotation(eye: FloatArray, target: FloatArray, up: FloatArray = np.array([0.0, 0.0, 1.0])) -> FloatArray:
+def look_at_rotation(eye: FloatArray, target: FloatArray, up: FloatArray | None = None) -> FloatArray:
     """Rotation whose columns are a MuJoCo camera's x (right), y (up) and z (backwards) axes.
 
     A MuJoCo camera looks along its -z axis with +y up in the image.
     """
+    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, float)
     forward = np.asarray(target, float) - np.asarray(eye, float)
     forward /= np.linalg.norm(forward)
     right = np.cross(forward, up)

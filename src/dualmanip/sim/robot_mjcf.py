@@ -75,7 +75,7 @@ def gripper_xml(g: GripperSpec = ROBOTIQ_2F140, *, wrist_camera_fovy_deg: float 
     fingers = []
     for name, sign in (("left", 1), ("right", -1)):
         fingers.append(f"""
-      <body name="finger_{name}_body" pos="0 0 {g.housing_height_m:.6g}">
+      <body name="finger_{name}_body" pos="0 0 {g.housing_height_m:.6g}" gravcomp="1">
         <joint name="finger_{name}" type="slide" axis="0 {sign} 0" range="0 {g.max_half_opening_m:.6g}"
                damping="15" armature="0.01" limited="true"/>
         <inertial pos="0 {sign * 0.01:.4g} {fin_hz:.4g}" mass="0.12" diaginertia="2e-4 2e-4 3e-5"/>
@@ -88,7 +88,7 @@ def gripper_xml(g: GripperSpec = ROBOTIQ_2F140, *, wrist_camera_fovy_deg: float 
     cam_pos = np.array([hx + 0.055, 0.0, 0.05])
     cam_R = look_at_rotation(cam_pos, np.array([0.0, 0.0, g.tcp_offset_m + 0.3]), up=np.array([1.0, 0.0, 0.0]))
     return f"""
-    <body name="gripper" pos="0 0 0">
+    <body name="gripper" pos="0 0 0" gravcomp="1">
       <inertial pos="0 0 {hz:.4g}" mass="1.0" diaginertia="0.006 0.004 0.004"/>
       <geom name="gripper_coupling" type="cylinder" class="robot_collision" pos="0 0 0.007" size="0.038 0.007"
             rgba="0.2 0.2 0.2 1"/>
@@ -118,7 +118,7 @@ def arm_xml(s: IiwaSpec = IIWA14, g: GripperSpec = ROBOTIQ_2F140) -> str:
              damping="0.5" armature="0.1"/>
       <inertial pos="0 0 {length / 2:.4g}" mass="{s.link_masses_kg[i]}" diaginertia="{_f(*_LINK_INERTIA[i])}"/>
       <geom name="iiwa_link{i + 1}_geom" type="capsule" class="robot_collision" fromto="0 0 {z0:.4g} 0 0 {z1:.4g}"
-            size="{r}" rgba="{'1 0.45 0.05 1' if i % 2 else '0.85 0.85 0.85 1'}"/>"""
+            size="{r}" rgba="{"1 0.45 0.05 1" if i % 2 else "0.85 0.85 0.85 1"}"/>"""
         closing += "\n    </body>"
     flange = f"""
     <body name="iiwa_flange" pos="0 0 {next_offsets[-1]:.6g}" gravcomp="1">

@@ -66,14 +66,14 @@ class WorldSpec:
     render_height_px: int = 240
 
 
-def build_world_xml(spec: WorldSpec = WorldSpec(), extras: SceneExtras = SceneExtras(), *, model_name: str = "cell") -> str:
+def build_world_xml(
+    spec: WorldSpec = WorldSpec(), extras: SceneExtras = SceneExtras(), *, model_name: str = "cell"
+) -> str:
     t = spec.table
     cx, cy = (t.x_range_m[0] + t.x_range_m[1]) / 2, (t.y_range_m[0] + t.y_range_m[1]) / 2
     hx, hy = (t.x_range_m[1] - t.x_range_m[0]) / 2, (t.y_range_m[1] - t.y_range_m[0]) / 2
     cam = spec.fixed_camera
     cam_R = look_at_rotation(np.array(cam.pos_world_m), np.array(cam.target_world_m))
-    home = " ".join(f"{q:.6g}" for q in Q_HOME_RAD)
-    gripper_open = robot_mjcf.ROBOTIQ_2F140.max_half_opening_m
     return f"""<mujoco model="{model_name}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{spec.timestep_s}" integrator="implicitfast" cone="elliptic" impratio="10"/>

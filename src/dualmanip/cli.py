@@ -1,0 +1,146 @@
+"""The `dualmanip` command line. Every user-caused error prints one line and exits non-zero."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from dualmanip.errors import DualManipError
+
+app = typer.Typer(
+    name="dualmanip",
+    help="DualManip: dual-path semantic reasoning and geometric adaptation for dynamic manipulation.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+console = Console(stderr=False)
+DEFAULT_OUT = Path("outputs")
+
+
+def _print_doctor(report: object) -> None:
+    from dualmanip.doctor import DoctorReport
+
+    assert isinstance(report, DoctorReport)
+    t = Table(title="dualmanip doctor", show_header=False)
+    for k, v in report.versions.items():
+        t.add_row(k, v)
+    t.add_row("GL backend", report.gl_backend)
+    t.add_row("physics", f"{report.physics_steps_per_s:,.0f} steps/s ({report.realtime_factor:.1f}x real time)")
+    for cam, ms in report.render_ms.items():
+        t.add_row(f"render {cam}", f"{ms:.1f} ms (RGB + depth + segmentation)")
+    t.add_row(
+        "IK",
+        f"{100 * report.ik_success_rate:.1f}% of {report.ik_trials} reachable poses, "
+        f"{report.ik_ms_median:.1f} ms median",
+    )
+    t.add_row("contact sheet", report.contact_sheet or "(not written)")
+    console.print(t)
+    if report.problems:
+        for p in report.problems:
+            console.print(f"[red]problem:[/red] {p}")
+    else:
+        console.print("[green]all checks passed[/green]")
+
+
+@app.command()
+def doctor(
+    json_out: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
+    out: Path = typer.Option(DEFAULT_OUT, help="Where to write the camera contact sheet."),
+    ik_trials: int = typer.Option(100, min=1, help="Random reachable poses for the IK check."),
+) -> None:
+    """Check the installation: versions, both cameras (PNG contact sheet), IK, physics and render speed."""
+    from dualmanip.doctor import run_doctor
+
+    report = run_doctor(out, ik_trials=ik_trials)
+    if json_out:
+        print(json.dumps(report.to_dict(), indent=2))
+    else:
+        _print_doctor(report)
+    if report.problems:
+        raise typer.Exit(1)
+
+
+@app.command()
+def reach(
+    x: float = typer.Argument(..., help="TCP target x (m, world frame)."),
+    y: float = typer.Argument(..., help="TCP target y (m)."),
+    z: float = typer.Argument(..., help="TCP target z (m, table top = 0)."),
+    yaw_deg: float = typer.Option(0.0, help="Rotation of the closing axis about world z (degrees)."),
+    json_out: bool = typer.Option(False, "--json"),
+) -> None:
+    """Solve IK for a downward-pointing TCP pose and move the simulated arm there."""
+    import numpy as np
+
+    from dualmanip.errors import UnreachableError
+    from dualmanip.robot.io import RobotCommand, SimRobotIO
+    from dualmanip.robot.kinematics import ArmKinematics, Workspace
+    from dualmanip.robot.motion import JointTrajectory
+    from dualmanip.sim.simulation import Simulation
+
+    a = np.deg2rad(yaw_deg)
+    T = np.eye(4)
+    y_axis, z_axis = np.array([-np.sin(a), np.cos(a), 0.0]), np.array([0.0, 0.0, -1.0])
+    T[:3, :3] = np.stack([np.cross(y_axis, z_axis), y_axis, z_axis], axis=1)
+    T[:3, 3] = [x, y, z]
+    Workspace().check(T)
+    sim = Simulation()
+    io, kin = SimRobotIO(sim), ArmKinematics(sim.model)
+    res = kin.solve(T, io.proprio().q_rad)
+    if not res.reachable:
+        raise UnreachableError(
+            f"no joint configuration reaches {[x, y, z]} pointing down (best: {1e3 * res.position_error_m:.1f} mm, "
+            f"{np.rad2deg(res.rotation_error_rad):.2f} deg off)."
+        )
+    traj = JointTrajectory.plan(io.proprio().q_rad, res.q_rad, kin.dq_limit)
+    t0 = sim.time_s
+    while sim.time_s - t0 < traj.duration_s + 0.5:
+        io.apply(RobotCommand(traj.at(sim.time_s - t0), 0.14))
+        sim.step_control()
+    T_got = io.proprio().T_world_tcp
+    result = {
+        "q_rad": res.q_rad.round(5).tolist(),
+        "ik_iterations": res.iterations,
+        "move_duration_s": round(traj.duration_s, 3),
+        "tracking_error_mm": round(1e3 * float(np.linalg.norm(T_got[:3, 3] - T[:3, 3])), 3),
+    }
+    if json_out:
+        print(json.dumps(result))
+    else:
+        console.print(result)
+
+
+@app.command()
+def demo(out: Path = typer.Option(DEFAULT_OUT, help="Output folder.")) -> None:
+    """The main job on the embedded defaults (for now: the installation check)."""
+    doctor(json_out=False, out=out, ik_trials=100)
+
+
+def main() -> None:
+    """Entry point: one line on stderr and a non-zero exit for every error, never a traceback."""
+    try:
+        app()  # usage errors are reported by typer itself (exit 2)
+    except DualManipError as exc:
+        print(f"dualmanip: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        print("dualmanip: interrupted", file=sys.stderr)
+        sys.exit(130)
+    except Exception as exc:
+        if os.environ.get("DUALMANIP_DEBUG"):
+            raise
+        print(
+            f"dualmanip: internal error: {type(exc).__name__}: {exc} (set DUALMANIP_DEBUG=1 for the traceback)",
+            file=sys.stderr,
+        )
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Simulated time, rates and latency-in-the-loop scheduling of method outputs."""

@@ -1,0 +1,238 @@
+"""Named RGB-D-segmentation cameras on a MuJoCo model, and lifting their depth into world points.
+
+:class:`CameraRig` renders :class:`~dualmanip.types.CameraFrame`\\ s through one reused off-screen
+renderer; :func:`backproject` turns a frame (optionally a mask of it) into a world-frame
+:class:`~dualmanip.types.PointCloud`; :func:`fuse` concatenates clouds from several cameras.
+
+Conventions. ``T_world_cam`` uses the OpenCV camera frame (x right, y down, z forward); MuJoCo cameras
+look along their -z with +y up, so ``R_cv = R_mj @ diag(1, -1, -1)``. Pixel (u, v) = (column, row) has
+its centre at integer coordinates, so the principal point of a W x H image is ((W - 1) / 2, (H - 1) / 2).
+``depth_m`` is **z-depth along the optical axis**, not distance along the pixel ray: mujoco's Renderer
+inverts the OpenGL projection of the depth buffer, which yields eye-space z (checked in
+tests/test_cameras.py, where a plane seen obliquely back-projects flat to < 1 mm across the image).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from types import TracebackType
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dualmanip.errors import DualManipError, InvalidInputError, UnknownNameError, require_finite
+from dualmanip.sim.depth_noise import StereoDepthNoise
+from dualmanip.sim.geometry import make_T
+from dualmanip.sim.gl import make_renderer
+from dualmanip.sim.world import CAMERAS
+from dualmanip.types import CameraFrame, CameraIntrinsics, FloatArray, PointCloud
+
+if TYPE_CHECKING:
+    import mujoco
+
+_MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
+# The renderer reports the far clipping distance where nothing was hit; treat the last 0.1 % as "far".
+_FAR_FRACTION = 0.999
+
+
+def intrinsics_from_fovy(fovy_deg: float, width_px: int, height_px: int) -> CameraIntrinsics:
+    """Pinhole intrinsics for MuJoCo's vertical field of view ``fovy_deg`` and square pixels."""
+    if not 0.0 < fovy_deg < 180.0 or width_px <= 0 or height_px <= 0:
+        raise InvalidInputError(
+            f"need 0 < fovy_deg < 180 and a positive size, got {fovy_deg}, {width_px}x{height_px}"
+        )
+    f = 0.5 * height_px / np.tan(np.deg2rad(fovy_deg) / 2.0)
+    return CameraIntrinsics(
+        width_px, height_px, float(f), float(f), (width_px - 1) / 2.0, (height_px - 1) / 2.0
+    )
+
+
+def _camera_id(model: mujoco.MjModel, name: str) -> int:
+    import mujoco
+
+    cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+    if cam_id < 0:
+        known = [model.camera(i).name for i in range(model.ncam)]
+        raise UnknownNameError("camera", name, known)
+    return int(cam_id)
+
+
+def camera_pose(model: mujoco.MjModel, data: mujoco.MjData, name: str) -> FloatArray:
+    """``T_world_cam`` (4x4, OpenCV camera frame) of camera ``name``; needs ``mj_kinematics`` on ``data``."""
+    cam_id = _camera_id(model, name)
+    R_world_mj = np.asarray(data.cam_xmat[cam_id], dtype=np.float64).reshape(3, 3)
+    return make_T(R_world_mj @ _MJ_TO_CV, np.asarray(data.cam_xpos[cam_id], dtype=np.float64))
+
+
+@functools.lru_cache(maxsize=16)
+def _ray_grid(intrinsics: CameraIntrinsics) -> FloatArray:
+    """(H, W, 3) camera-frame rays ((u - cx) / fx, (v - cy) / fy, 1): multiply by z-depth to get points."""
+    u = (np.arange(intrinsics.width_px) - intrinsics.cx) / intrinsics.fx
+    v = (np.arange(intrinsics.height_px) - intrinsics.cy) / intrinsics.fy
+    grid = np.empty((intrinsics.height_px, intrinsics.width_px, 3))
+    grid[..., 0], grid[..., 1], grid[..., 2] = u[None, :], v[:, None], 1.0
+    grid.flags.writeable = False  # shared by every caller through the cache
+    return grid
+
+
+def backproject(frame: CameraFrame, mask: NDArray[np.bool_] | None = None, *, stride: int = 1) -> PointCloud:
+    """World-frame points of the frame's valid depth pixels (depth > 0 and finite).
+
+    ``mask``: optional (H, W) boolean selection. ``stride``: keep every ``stride``-th row and column.
+    Colours and geom ids come from the same pixels.
+    """
+    require_finite("T_world_cam", frame.T_world_cam)
+    if stride < 1:
+        raise InvalidInputError(f"stride must be >= 1, got {stride}")
+    depth = frame.depth_m
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.shape != depth.shape:
+            raise InvalidInputError(f"mask shape {mask.shape} does not match depth shape {depth.shape}")
+        if mask.dtype != np.bool_:
+            raise InvalidInputError(f"mask must be boolean, got dtype {mask.dtype}")
+    sl = (slice(None, None, stride), slice(None, None, stride))
+    z = depth[sl]
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(z) & (z > 0)
+    if mask is not None:
+        valid &= mask[sl]
+    points_cam = _ray_grid(frame.intrinsics)[sl][valid] * z[valid, None].astype(np.float64)
+    R, t = frame.T_world_cam[:3, :3], frame.T_world_cam[:3, 3]
+    return PointCloud(points_cam @ R.T + t, frame.rgb[sl][valid], frame.segmentation[sl][valid])
+
+
+def fuse(clouds: Sequence[PointCloud]) -> PointCloud:
+    """Concatenate clouds; colours / geom ids are kept only if every cloud has them."""
+    if not clouds:
+        return PointCloud(np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0, np.int32))
+    colors = [c.colors for c in clouds]
+    ids = [c.geom_ids for c in clouds]
+    return PointCloud(
+        np.concatenate([c.points_world_m for c in clouds]),
+        np.concatenate(colors) if all(c is not None for c in colors) else None,  # type: ignore[arg-type]
+        np.concatenate(ids) if all(i is not None for i in ids) else None,  # type: ignore[arg-type]
+    )
+
+
+class CameraRig:
+    """The named cameras of one model rendered at one resolution through a single reused renderer.
+
+    ``data`` passed to :meth:`render` must be up to date (``mj_forward`` or ``mj_kinematics`` since the
+    last change of ``qpos``). Not thread-safe: the renderer holds one GL context. ``shadows=False``
+    trades realism for speed (depth and segmentation are unaffected).
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        *,
+        width_px: int = 320,
+        height_px: int = 240,
+        cameras: Sequence[str] = CAMERAS,
+        shadows: bool = True,
+    ) -> None:
+        import mujoco
+
+        self.model = model
+        self.cameras: tuple[str, ...] = tuple(cameras)
+        self._ids = {name: _camera_id(model, name) for name in self.cameras}
+        for name, cam_id in self._ids.items():
+            if model.cam_sensorsize[cam_id].any():  # then MuJoCo ignores fovy; not modelled here
+                raise InvalidInputError(
+                    f"camera {name!r} uses sensorsize/focal intrinsics; only fovy is supported"
+                )
+        self.intrinsics = {
+            name: intrinsics_from_fovy(float(model.cam_fovy[cam_id]), width_px, height_px)
+            for name, cam_id in self._ids.items()
+        }
+        self._far_m = float(model.vis.map.zfar * model.stat.extent)
+        self._option = mujoco.MjvOption()
+        self._option.sitegroup[:] = 0  # sites are markers for people, not surfaces a camera sees
+        self._renderer: mujoco.Renderer | None = make_renderer(model, height_px, width_px)
+        # Shadow maps are most of the RGB cost on software GL (about 30 of 38 ms per 320x240 frame on
+        # llvmpipe); the flag lives on the scene and survives update_scene.
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
+        self._geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
+
+    def render(
+        self,
+        data: mujoco.MjData,
+        camera: str,
+        *,
+        time_s: float | None = None,
+        noise: StereoDepthNoise | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> CameraFrame:
+        """RGB, z-depth (0 = no return) and geom-id segmentation of ``camera`` at ``data``'s state.
+
+        ``time_s`` defaults to ``data.time``. ``noise`` (needs ``rng``) corrupts depth only; the
+        segmentation stays exact because it is the oracle's, not the sensor's.
+        """
+        if camera not in self._ids:
+            raise UnknownNameError("camera", camera, self.cameras)
+        if noise is not None and rng is None:
+            raise InvalidInputError(
+                "depth noise needs an rng (np.random.default_rng(seed)) to be reproducible"
+            )
+        renderer = self._open_renderer()
+        cam_id = self._ids[camera]
+        renderer.update_scene(data, camera=cam_id, scene_option=self._option)
+        # One scene, three passes: the renderer reads either colour, depth or ids per call.
+        rgb = renderer.render()
+        renderer.enable_depth_rendering()
+        depth = renderer.render()
+        renderer.enable_segmentation_rendering()  # also switches depth off
+        seg = renderer.render()
+        renderer.disable_segmentation_rendering()
+
+        geom_ids = np.where(seg[..., 1] == self._geom_type, seg[..., 0], -1).astype(np.int32)
+        depth = np.where((seg[..., 0] >= 0) & (depth < _FAR_FRACTION * self._far_m), depth, 0.0)
+        depth = depth.astype(np.float32)
+        intrinsics = self.intrinsics[camera]
+        if noise is not None:
+            depth = noise.apply(depth, intrinsics.fx, rng)  # type: ignore[arg-type]  # checked above
+        return CameraFrame(
+            camera=camera,
+            time_s=float(data.time if time_s is None else time_s),
+            rgb=rgb,
+            depth_m=depth,
+            segmentation=geom_ids,
+            intrinsics=intrinsics,
+            T_world_cam=camera_pose(self.model, data, camera),
+        )
+
+    def render_all(
+        self,
+        data: mujoco.MjData,
+        *,
+        time_s: float | None = None,
+        noise: StereoDepthNoise | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> dict[str, CameraFrame]:
+        """:meth:`render` every camera of the rig, in the rig's order."""
+        return {c: self.render(data, c, time_s=time_s, noise=noise, rng=rng) for c in self.cameras}
+
+    def _open_renderer(self) -> mujoco.Renderer:
+        if self._renderer is None:
+            raise DualManipError("this CameraRig is closed; create a new one to render")
+        return self._renderer
+
+    def close(self) -> None:
+        """Free the GL context; the rig cannot render afterwards. Safe to call twice."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> CameraRig:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+__all__ = ["CameraRig", "backproject", "camera_pose", "fuse", "intrinsics_from_fovy"]

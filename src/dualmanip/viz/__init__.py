@@ -1,0 +1,1 @@
+"""Pictures: contact sheets, recordings and figures."""

@@ -1,0 +1,22 @@
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(1234)
+
+
+def down_grasp(x: float, y: float, z: float, yaw_rad: float = 0.0) -> np.ndarray:
+    """TCP pose pointing straight down (approach -z world), closing axis rotated by ``yaw_rad``."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    T = np.eye(4)
+    y_axis = np.array([-s, c, 0.0])
+    z_axis = np.array([0.0, 0.0, -1.0])
+    T[:3, :3] = np.stack([np.cross(y_axis, z_axis), y_axis, z_axis], axis=1)
+    T[:3, 3] = [x, y, z]
+    return T
