@@ -117,6 +117,26 @@ def reach(
 
 
 @app.command()
+def snapshot(
+    camera: list[str] = typer.Option(["wrist", "fixed"], "--camera", "-c", help="Camera name(s) to render."),
+    out: Path = typer.Option(DEFAULT_OUT / "snapshot.png", help="PNG contact sheet to write."),
+    width: int = typer.Option(320, min=16, max=1920),
+    height: int = typer.Option(240, min=16, max=1080),
+) -> None:
+    """Render the cell from the named cameras (RGB | depth | segmentation) to a PNG."""
+    from dualmanip.sim.cameras import CameraRig
+    from dualmanip.sim.gl import configure_gl
+    from dualmanip.sim.simulation import Simulation
+    from dualmanip.viz.contact_sheet import save_contact_sheet
+
+    configure_gl()
+    sim = Simulation()
+    with CameraRig(sim.model, width_px=width, height_px=height) as rig:
+        frames = {name: rig.render(sim.data, name) for name in camera}
+    console.print(f"wrote {save_contact_sheet(frames, out)}")
+
+
+@app.command()
 def demo(out: Path = typer.Option(DEFAULT_OUT, help="Output folder.")) -> None:
     """The main job on the embedded defaults (for now: the installation check)."""
     doctor(json_out=False, out=out, ik_trials=100)

@@ -40,13 +40,9 @@ _FAR_FRACTION = 0.999
 def intrinsics_from_fovy(fovy_deg: float, width_px: int, height_px: int) -> CameraIntrinsics:
     """Pinhole intrinsics for MuJoCo's vertical field of view ``fovy_deg`` and square pixels."""
     if not 0.0 < fovy_deg < 180.0 or width_px <= 0 or height_px <= 0:
-        raise InvalidInputError(
-            f"need 0 < fovy_deg < 180 and a positive size, got {fovy_deg}, {width_px}x{height_px}"
-        )
+        raise InvalidInputError(f"need 0 < fovy_deg < 180 and a positive size, got {fovy_deg}, {width_px}x{height_px}")
     f = 0.5 * height_px / np.tan(np.deg2rad(fovy_deg) / 2.0)
-    return CameraIntrinsics(
-        width_px, height_px, float(f), float(f), (width_px - 1) / 2.0, (height_px - 1) / 2.0
-    )
+    return CameraIntrinsics(width_px, height_px, float(f), float(f), (width_px - 1) / 2.0, (height_px - 1) / 2.0)
 
 
 def _camera_id(model: mujoco.MjModel, name: str) -> int:
@@ -141,9 +137,7 @@ class CameraRig:
         self._ids = {name: _camera_id(model, name) for name in self.cameras}
         for name, cam_id in self._ids.items():
             if model.cam_sensorsize[cam_id].any():  # then MuJoCo ignores fovy; not modelled here
-                raise InvalidInputError(
-                    f"camera {name!r} uses sensorsize/focal intrinsics; only fovy is supported"
-                )
+                raise InvalidInputError(f"camera {name!r} uses sensorsize/focal intrinsics; only fovy is supported")
         self.intrinsics = {
             name: intrinsics_from_fovy(float(model.cam_fovy[cam_id]), width_px, height_px)
             for name, cam_id in self._ids.items()
@@ -152,7 +146,7 @@ class CameraRig:
         self._option = mujoco.MjvOption()
         self._option.sitegroup[:] = 0  # sites are markers for people, not surfaces a camera sees
         self._renderer: mujoco.Renderer | None = make_renderer(model, height_px, width_px)
-        # Shadow maps are most of the RGB cost on software GL (about 30 of 38 ms per 320x240 frame on
+        # Shadow maps are most of the RGB cost on software GL (about 22 of 30 ms per 320x240 RGB pass on
         # llvmpipe); the flag lives on the scene and survives update_scene.
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
         self._geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
@@ -174,9 +168,7 @@ class CameraRig:
         if camera not in self._ids:
             raise UnknownNameError("camera", camera, self.cameras)
         if noise is not None and rng is None:
-            raise InvalidInputError(
-                "depth noise needs an rng (np.random.default_rng(seed)) to be reproducible"
-            )
+            raise InvalidInputError("depth noise needs an rng (np.random.default_rng(seed)) to be reproducible")
         renderer = self._open_renderer()
         cam_id = self._ids[camera]
         renderer.update_scene(data, camera=cam_id, scene_option=self._option)

@@ -56,18 +56,14 @@ class StereoDepthNoise:
     @classmethod
     def off(cls) -> StereoDepthNoise:
         """A model that changes nothing: :meth:`apply` returns a float32 copy of valid input."""
-        return cls(
-            dropout_prob=0.0, disparity_sigma_px=0.0, edge_dropout=False, min_range_m=0.0, max_range_m=np.inf
-        )
+        return cls(dropout_prob=0.0, disparity_sigma_px=0.0, edge_dropout=False, min_range_m=0.0, max_range_m=np.inf)
 
     def sigma_z_m(self, depth_m: NDArray[np.floating] | float, fx: float) -> NDArray[np.float64]:
         """Standard deviation of the matching noise at ``depth_m`` for focal length ``fx`` (pixels)."""
         z = np.asarray(depth_m, dtype=np.float64)
         return z * z * (self.disparity_sigma_px / (fx * self.baseline_m))
 
-    def apply(
-        self, depth_m: NDArray[np.floating], fx: float, rng: np.random.Generator
-    ) -> NDArray[np.float32]:
+    def apply(self, depth_m: NDArray[np.floating], fx: float, rng: np.random.Generator) -> NDArray[np.float32]:
         """Noisy copy of an (H, W) z-depth image in metres (0 = invalid); ``fx`` in pixels.
 
         Deterministic given the state of ``rng``; the input is not modified.

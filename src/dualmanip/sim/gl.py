@@ -5,7 +5,7 @@ to that platform (``PYOPENGL_PLATFORM``) for the life of the process. So the bac
 *before* mujoco is imported, which is why this module imports mujoco only inside functions:
 
 * :func:`configure_gl` sets ``MUJOCO_GL=egl`` if the user set nothing — or ``osmesa`` when no EGL
-  library can be found but OSMesa can (the only fallback that can still be taken at that point).
+  library loads but OSMesa does. This is the only point where a fallback can still be taken.
 * :func:`make_renderer` creates a ``mujoco.Renderer``. Once mujoco has been imported with one backend
   there is no in-process way to switch to another (PyOpenGL refuses a second platform), so a failure
   becomes a :class:`~dualmanip.errors.RenderBackendError` whose message says what to install or set.
@@ -13,7 +13,7 @@ to that platform (``PYOPENGL_PLATFORM``) for the life of the process. So the bac
 
 from __future__ import annotations
 
-import ctypes.util
+import ctypes
 import os
 import sys
 from typing import TYPE_CHECKING
@@ -41,15 +41,30 @@ _FIXES = {
 def configure_gl() -> str:
     """Pick the off-screen backend unless the user already did; return the backend in effect.
 
-    Call before the first ``import mujoco`` for the choice to matter; afterwards it only reports.
+    Call before the first ``import mujoco`` for the choice to matter; afterwards it only reports. Raises
+    :class:`RenderBackendError` for ``MUJOCO_GL=osmesa`` without a loadable OSMesa, because then
+    ``import mujoco`` itself would die with an unrelated-looking ``AttributeError`` inside PyOpenGL.
     """
     if _GL_CONTEXT_MODULE in sys.modules or "mujoco" in sys.modules:
         return gl_backend()
     if not os.environ.get(_ENV, "").strip():
-        # find_library consults the linker cache, so this costs milliseconds and loads nothing.
-        no_egl = ctypes.util.find_library("EGL") is None
-        os.environ[_ENV] = "osmesa" if no_egl and ctypes.util.find_library("OSMesa") else "egl"
-    return gl_backend()
+        no_egl = not _loadable("EGL")
+        os.environ[_ENV] = "osmesa" if no_egl and _loadable("OSMesa") else "egl"
+    backend = gl_backend()
+    if backend == "osmesa" and not _loadable("OSMesa"):
+        raise RenderBackendError(_FIXES["osmesa"])
+    return backend
+
+
+def _loadable(name: str) -> bool:
+    """Whether ``lib<name>.so[.N]`` loads, tried in PyOpenGL's own order so both agree."""
+    for filename in [f"lib{name}.so", *(f"lib{name}.so.{i}" for i in range(9, -1, -1))]:
+        try:
+            ctypes.CDLL(filename)
+        except OSError:
+            continue
+        return True
+    return False
 
 
 def gl_backend() -> str:
@@ -79,9 +94,7 @@ def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Rend
     except ValueError:
         raise  # framebuffer too small: a model problem, mujoco's message already says how to fix it
     except Exception as err:  # EGL/OSMesa failures surface as RuntimeError, ImportError, OSError …
-        fix = _FIXES.get(
-            backend, f"no OpenGL for off-screen rendering (MUJOCO_GL={backend}): set MUJOCO_GL=egl"
-        )
+        fix = _FIXES.get(backend, f"no OpenGL for off-screen rendering (MUJOCO_GL={backend}): set MUJOCO_GL=egl")
         # The other backend cannot be tried here: PyOpenGL is already bound to `backend`.
         raise RenderBackendError(f"{fix} (cause: {type(err).__name__}: {err})") from err
 

@@ -1,0 +1,173 @@
+"""What a task is: its scene, catalogue, randomisation, perturbations, success check and oracle hints.
+
+A task file defines one :class:`Task` subclass and registers it (see :mod:`.registry`). Its docstring
+states *Task description / Randomisations / Success conditions* (ManiSkill style).
+
+Privilege boundary: everything here may read simulator truth (poses, contacts) — it is the world, the
+oracle and the referee. Methods never receive a :class:`TaskState`; they get camera frames, masks from the
+shared segmenter, proprioception and the instruction.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from dualmanip.errors import UnknownNameError
+from dualmanip.sim.geometry import make_T
+from dualmanip.sim.world import SceneExtras
+from dualmanip.types import FloatArray
+
+Setting = Literal["static", "single-change", "continuous"]
+SETTINGS: tuple[Setting, ...] = ("static", "single-change", "continuous")
+Category = Literal["general", "assembly"]
+
+
+@dataclass(frozen=True)
+class Region:
+    """A named part of an object, for interaction grounding: some of its bodies, optionally cut by a box.
+
+    ``local_box`` = (centre (3,), half extents (3,)) in the frame of ``bodies[0]``; points of that body
+    outside the box are not in the region.
+    """
+
+    name: str
+    description: str
+    bodies: tuple[str, ...]
+    local_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+
+
+@dataclass(frozen=True)
+class ObjectEntry:
+    """A catalogue entry: names the planner may use, the MuJoCo bodies that make the object, its parts."""
+
+    name: str
+    aliases: tuple[str, ...]
+    bodies: tuple[str, ...]
+    root_body: str
+    kind: Literal["rigid", "articulated", "deformable", "fixture"]
+    manipulable: bool
+    regions: tuple[Region, ...] = ()
+    description: str = ""
+
+    def region(self, name: str) -> Region:
+        for r in self.regions:
+            if r.name == name:
+                return r
+        raise UnknownNameError(f"region of {self.name}", name, [r.name for r in self.regions])
+
+
+@dataclass(frozen=True)
+class Catalogue:
+    objects: tuple[ObjectEntry, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(o.name for o in self.objects)
+
+    def get(self, name: str) -> ObjectEntry:
+        key = name.strip().lower()
+        for o in self.objects:
+            if key == o.name or key in o.aliases:
+                return o
+        known = [o.name for o in self.objects] + [a for o in self.objects for a in o.aliases]
+        raise UnknownNameError("object", name, known)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """One seed's randomised scene: world poses of objects and any task parameters."""
+
+    seed: int
+    poses: dict[str, FloatArray]  # body name → T_world_body at reset
+    params: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SuccessResult:
+    success: bool
+    reason: str
+
+
+class TaskState:
+    """Read-only simulator truth handed to success checks, perturbations and the oracle."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self.model, self.data = model, data
+
+    def body_id(self, name: str) -> int:
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if i < 0:
+            raise UnknownNameError("body", name, [])
+        return i
+
+    def T_world(self, body: str) -> FloatArray:
+        i = self.body_id(body)
+        return make_T(self.data.xmat[i].reshape(3, 3).copy(), self.data.xpos[i].copy())
+
+    def pos(self, body: str) -> FloatArray:
+        return self.data.xpos[self.body_id(body)].copy()
+
+    def speed(self, body: str) -> float:
+        """Linear speed (m/s) of a body's frame origin."""
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self.body_id(body), vel, 0)
+        return float(np.linalg.norm(vel[3:]))
+
+    def in_contact(self, bodies_a: tuple[str, ...], bodies_b: tuple[str, ...]) -> bool:
+        ida = {self.body_id(b) for b in bodies_a}
+        idb = {self.body_id(b) for b in bodies_b}
+        gb = self.model.geom_bodyid
+        for c in self.data.contact[: self.data.ncon]:
+            b1, b2 = gb[c.geom1], gb[c.geom2]
+            if (b1 in ida and b2 in idb) or (b2 in ida and b1 in idb):
+                return True
+        return False
+
+
+@dataclass(frozen=True)
+class GraspHint:
+    """Oracle-only: where to grasp the active object, in its root body's frame (TCP pose)."""
+
+    body: str
+    T_body_grasp: FloatArray
+
+
+class Task(abc.ABC):
+    """One manipulation task. Subclasses set the class attributes and implement the methods."""
+
+    name: str
+    instruction: str
+    category: Category
+    active_object: str  # catalogue name of the object the robot moves
+    max_episode_s: float = 45.0
+
+    @abc.abstractmethod
+    def catalogue(self) -> Catalogue: ...
+
+    @abc.abstractmethod
+    def sample_layout(self, rng: np.random.Generator, seed: int) -> Layout:
+        """A valid random layout (re-sample internally until valid; raise if impossible)."""
+
+    @abc.abstractmethod
+    def scene(self, layout: Layout) -> SceneExtras:
+        """MJCF fragments for this layout (objects, fixtures, the hidden perturber)."""
+
+    @abc.abstractmethod
+    def check_success(self, state: TaskState) -> SuccessResult: ...
+
+    @abc.abstractmethod
+    def oracle_grasp(self, state: TaskState) -> FloatArray:
+        """Privileged: a good ``T_world_tcp`` grasp of the active object now."""
+
+    @abc.abstractmethod
+    def oracle_place(self, state: TaskState, T_tcp_object: FloatArray) -> FloatArray:
+        """Privileged: the ``T_world_tcp`` at which to release, given the object's pose in the hand."""
+
+    def perturbation_body(self) -> str:
+        """The body the hidden perturber grabs (default: the active object's root)."""
+        return self.catalogue().get(self.active_object).root_body

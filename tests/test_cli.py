@@ -1,0 +1,51 @@
+"""The command line: figures as JSON, and one-line errors with a non-zero exit for bad input."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+
+def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    return subprocess.run(
+        [sys.executable, "-m", "dualmanip.cli", *args], capture_output=True, text=True, timeout=timeout, env=env
+    )
+
+
+def test_doctor_json_prints_figures_and_writes_contact_sheet(tmp_path):
+    r = run_cli("doctor", "--json", "--out", str(tmp_path), "--ik-trials", "10")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["problems"] == []
+    assert report["physics_steps_per_s"] > 0
+    assert set(report["render_ms"]) == {"wrist", "fixed"}
+    assert report["ik_trials"] == 10
+    assert (tmp_path / "doctor_cameras.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["reach", "1.9", "0.1", "0.2"], "the arm reaches"),
+        (["reach", "nan", "0.1", "0.2"], "NaN"),
+        (["reach", "0.5", "0", "--", "-0.1"], "below the table"),
+        (["snapshot", "--camera", "wirst"], "Did you mean 'wrist'"),
+    ],
+)
+def test_bad_input_gives_one_line_and_nonzero_exit(args, message, tmp_path):
+    r = run_cli(*args, "--out", str(tmp_path / "x.png")) if args[0] == "snapshot" else run_cli(*args)
+    assert r.returncode != 0
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("dualmanip: error:")
+    assert message in lines[0]
+    assert "Traceback" not in r.stderr
+
+
+def test_reach_moves_the_arm_to_the_target():
+    r = run_cli("reach", "0.5", "0.1", "0.2", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["tracking_error_mm"] < 1.0
