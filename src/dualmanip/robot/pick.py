@@ -85,6 +85,11 @@ class PickPrimitive:
     def finished(self) -> bool:
         return self.phase in (PickPhase.DONE, PickPhase.FAILED)
 
+    @property
+    def q_cmd(self) -> FloatArray | None:
+        """The last joint target commanded (hand it to the next primitive for a smooth hand-over)."""
+        return self._q_cmd
+
     def update_grasp(self, T_world_grasp: FloatArray) -> None:
         """Adopt an adapted grasp pose; ignored once the gripper has started closing."""
         if self.phase in (PickPhase.PREGRASP, PickPhase.APPROACH):

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import mujoco
 import numpy as np
@@ -21,6 +21,9 @@ from dualmanip.errors import UnknownNameError
 from dualmanip.sim.geometry import make_T
 from dualmanip.sim.world import SceneExtras
 from dualmanip.types import FloatArray
+
+if TYPE_CHECKING:
+    from dualmanip.sim.perturbation import PerturbationPlan
 
 Setting = Literal["static", "single-change", "continuous"]
 SETTINGS: tuple[Setting, ...] = ("static", "single-change", "continuous")
@@ -165,9 +168,24 @@ class Task(abc.ABC):
         """Privileged: a good ``T_world_tcp`` grasp of the active object now."""
 
     @abc.abstractmethod
-    def oracle_place(self, state: TaskState, T_tcp_object: FloatArray) -> FloatArray:
-        """Privileged: the ``T_world_tcp`` at which to release, given the object's pose in the hand."""
+    def oracle_place(self, state: TaskState, T_world_tcp: FloatArray, T_tcp_object: FloatArray) -> FloatArray:
+        """Privileged: the ``T_world_tcp`` at which to release, given the TCP now and the object in hand."""
 
     def perturbation_body(self) -> str:
         """The body the hidden perturber grabs (default: the active object's root)."""
         return self.catalogue().get(self.active_object).root_body
+
+    def perturbation(self, setting: Setting, rng: np.random.Generator, layout: Layout) -> PerturbationPlan:
+        """This seed's scene change (default: drag/turn the perturbation body, keeping it valid)."""
+        from dualmanip.sim.perturbation import PerturbationPlan
+
+        start = layout.poses[self.perturbation_body()][:3, 3]
+        for _ in range(100):
+            plan = PerturbationPlan.sample(setting, self.perturbation_body(), rng)
+            if self.perturbation_valid(layout, start + np.array([*plan.displacement_m, 0.0])):
+                return plan
+        raise RuntimeError(f"{self.name}: no valid perturbation for seed {layout.seed}")
+
+    def perturbation_valid(self, layout: Layout, new_pos_world_m: FloatArray) -> bool:
+        """Whether a single change may move the object to ``new_pos_world_m`` (override per task)."""
+        return True

@@ -1,0 +1,160 @@
+"""A Gymnasium-style episode: ``reset(seed)`` → observation, ``step(command)`` → observation, … .
+
+Observations hold what a real robot has: the latest frame of each camera (rendered at the camera rate,
+with seeded stereo depth noise by default) and proprioception. Simulator truth — the layout, object
+poses, the perturbation — stays inside; the referee (:meth:`TaskEnv.success`) and the oracle read it
+through :meth:`TaskEnv.task_state`, methods never do.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from dualmanip.robot.io import RobotCommand, SimRobotIO
+from dualmanip.runtime.clock import Rates
+from dualmanip.sim.cameras import CameraRig
+from dualmanip.sim.depth_noise import StereoDepthNoise
+from dualmanip.sim.gl import configure_gl
+from dualmanip.sim.perturbation import PerturbationPlan, Perturber
+from dualmanip.sim.robot_mjcf import FINGER_PAD_GEOMS
+from dualmanip.sim.simulation import Simulation
+from dualmanip.sim.tasks.base import Layout, Setting, SuccessResult, Task, TaskState
+from dualmanip.sim.tasks.registry import check_setting, get_task
+from dualmanip.sim.world import CAMERAS
+from dualmanip.types import CameraFrame, Observation
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    rates: Rates = field(default_factory=lambda: Rates(camera_hz=10.0))
+    camera_width_px: int = 320
+    camera_height_px: int = 240
+    cameras: tuple[str, ...] = CAMERAS
+    render: bool = True
+    depth_noise: bool = True
+    shadows: bool = False  # shadows double the RGB cost on software GL and no method needs them
+    max_episode_s: float | None = None  # None: the task's own limit
+
+
+def _seed_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    """Independent generators for the layout, the perturbation and the sensor noise."""
+    return tuple(np.random.default_rng([seed, k]) for k in range(3))  # type: ignore[return-value]
+
+
+class TaskEnv:
+    def __init__(self, task: Task | str, setting: str = "static", config: EnvConfig = EnvConfig()) -> None:
+        self.task = get_task(task) if isinstance(task, str) else task
+        self.setting: Setting = check_setting(setting)
+        self.config = config
+        self.sim: Simulation | None = None
+        self.rig: CameraRig | None = None
+        self.layout: Layout | None = None
+        self.frames: dict[str, CameraFrame] = {}
+        self._tick = 0
+        if config.render:
+            configure_gl()
+
+    # -- episode ---------------------------------------------------------------------------------------
+    def reset(self, seed: int) -> tuple[Observation, dict[str, Any]]:
+        rng_layout, rng_perturb, self._rng_noise = _seed_streams(seed)
+        self.seed = seed
+        self.layout = self.task.sample_layout(rng_layout, seed)
+        self.close_renderer()
+        self.sim = Simulation(self.task.scene(self.layout), rates=self.config.rates, model_name=self.task.name)
+        self.io = SimRobotIO(self.sim)
+        self.plan: PerturbationPlan = self.task.perturbation(self.setting, rng_perturb, self.layout)
+        self.perturber = Perturber(self.sim.model, self.sim.data, self.plan)
+        self._state = TaskState(self.sim.model, self.sim.data)
+        self._active = self.task.catalogue().get(self.task.active_object)
+        pads = self.sim.model.geom_bodyid[[self.sim.id("geom", g) for g in FINGER_PAD_GEOMS]]
+        self._pad_bodies = {int(b) for b in pads}
+        self._active_bodies = {self._state.body_id(b) for b in self._active.bodies}
+        self._noise = StereoDepthNoise() if self.config.depth_noise else None
+        self.frames = {}
+        self._tick = 0
+        self._settle()
+        if self.config.render:
+            self.rig = CameraRig(
+                self.sim.model,
+                width_px=self.config.camera_width_px,
+                height_px=self.config.camera_height_px,
+                cameras=self.config.cameras,
+                shadows=self.config.shadows,
+            )
+            self._render()
+        return self.observation(), {"seed": seed, "task": self.task.name, "setting": self.setting}
+
+    def _settle(self) -> None:
+        """Let objects come to rest on the table before the episode clock starts (robot held at home)."""
+        assert self.sim is not None
+        hold = self.io.hold()
+        for _ in range(int(0.5 / self.sim.rates.control_dt_s)):
+            self.io.apply(hold)
+            self.sim.step_control()
+        self.sim.data.time = 0.0
+        self.io.last_command = None
+
+    def step(self, command: RobotCommand | None = None) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
+        assert self.sim is not None, "call reset() first"
+        self.io.apply(command if command is not None else self.io.hold())
+        self.perturber.update(self.sim.time_s, self.io.proprio().T_world_tcp[:3, 3], self.object_grasped())
+        self.sim.step_control()
+        self._tick += 1
+        period = max(1, round(self.config.rates.control_hz / self.config.rates.camera_hz))
+        if self.config.render and self._tick % period == 0:
+            self._render()
+        limit = self.config.max_episode_s or self.task.max_episode_s
+        truncated = self.sim.time_s >= limit
+        return self.observation(), 0.0, False, truncated, {"perturbation_events": list(self.perturber.events)}
+
+    def _render(self) -> None:
+        assert self.rig is not None and self.sim is not None
+        for name in self.config.cameras:
+            self.frames[name] = self.rig.render(
+                self.sim.data, name, time_s=self.sim.time_s, noise=self._noise, rng=self._rng_noise
+            )
+
+    def observation(self) -> Observation:
+        assert self.sim is not None
+        return Observation(time_s=self.sim.time_s, frames=dict(self.frames), proprio=self.io.proprio())
+
+    # -- referee (privileged) ---------------------------------------------------------------------------
+    def task_state(self) -> TaskState:
+        """Simulator truth for the referee and the oracle. Never pass this to a method."""
+        return self._state
+
+    def object_grasped(self) -> bool:
+        """Both pads touch the active object (referee's view; the robot's own detector is proprio-only)."""
+        assert self.sim is not None
+        d, gb = self.sim.data, self.sim.model.geom_bodyid
+        touching = set()
+        for c in d.contact[: d.ncon]:
+            b1, b2 = int(gb[c.geom1]), int(gb[c.geom2])
+            if b1 in self._pad_bodies and b2 in self._active_bodies:
+                touching.add(b1)
+            elif b2 in self._pad_bodies and b1 in self._active_bodies:
+                touching.add(b2)
+        return len(touching) == 2
+
+    def success(self) -> SuccessResult:
+        return self.task.check_success(self._state)
+
+    def close_renderer(self) -> None:
+        if self.rig is not None:
+            self.rig.close()
+            self.rig = None
+
+    def close(self) -> None:
+        self.close_renderer()
+
+    def __enter__(self) -> TaskEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+__all__ = ["EnvConfig", "RobotCommand", "TaskEnv", "np"]

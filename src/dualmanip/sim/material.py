@@ -1,0 +1,169 @@
+"""Ground-truth material coordinates: where on the object's *rest shape* an observed point lies.
+
+For a pixel whose segmentation says geom ``g`` of body ``b``, the world point ``p`` is taken into ``b``'s
+frame (which moves rigidly with that piece) and then into the object's rest configuration:
+``X_rest = T_root_b(rest) @ T_b_world(now) @ p``. For rigid objects, articulated toys and chains of
+capsules this is exact: every piece is rigid. The rest configuration is the object's compiled default
+(all joints at zero), expressed in the root body's frame.
+
+Also here: the rest-shape surface (per-geom analytic signed distance, and area-weighted sampling that
+drops points buried inside neighbouring geoms) — for templates, training labels and scoring. These are
+simulator truth: the referee's and the trainer's, never a method's input.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from dualmanip.sim.geometry import invert_T, make_T, transform_points
+from dualmanip.sim.tasks.base import ObjectEntry
+from dualmanip.types import FloatArray
+
+_G = mujoco.mjtGeom
+
+
+def _T_world_body(data: mujoco.MjData, b: int) -> FloatArray:
+    return make_T(data.xmat[b].reshape(3, 3).copy(), data.xpos[b].copy())
+
+
+def _T_world_geom(data: mujoco.MjData, g: int) -> FloatArray:
+    return make_T(data.geom_xmat[g].reshape(3, 3).copy(), data.geom_xpos[g].copy())
+
+
+def geom_sdf(gtype: int, size: FloatArray, p: FloatArray) -> FloatArray:
+    """Signed distance (m) of (N, 3) points in a primitive geom's own frame (MuJoCo size convention)."""
+    if gtype == _G.mjGEOM_SPHERE:
+        return np.linalg.norm(p, axis=1) - size[0]
+    if gtype == _G.mjGEOM_CAPSULE:
+        z = np.clip(p[:, 2], -size[1], size[1])
+        return np.linalg.norm(p - np.stack([0 * z, 0 * z, z], axis=1), axis=1) - size[0]
+    if gtype == _G.mjGEOM_CYLINDER:
+        d = np.stack([np.linalg.norm(p[:, :2], axis=1) - size[0], np.abs(p[:, 2]) - size[1]], axis=1)
+        return np.linalg.norm(np.maximum(d, 0), axis=1) + np.minimum(d.max(axis=1), 0)
+    if gtype == _G.mjGEOM_BOX:
+        q = np.abs(p) - size[:3]
+        return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
+    if gtype == _G.mjGEOM_ELLIPSOID:  # first-order approximation, exact on the axes
+        k0 = np.linalg.norm(p / size[:3], axis=1)
+        k1 = np.linalg.norm(p / size[:3] ** 2, axis=1)
+        return k0 * (k0 - 1.0) / np.maximum(k1, 1e-12)
+    raise NotImplementedError(f"geom type {gtype} has no analytic SDF; use primitives for manipulated objects")
+
+
+def _sample_geom_surface(gtype: int, size: FloatArray, n: int, rng: np.random.Generator) -> tuple[FloatArray, float]:
+    """(n, 3) roughly uniform surface samples in the geom frame and the surface area (m^2)."""
+    import trimesh
+
+    if gtype == _G.mjGEOM_SPHERE:
+        mesh = trimesh.creation.icosphere(subdivisions=4, radius=size[0])
+    elif gtype == _G.mjGEOM_CAPSULE:
+        mesh = trimesh.creation.capsule(height=2 * size[1], radius=size[0], count=[48, 48])
+    elif gtype == _G.mjGEOM_CYLINDER:
+        mesh = trimesh.creation.cylinder(radius=size[0], height=2 * size[1], sections=64)
+    elif gtype == _G.mjGEOM_BOX:
+        mesh = trimesh.creation.box(extents=2 * size[:3])
+    elif gtype == _G.mjGEOM_ELLIPSOID:
+        mesh = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+        mesh.apply_scale(size[:3])
+    else:
+        raise NotImplementedError(f"geom type {gtype} cannot be sampled")
+    pts, _ = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(2**31)))
+    # Project onto the exact primitive (the tessellation is a few 0.1 mm inside curved surfaces).
+    if gtype in (_G.mjGEOM_SPHERE, _G.mjGEOM_CAPSULE, _G.mjGEOM_CYLINDER):
+        pts = _project(gtype, size, np.asarray(pts))
+    return np.asarray(pts), float(mesh.area)
+
+
+def _project(gtype: int, size: FloatArray, p: FloatArray) -> FloatArray:
+    eps = 1e-6
+    for _ in range(3):  # SDF gradient steps (exact for sphere and capsule)
+        d = geom_sdf(gtype, size, p)
+        g = np.stack([(geom_sdf(gtype, size, p + eps * e) - d) / eps for e in np.eye(3)], axis=1)
+        g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+        p = p - d[:, None] * g
+    return p
+
+
+class MaterialMap:
+    """Maps observed object points to rest-shape coordinates (object root frame) and back."""
+
+    def __init__(self, model: mujoco.MjModel, obj: ObjectEntry) -> None:
+        self.model, self.obj = model, obj
+        self.body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in obj.bodies])
+        self.root_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, obj.root_body)
+        self.geom_ids = np.array([g for g in range(model.ngeom) if model.geom_bodyid[g] in set(self.body_ids)])
+        rest = mujoco.MjData(model)  # qpos0: every joint of the object at its default
+        mujoco.mj_kinematics(model, rest)
+        T_root_world = invert_T(_T_world_body(rest, self.root_id))
+        self.T_root_body_rest = {int(b): T_root_world @ _T_world_body(rest, b) for b in self.body_ids}
+        self.T_root_geom_rest = {int(g): T_root_world @ _T_world_geom(rest, g) for g in self.geom_ids}
+        self._lut = np.full(model.ngeom, False)
+        self._lut[self.geom_ids] = True
+
+    def is_object(self, geom_ids: np.ndarray) -> np.ndarray:
+        """Boolean mask of pixels/points that belong to this object (geom id -1 = background)."""
+        g = np.asarray(geom_ids)
+        return (g >= 0) & self._lut[np.clip(g, 0, None)]
+
+    def material_coords(self, data: mujoco.MjData, points_world_m: FloatArray, geom_ids: np.ndarray) -> FloatArray:
+        """(N, 3) rest-shape coordinates of points on this object; NaN rows for points not on it."""
+        out = np.full((len(points_world_m), 3), np.nan)
+        on = self.is_object(geom_ids)
+        bodies = self.model.geom_bodyid[np.asarray(geom_ids)[on]]
+        pts = points_world_m[on]
+        res = np.empty_like(pts)
+        for b in np.unique(bodies):
+            sel = bodies == b
+            T = self.T_root_body_rest[int(b)] @ invert_T(_T_world_body(data, int(b)))
+            res[sel] = transform_points(T, pts[sel])
+        out[on] = res
+        return out
+
+    def rest_to_world(self, data: mujoco.MjData, points_rest: FloatArray, geom_of_point: np.ndarray) -> FloatArray:
+        """Inverse map: rest-shape points (each tagged with its geom) to where they are now."""
+        out = np.empty_like(points_rest)
+        bodies = self.model.geom_bodyid[geom_of_point]
+        for b in np.unique(bodies):
+            sel = bodies == b
+            T = _T_world_body(data, int(b)) @ invert_T(self.T_root_body_rest[int(b)])
+            out[sel] = transform_points(T, points_rest[sel])
+        return out
+
+    def rest_sdf(self, points_rest: FloatArray) -> FloatArray:
+        """Signed distance (m) of rest-frame points to the rest shape (union of the object's geoms)."""
+        d = np.full(len(points_rest), np.inf)
+        for g, T in self.T_root_geom_rest.items():
+            local = transform_points(invert_T(T), points_rest)
+            d = np.minimum(d, geom_sdf(int(self.model.geom_type[g]), self.model.geom_size[g], local))
+        return d
+
+    def sample_rest_surface(
+        self, n: int, rng: np.random.Generator, *, oversample: int = 8
+    ) -> tuple[FloatArray, np.ndarray]:
+        """``n`` points on the rest-shape's outer surface (area-weighted; points buried inside other geoms
+        dropped), with the geom each lies on. Farthest-point thinning is the template builder's job."""
+        pts_all, geoms_all = [], []
+        areas = {}
+        samples = {}
+        for g in self.geom_ids:
+            if self.model.geom_contype[g] == 0 and self.model.geom_conaffinity[g] == 0 and self.model.geom_group[g] > 2:
+                continue  # decorative / invisible helper geoms
+            p, a = _sample_geom_surface(int(self.model.geom_type[g]), self.model.geom_size[g], 64, rng)
+            areas[int(g)] = a
+        total = sum(areas.values())
+        for g, a in areas.items():
+            k = max(8, int(np.ceil(oversample * n * a / total)))
+            p, _ = _sample_geom_surface(int(self.model.geom_type[g]), self.model.geom_size[g], k, rng)
+            samples[g] = transform_points(self.T_root_geom_rest[g], p)
+        for g, p in samples.items():
+            others = [h for h in samples if h != g]
+            buried = np.zeros(len(p), bool)
+            for h in others:
+                local = transform_points(invert_T(self.T_root_geom_rest[h]), p)
+                buried |= geom_sdf(int(self.model.geom_type[h]), self.model.geom_size[h], local) < -5e-4
+            pts_all.append(p[~buried])
+            geoms_all.append(np.full((~buried).sum(), g))
+        pts, geoms = np.concatenate(pts_all), np.concatenate(geoms_all)
+        idx = rng.choice(len(pts), size=min(n, len(pts)), replace=False)
+        return pts[idx], geoms[idx]

@@ -1,0 +1,73 @@
+"""The oracle: solves a task with privileged simulator state and the shared execution backend.
+
+It proves each task is solvable here and that its success check is right. It is *not* a method: it reads
+object poses directly (through :meth:`TaskEnv.task_state`) — exactly what methods may never do.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dualmanip.robot.kinematics import ArmKinematics
+from dualmanip.robot.pick import PickPhase, PickPrimitive
+from dualmanip.robot.place import PlacePhase, PlacePrimitive
+from dualmanip.sim.env import EnvConfig, TaskEnv
+from dualmanip.sim.geometry import invert_T
+
+
+@dataclass(frozen=True)
+class OracleResult:
+    task: str
+    setting: str
+    seed: int
+    success: bool
+    reason: str
+    sim_time_s: float
+
+
+def run_oracle(env: TaskEnv, seed: int, *, settle_s: float = 1.5) -> OracleResult:
+    """One oracle episode in ``env`` (rendering is not needed: pass ``EnvConfig(render=False)``)."""
+    env.reset(seed)
+    assert env.sim is not None
+    task, state, io = env.task, env.task_state(), env.io
+    root = task.catalogue().get(task.active_object).root_body
+    dt = env.sim.rates.control_dt_s
+    kin = ArmKinematics(env.sim.model)
+
+    def result(ok: bool, reason: str) -> OracleResult:
+        return OracleResult(task.name, env.setting, seed, ok, reason, env.sim.time_s if env.sim else 0.0)
+
+    pick = PickPrimitive(kin)
+    pick.reset(task.oracle_grasp(state), io.proprio())
+    truncated = False
+    while not pick.finished and not truncated:
+        pick.update_grasp(task.oracle_grasp(state))  # privileged tracking: the true pose every tick
+        _, _, _, truncated, _ = env.step(pick.step(io.proprio(), io.finger_speed_m_s(), dt))
+    if pick.phase is not PickPhase.DONE:
+        return result(False, f"oracle pick failed: {pick.failure_reason or 'episode time limit'}")
+
+    def release_pose() -> np.ndarray:
+        T_world_tcp = io.proprio().T_world_tcp
+        return task.oracle_place(state, T_world_tcp, invert_T(T_world_tcp) @ state.T_world(root))
+
+    place = PlacePrimitive(kin)
+    place.reset(release_pose(), io.proprio(), q_cmd=pick.q_cmd)
+    while not place.finished and not truncated:
+        if place.phase.value in ("transport", "descend"):
+            place.update_release(release_pose())
+        _, _, _, truncated, _ = env.step(place.step(io.proprio(), dt))
+    if place.phase is not PlacePhase.DONE:
+        return result(False, f"oracle place failed: {place.failure_reason or 'episode time limit'}")
+    hold = None
+    for _ in range(int(settle_s / dt)):
+        hold = hold or io.hold()
+        env.step(hold)
+    s = env.success()
+    return result(s.success, s.reason)
+
+
+def oracle_success_rate(task: str, setting: str = "static", seeds: range = range(15)) -> list[OracleResult]:
+    env = TaskEnv(task, setting, EnvConfig(render=False))
+    return [run_oracle(env, s) for s in seeds]

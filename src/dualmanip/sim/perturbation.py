@@ -1,0 +1,198 @@
+"""Seeded, physical scene changes: a hidden mocap body welded to the object drags, turns and (for
+articulated objects) re-poses it, as a person nudging the object would.
+
+* ``static`` — nothing happens.
+* ``single-change`` — once the robot's TCP first comes within ``trigger_distance_m`` of the object (or at
+  ``trigger_time_s`` at the latest), the object is displaced by ``displacement_m`` and turned by
+  ``yaw_rad`` over ``duration_s`` (min-jerk), optional joint targets are ramped, then it is let go.
+* ``continuous`` — from ``start_s`` the object follows a smooth seeded path (sum of sinusoids around its
+  start, plus a yaw oscillation and oscillating joint targets) until it is grasped.
+
+The plan is drawn from the episode seed only, so every method meets the same perturbation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from dualmanip.sim.geometry import make_T
+from dualmanip.sim.tasks.base import Setting, TaskState
+from dualmanip.types import FloatArray
+
+PERTURBER_BODY = "perturber"
+PERTURBER_WELD = "perturber_weld"
+
+
+def perturber_xml(body: str) -> tuple[str, str]:
+    """(worldbody, equality) MJCF fragments: an invisible mocap body and an inactive weld to ``body``."""
+    world = f'<body name="{PERTURBER_BODY}" mocap="true" pos="0 0 -0.5"/>'
+    # A soft weld: it drags the object through contacts and friction rather than teleporting it.
+    eq = (
+        f'<weld name="{PERTURBER_WELD}" body1="{PERTURBER_BODY}" body2="{body}" active="false" '
+        f'relpose="0 0 0 1 0 0 0" solref="0.03 1" solimp="0.9 0.95 0.001"/>'
+    )
+    return world, eq
+
+
+@dataclass(frozen=True)
+class PerturbationPlan:
+    setting: Setting
+    body: str
+    # single-change
+    trigger_distance_m: float = 0.25
+    trigger_time_s: float = 6.0
+    displacement_m: tuple[float, float] = (0.0, 0.0)
+    yaw_rad: float = 0.0
+    duration_s: float = 1.0
+    joint_targets: dict[str, float] = field(default_factory=dict)  # actuator name → target (rad)
+    # continuous
+    start_s: float = 0.3
+    amplitudes_m: tuple[float, float] = (0.0, 0.0)
+    periods_s: tuple[float, float] = (8.0, 10.0)
+    phases_rad: tuple[float, float] = (0.0, 0.0)
+    yaw_amplitude_rad: float = 0.0
+    yaw_period_s: float = 9.0
+    joint_amplitudes: dict[str, float] = field(default_factory=dict)
+    joint_period_s: float = 5.0
+
+    @classmethod
+    def sample(
+        cls,
+        setting: Setting,
+        body: str,
+        rng: np.random.Generator,
+        *,
+        max_displacement_m: float = 0.2,
+        min_displacement_m: float = 0.05,
+        max_yaw_rad: float = np.pi / 2,
+        continuous_amplitude_m: tuple[float, float] = (0.04, 0.08),
+        joints: tuple[str, ...] = (),
+        joint_range_rad: float = 0.8,
+    ) -> PerturbationPlan:
+        """Draw a plan sized like a person nudging the object (5-20 cm, up to 90 degrees)."""
+        if setting == "static":
+            return cls(setting, body)
+        if setting == "single-change":
+            d = rng.uniform(min_displacement_m, max_displacement_m)
+            ang = rng.uniform(-np.pi, np.pi)
+            return cls(
+                setting,
+                body,
+                displacement_m=(d * np.cos(ang), d * np.sin(ang)),
+                yaw_rad=float(rng.uniform(-max_yaw_rad, max_yaw_rad)),
+                duration_s=float(rng.uniform(0.8, 1.4)),
+                trigger_distance_m=float(rng.uniform(0.18, 0.3)),
+                joint_targets={j: float(rng.uniform(-joint_range_rad, joint_range_rad)) for j in joints},
+            )
+        return cls(
+            setting,
+            body,
+            amplitudes_m=tuple(rng.uniform(*continuous_amplitude_m, size=2)),  # type: ignore[arg-type]
+            periods_s=tuple(rng.uniform(7.0, 11.0, size=2)),  # type: ignore[arg-type]
+            phases_rad=tuple(rng.uniform(0, 2 * np.pi, size=2)),  # type: ignore[arg-type]
+            yaw_amplitude_rad=float(rng.uniform(0.3, 0.7)),
+            yaw_period_s=float(rng.uniform(8.0, 12.0)),
+            joint_amplitudes={j: float(rng.uniform(0.3, joint_range_rad)) for j in joints},
+            joint_period_s=float(rng.uniform(4.0, 7.0)),
+        )
+
+
+def _yaw(a: float) -> FloatArray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class Perturber:
+    """Runs a :class:`PerturbationPlan` inside an episode; call :meth:`update` every control tick."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, plan: PerturbationPlan) -> None:
+        self.model, self.data, self.plan = model, data, plan
+        self.state = TaskState(model, data)
+        self.active = False
+        self.finished = plan.setting == "static"
+        self.started_at_s: float | None = None
+        self.events: list[tuple[float, str]] = []
+        self._T0: FloatArray | None = None
+        self._q0: dict[str, float] = {}
+        if plan.setting != "static":
+            self._eq = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, PERTURBER_WELD)
+            self._mocap = model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PERTURBER_BODY)]
+            if self._eq < 0 or self._mocap < 0:
+                raise ValueError("scene lacks the perturber: add perturber_xml(body) to the task's scene")
+            names = list(plan.joint_targets) + list(plan.joint_amplitudes)
+            self._act = {n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in names}
+
+    @property
+    def happened(self) -> bool:
+        return self.started_at_s is not None
+
+    def _grab(self, t: float) -> None:
+        T = self.state.T_world(self.plan.body)
+        self._T0 = T
+        self._set_mocap(T)
+        self.data.eq_active[self._eq] = 1
+        self._q0 = {n: float(self.data.ctrl[i]) for n, i in self._act.items()}
+        self.active, self.started_at_s = True, t
+        self.events.append((t, "perturbation started"))
+
+    def _release(self, t: float, why: str) -> None:
+        if self.active:
+            self.data.eq_active[self._eq] = 0
+        self.active, self.finished = False, True
+        self.events.append((t, f"perturbation ended ({why})"))
+
+    def _set_mocap(self, T: FloatArray) -> None:
+        self.data.mocap_pos[self._mocap] = T[:3, 3]
+        q = np.empty(4)
+        mujoco.mju_mat2Quat(q, T[:3, :3].reshape(-1))
+        self.data.mocap_quat[self._mocap] = q
+
+    def update(self, t: float, tcp_world_m: FloatArray, object_grasped: bool) -> None:
+        p = self.plan
+        if self.finished:
+            return
+        if object_grasped:
+            if self.active:
+                self._release(t, "object grasped")
+            elif p.setting == "continuous":
+                self.finished = True
+            return
+        if not self.active:
+            near = np.linalg.norm(self.state.pos(p.body) - tcp_world_m) < p.trigger_distance_m
+            if (p.setting == "single-change" and (near or t >= p.trigger_time_s)) or (
+                p.setting == "continuous" and t >= p.start_s
+            ):
+                self._grab(t)
+            return
+        assert self._T0 is not None and self.started_at_s is not None
+        tau = t - self.started_at_s
+        if p.setting == "single-change":
+            s = float(np.clip(tau / p.duration_s, 0.0, 1.0))
+            blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+            offset = np.array([*p.displacement_m, 0.0]) * blend
+            yaw = p.yaw_rad * blend
+            joint = {n: self._q0[n] + (p.joint_targets[n] - self._q0[n]) * blend for n in p.joint_targets}
+        else:
+            ramp = min(1.0, tau / 1.0)  # ease in so the first tug is gentle
+            offset = ramp * np.array(
+                [
+                    p.amplitudes_m[i]
+                    * (np.sin(2 * np.pi * tau / p.periods_s[i] + p.phases_rad[i]) - np.sin(p.phases_rad[i]))
+                    for i in range(2)
+                ]
+                + [0.0]
+            )
+            yaw = ramp * p.yaw_amplitude_rad * np.sin(2 * np.pi * tau / p.yaw_period_s)
+            joint = {
+                n: self._q0[n] + ramp * a * np.sin(2 * np.pi * tau / p.joint_period_s)
+                for n, a in p.joint_amplitudes.items()
+            }
+        R = _yaw(yaw) @ self._T0[:3, :3]
+        self._set_mocap(make_T(R, self._T0[:3, 3] + offset))
+        for n, v in joint.items():
+            self.data.ctrl[self._act[n]] = v
+        if p.setting == "single-change" and tau > p.duration_s + 0.2:
+            self._release(t, "change complete")
