@@ -8,5 +8,19 @@ and latency-in-the-loop scheduling), and later ``semantic``, ``geometric``, ``in
 
 from dualmanip.errors import DualManipError
 
+
+def _choose_gl_backend() -> None:
+    # MuJoCo reads MUJOCO_GL when it is first imported, so the off-screen default (egl) must be set
+    # before any submodule imports mujoco. Problems are reported again, with a fix, by the renderer.
+    from dualmanip.sim.gl import configure_gl
+
+    try:
+        configure_gl()
+    except DualManipError:
+        pass
+
+
+_choose_gl_backend()
+
 __all__ = ["DualManipError", "__version__"]
 __version__ = "0.1.0"

@@ -137,6 +137,68 @@ def snapshot(
 
 
 @app.command()
+def tasks(json_out: bool = typer.Option(False, "--json")) -> None:
+    """List the registered tasks, their instructions and settings."""
+    from dualmanip.sim.tasks.base import SETTINGS
+    from dualmanip.sim.tasks.registry import all_task_names, get_task
+
+    rows = []
+    for name in all_task_names():
+        t = get_task(name)
+        cat = t.catalogue()
+        rows.append(
+            {
+                "task": name,
+                "category": t.category,
+                "instruction": t.instruction,
+                "objects": list(cat.names),
+                "settings": list(SETTINGS),
+            }
+        )
+    if json_out:
+        print(json.dumps(rows, indent=2))
+        return
+    table = Table(title="tasks (settings: " + ", ".join(SETTINGS) + ")")
+    for col in ("task", "category", "instruction", "objects"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(r["task"], r["category"], r["instruction"], ", ".join(r["objects"]))
+    console.print(table)
+
+
+@app.command()
+def view(
+    task: str = typer.Option(..., "--task", "-t", help="Task name (see `dualmanip tasks`)."),
+    setting: str = typer.Option("static", "--setting", "-s", help="static | single-change | continuous"),
+    seed: int = typer.Option(0, "--seed"),
+    out: Path | None = typer.Option(None, help="Video path (.mp4 or .gif); default outputs/view_TASK_SETTING_SEED.mp4"),
+    fps: float = typer.Option(10.0, min=1.0, max=60.0, help="Camera rate and video frame rate."),
+) -> None:
+    """Render a video of the scene from both cameras while the privileged oracle solves it."""
+    from dualmanip.runtime.clock import Rates
+    from dualmanip.sim.env import EnvConfig, TaskEnv
+    from dualmanip.sim.oracle import run_oracle
+    from dualmanip.viz.video import VideoWriter, tile_frames
+
+    env = TaskEnv(task, setting, EnvConfig(rates=Rates(camera_hz=fps), depth_noise=False))
+    path = out or DEFAULT_OUT / f"view_{task}_{setting}_{seed}.mp4"
+    video = VideoWriter(path, fps)
+    last = [-1.0]
+
+    def on_step(e: TaskEnv, phase: str) -> None:
+        t = next(iter(e.frames.values())).time_s if e.frames else -1.0
+        if t > last[0]:
+            last[0] = t
+            pert = "perturbing" if e.perturber.active else ""
+            video.add(tile_frames(e.frames, f"{task} | {setting} | seed {seed} | t={t:5.2f}s | oracle {phase} {pert}"))
+
+    with console.status(f"rendering {task} / {setting} / seed {seed} …"):
+        result = run_oracle(env, seed, on_step=on_step)
+    env.close()
+    console.print(f"oracle: {'success' if result.success else 'failure'} ({result.reason}); wrote {video.close()}")
+
+
+@app.command()
 def demo(out: Path = typer.Option(DEFAULT_OUT, help="Output folder.")) -> None:
     """The main job on the embedded defaults (for now: the installation check)."""
     doctor(json_out=False, out=out, ik_trials=100)

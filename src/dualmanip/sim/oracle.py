@@ -6,6 +6,7 @@ object poses directly (through :meth:`TaskEnv.task_state`) — exactly what meth
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,8 +28,19 @@ class OracleResult:
     sim_time_s: float
 
 
-def run_oracle(env: TaskEnv, seed: int, *, settle_s: float = 1.5) -> OracleResult:
-    """One oracle episode in ``env`` (rendering is not needed: pass ``EnvConfig(render=False)``)."""
+def run_oracle(
+    env: TaskEnv, seed: int, *, settle_s: float = 1.5, on_step: Callable[[TaskEnv, str], None] | None = None
+) -> OracleResult:
+    """One oracle episode in ``env`` (rendering is not needed: pass ``EnvConfig(render=False)``).
+
+    ``on_step(env, phase)`` is called after every control tick (for videos and recordings)."""
+
+    def step(command: object, phase: str) -> bool:
+        _, _, _, trunc, _ = env.step(command)  # type: ignore[arg-type]
+        if on_step is not None:
+            on_step(env, phase)
+        return trunc
+
     env.reset(seed)
     assert env.sim is not None
     task, state, io = env.task, env.task_state(), env.io
@@ -44,7 +56,7 @@ def run_oracle(env: TaskEnv, seed: int, *, settle_s: float = 1.5) -> OracleResul
     truncated = False
     while not pick.finished and not truncated:
         pick.update_grasp(task.oracle_grasp(state))  # privileged tracking: the true pose every tick
-        _, _, _, truncated, _ = env.step(pick.step(io.proprio(), io.finger_speed_m_s(), dt))
+        truncated = step(pick.step(io.proprio(), io.finger_speed_m_s(), dt), f"pick: {pick.phase.value}")
     if pick.phase is not PickPhase.DONE:
         return result(False, f"oracle pick failed: {pick.failure_reason or 'episode time limit'}")
 
@@ -57,13 +69,13 @@ def run_oracle(env: TaskEnv, seed: int, *, settle_s: float = 1.5) -> OracleResul
     while not place.finished and not truncated:
         if place.phase.value in ("transport", "descend"):
             place.update_release(release_pose())
-        _, _, _, truncated, _ = env.step(place.step(io.proprio(), dt))
+        truncated = step(place.step(io.proprio(), dt), f"place: {place.phase.value}")
     if place.phase is not PlacePhase.DONE:
         return result(False, f"oracle place failed: {place.failure_reason or 'episode time limit'}")
     hold = None
     for _ in range(int(settle_s / dt)):
         hold = hold or io.hold()
-        env.step(hold)
+        step(hold, "settle")
     s = env.success()
     return result(s.success, s.reason)
 

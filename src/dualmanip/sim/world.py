@@ -38,9 +38,9 @@ class TableSpec:
 
 @dataclass(frozen=True)
 class FixedCameraSpec:
-    pos_world_m: tuple[float, float, float] = (1.55, 0.0, 0.95)
-    target_world_m: tuple[float, float, float] = (0.55, 0.0, 0.05)
-    fovy_deg: float = 55.0
+    pos_world_m: tuple[float, float, float] = (1.3, 0.0, 0.8)
+    target_world_m: tuple[float, float, float] = (0.55, 0.0, 0.0)
+    fovy_deg: float = 52.0
 
 
 @dataclass(frozen=True)
