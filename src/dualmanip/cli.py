@@ -204,6 +204,15 @@ def demo(out: Path = typer.Option(DEFAULT_OUT, help="Output folder.")) -> None:
     doctor(json_out=False, out=out, ik_trials=100)
 
 
+def _register_commands() -> None:
+    from dualmanip.commands import geometric
+
+    geometric.register(app)
+
+
+_register_commands()
+
+
 def main() -> None:
     """Entry point: one line on stderr and a non-zero exit for every error, never a traceback."""
     try:

@@ -48,6 +48,30 @@ class RenderBackendError(DualManipError):
     """No OpenGL backend could be initialised for off-screen rendering."""
 
 
+class PlanningError(DualManipError):
+    """An instruction could not be turned into a plan (no action, unknown object, unsupported relation)."""
+
+
+class PlanValidationError(PlanningError):
+    """A plan (from a planner or a model) broke the plan schema or named things the scene does not have."""
+
+
+class VLMError(DualManipError):
+    """A vision-language model endpoint failed: unreachable, server error, or no usable reply."""
+
+
+class VLMTimeoutError(VLMError):
+    """A vision-language model call took longer than its timeout."""
+
+
+class VLMAuthError(VLMError):
+    """The model endpoint refused the request's credentials (HTTP 401/403)."""
+
+
+class VLMOutputError(VLMError):
+    """The model kept replying with output that is not valid JSON for the requested schema."""
+
+
 def require_finite(name: str, value: object) -> None:
     """Raise :class:`InvalidInputError` if ``value`` (array-like) holds NaN or inf."""
     import numpy as np

@@ -40,14 +40,14 @@ class CameraIntrinsics:
 class CameraFrame:
     """One RGB-D(-segmentation) frame from a named camera.
 
-    ``rgb``: (H, W, 3) uint8. ``depth_m``: (H, W) float32 metric z-depth along the optical axis, 0 where
+    ``rgb``: (H, W, 3) uint8, or None when the colour pass was skipped. ``depth_m``: (H, W) float32 metric z-depth along the optical axis, 0 where
     invalid (no return or dropped by the noise model). ``segmentation``: (H, W) int32 MuJoCo geom id, -1
     for background; only the :class:`~dualmanip.sim` oracle exposes it as masks to methods.
     """
 
     camera: str
     time_s: float
-    rgb: NDArray[np.uint8]
+    rgb: NDArray[np.uint8] | None
     depth_m: NDArray[np.float32]
     segmentation: NDArray[np.int32]
     intrinsics: CameraIntrinsics

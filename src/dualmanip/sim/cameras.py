@@ -97,7 +97,8 @@ def backproject(frame: CameraFrame, mask: NDArray[np.bool_] | None = None, *, st
         valid &= mask[sl]
     points_cam = _ray_grid(frame.intrinsics)[sl][valid] * z[valid, None].astype(np.float64)
     R, t = frame.T_world_cam[:3, :3], frame.T_world_cam[:3, 3]
-    return PointCloud(points_cam @ R.T + t, frame.rgb[sl][valid], frame.segmentation[sl][valid])
+    colors = frame.rgb[sl][valid] if frame.rgb is not None else None
+    return PointCloud(points_cam @ R.T + t, colors, frame.segmentation[sl][valid])
 
 
 def fuse(clouds: Sequence[PointCloud]) -> PointCloud:
@@ -159,8 +160,11 @@ class CameraRig:
         time_s: float | None = None,
         noise: StereoDepthNoise | None = None,
         rng: np.random.Generator | None = None,
+        rgb: bool = True,
     ) -> CameraFrame:
         """RGB, z-depth (0 = no return) and geom-id segmentation of ``camera`` at ``data``'s state.
+
+        ``rgb=False`` skips the colour pass (the costliest on software GL) and leaves ``frame.rgb`` None.
 
         ``time_s`` defaults to ``data.time``. ``noise`` (needs ``rng``) corrupts depth only; the
         segmentation stays exact because it is the oracle's, not the sensor's.
@@ -173,7 +177,7 @@ class CameraRig:
         cam_id = self._ids[camera]
         renderer.update_scene(data, camera=cam_id, scene_option=self._option)
         # One scene, three passes: the renderer reads either colour, depth or ids per call.
-        rgb = renderer.render()
+        colour = renderer.render() if rgb else None
         renderer.enable_depth_rendering()
         depth = renderer.render()
         renderer.enable_segmentation_rendering()  # also switches depth off
@@ -189,7 +193,7 @@ class CameraRig:
         return CameraFrame(
             camera=camera,
             time_s=float(data.time if time_s is None else time_s),
-            rgb=rgb,
+            rgb=colour,
             depth_m=depth,
             segmentation=geom_ids,
             intrinsics=intrinsics,

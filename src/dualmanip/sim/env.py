@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from dualmanip.robot.io import RobotCommand, SimRobotIO
@@ -64,6 +65,10 @@ class TaskEnv:
         self.layout = self.task.sample_layout(rng_layout, seed)
         self.close_renderer()
         self.sim = Simulation(self.task.scene(self.layout), rates=self.config.rates, model_name=self.task.name)
+        for joint, q in self.task.initial_joint_qpos(self.layout).items():
+            adr = self.sim.model.jnt_qposadr[self.sim.id("joint", joint)]
+            self.sim.data.qpos[adr : adr + len(q)] = q
+        mujoco.mj_forward(self.sim.model, self.sim.data)
         self.io = SimRobotIO(self.sim)
         self.plan: PerturbationPlan = self.task.perturbation(self.setting, rng_perturb, self.layout)
         self.perturber = Perturber(self.sim.model, self.sim.data, self.plan)

@@ -34,7 +34,8 @@ def colorize_ids(ids: np.ndarray) -> np.ndarray:
 def contact_sheet(frames: Mapping[str, CameraFrame]) -> Image.Image:
     rows = []
     for name, f in frames.items():
-        tiles = [f.rgb, colorize_depth(f.depth_m), colorize_ids(f.segmentation)]
+        rgb = f.rgb if f.rgb is not None else np.zeros((*f.depth_m.shape, 3), np.uint8)
+        tiles = [rgb, colorize_depth(f.depth_m), colorize_ids(f.segmentation)]
         row = Image.fromarray(np.concatenate(tiles, axis=1))
         ImageDraw.Draw(row).text((6, 4), f"{name}  RGB | depth | segmentation", fill=(255, 255, 255))
         rows.append(row)

@@ -171,6 +171,11 @@ class Task(abc.ABC):
     def oracle_place(self, state: TaskState, T_world_tcp: FloatArray, T_tcp_object: FloatArray) -> FloatArray:
         """Privileged: the ``T_world_tcp`` at which to release, given the TCP now and the object in hand."""
 
+    def initial_joint_qpos(self, layout: Layout) -> dict[str, FloatArray]:
+        """Joint name → qpos to start this layout from instead of the compiled rest pose (e.g. a curved
+        chain: its rest shape stays the straight template). Default: none."""
+        return {}
+
     def perturbation_body(self) -> str:
         """The body the hidden perturber grabs (default: the active object's root)."""
         return self.catalogue().get(self.active_object).root_body

@@ -1,0 +1,103 @@
+"""`dualmanip train | corr-eval | latency`: the geometric path's training and benchmarks."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+console = Console()
+
+
+def _task_for_object(name: str) -> str:
+    """Accept a task name or an object name/alias; return the task whose active object it is."""
+    from dualmanip.errors import UnknownNameError
+    from dualmanip.sim.tasks.registry import all_task_names, get_task
+
+    key = name.strip().lower()
+    known = []
+    for t in all_task_names():
+        task = get_task(t)
+        entry = task.catalogue().get(task.active_object)
+        names = {t, entry.name, entry.name.replace(" ", "_"), *entry.aliases}
+        known += [entry.name.replace(" ", "_"), t]
+        if key in names or key.replace("_", " ") in names:
+            return t
+    raise UnknownNameError("object", name, known)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def train(
+        object: str = typer.Option(
+            ..., "--object", "-o", help="Object (e.g. block_fish) or its task (block-placement)."
+        ),
+        steps: int = typer.Option(1500, min=1),
+        frames: int = typer.Option(100, min=4, help="Rendered observations per camera (the paper: 100)."),
+        seed: int = typer.Option(0),
+        out: Path | None = typer.Option(None, help="Checkpoint path (default: the shipped one for this object)."),
+        data_root: Path = typer.Option(Path("outputs/data"), help="Where the rendered dataset is cached."),
+    ) -> None:
+        """Train (or resume) the correspondence network for one object; writes an atomic checkpoint."""
+        from dualmanip.geometric.checkpoint import default_path
+        from dualmanip.geometric.dataset import DatasetConfig, object_of_task
+        from dualmanip.geometric.train import TrainConfig
+        from dualmanip.geometric.train import train as run_train
+
+        task = _task_for_object(object)
+        obj = object_of_task(task)
+        path = out or default_path(obj)
+        cfg = TrainConfig(steps=steps, seed=seed, dataset=DatasetConfig(frames=frames, seed=seed))
+        cols = (
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[info]}"),
+        )
+        with Progress(*cols, console=console) as prog:
+            data_bar = prog.add_task("render data", total=frames, info="")
+            bar = prog.add_task(f"train {obj}", total=steps, info="")
+            ck = run_train(
+                task,
+                path,
+                cfg,
+                data_root=data_root,
+                on_data=lambda i, n: prog.update(data_bar, completed=i),
+                on_step=lambda s, m: prog.update(
+                    bar, completed=s, info=f"loss {m['loss']:.2f}  canon err {m['canon_err_mm']:.1f} mm"
+                ),
+            )
+            prog.update(data_bar, completed=frames)
+        console.print(
+            f"wrote {path} (step {ck.step}; canonical error {ck.metrics.get('canon_err_mm', float('nan')):.1f} mm on the last batch)"
+        )
+
+    @app.command("corr-eval")
+    def corr_eval(
+        object: str = typer.Option(..., "--object", "-o"),
+        setting: str = typer.Option("single-change", "--setting", "-s"),
+        seeds: int = typer.Option(5, min=1, help="Episodes (seeds 1000 … 1000+N-1, disjoint from training)."),
+        checkpoint: Path | None = typer.Option(None),
+        no_baselines: bool = typer.Option(False, "--no-baselines", help="Skip ICP and CPD."),
+        json_out: bool = typer.Option(False, "--json"),
+    ) -> None:
+        """Contact-transfer error vs exact ground truth: the network, rigid ICP and non-rigid CPD."""
+        from dualmanip.geometric.checkpoint import default_path, load_checkpoint
+        from dualmanip.geometric.dataset import object_of_task
+        from dualmanip.geometric.evaluate import evaluate
+        from dualmanip.sim.tasks.registry import check_setting
+
+        task = _task_for_object(object)
+        check_setting(setting)
+        obj = object_of_task(task)
+        ck = load_checkpoint(checkpoint or default_path(obj), expect_object=obj)
+        with console.status(f"evaluating {obj} / {setting} …"):
+            report = evaluate(ck, task, setting, range(1000, 1000 + seeds), baselines=not no_baselines)
+        if json_out:
+            print(json.dumps(report, indent=2))
+        else:
+            console.print(report)

@@ -1,0 +1,170 @@
+"""`dualmanip corr-eval`: contact-transfer error against exact ground truth, for the network and — on the
+same frames — rigid ICP (trimesh) and non-rigid CPD (pycpd).
+
+Sequences come from the task world: a source frame at the start of an episode (where the oracle's grasp
+gives the two contacts, via :func:`~.transfer.contacts_from_grasp` on the observed cloud), then target
+frames after the setting's perturbation has moved/deformed the object. Ground truth: the contacts'
+material coordinates at the source, mapped to where that material is at the target. The error is measured
+between *noise-free* positions of the chosen target point and the truth, so it scores correspondence, not
+the depth sensor's noise (which every method shares).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dualmanip.geometric.checkpoint import Checkpoint
+from dualmanip.geometric.tracker import GeometricPath
+from dualmanip.geometric.transfer import contacts_from_grasp
+from dualmanip.sim.cameras import CameraRig
+from dualmanip.sim.depth_noise import StereoDepthNoise
+from dualmanip.sim.env import EnvConfig, TaskEnv
+from dualmanip.sim.geometry import transform_points
+from dualmanip.sim.material import MaterialMap
+from dualmanip.sim.world import CAMERAS
+
+TARGET_TIMES_S = {"static": (1.0, 2.0), "single-change": (8.0, 9.5), "continuous": (2.0, 4.0, 6.0, 8.0)}
+
+
+@dataclass(frozen=True)
+class Frame:
+    noisy_m: np.ndarray  # (N, 3) observed object points
+    clean_m: np.ndarray  # (N, 3) the same pixels without sensor noise
+
+
+@dataclass(frozen=True)
+class Sequence:
+    seed: int
+    source: Frame
+    T_world_grasp: np.ndarray
+    contacts_m: np.ndarray  # (2, 3) on the source cloud
+    targets: list[Frame]
+    truth_m: list[np.ndarray]  # per target (2, 3): where the contacts' material is
+
+
+def _observe(
+    rig: CameraRig, env: TaskEnv, mat: MaterialMap, noise: StereoDepthNoise, rng: np.random.Generator
+) -> tuple[Frame, np.ndarray]:
+    noisy, clean, geoms = [], [], []
+    for cam in CAMERAS:
+        f = rig.render(env.sim.data, cam, rgb=False)
+        nz = noise.apply(f.depth_m, f.intrinsics.fx, rng)
+        v, u = np.nonzero(mat.is_object(f.segmentation) & (nz > 0))
+        rays = np.stack(
+            [(u - f.intrinsics.cx) / f.intrinsics.fx, (v - f.intrinsics.cy) / f.intrinsics.fy, np.ones(len(u))], 1
+        )
+        clean.append(transform_points(f.T_world_cam, rays * f.depth_m[v, u, None]))
+        noisy.append(transform_points(f.T_world_cam, rays * nz[v, u, None]))
+        geoms.append(f.segmentation[v, u])
+    return Frame(np.concatenate(noisy), np.concatenate(clean)), np.concatenate(geoms)
+
+
+def make_sequences(task: str, setting: str, seeds: range) -> list[Sequence]:
+    out = []
+    noise = StereoDepthNoise()
+    for seed in seeds:
+        env = TaskEnv(task, setting, EnvConfig(render=False))
+        env.reset(seed)
+        obj = env.task.catalogue().get(env.task.active_object)
+        mat = MaterialMap(env.sim.model, obj)
+        rng = np.random.default_rng([seed, 7])
+        with CameraRig(env.sim.model, shadows=False) as rig:
+            src, src_geoms = _observe(rig, env, mat, noise, rng)
+            T_grasp = env.task.oracle_grasp(env.task_state())
+            try:
+                contacts = contacts_from_grasp(T_grasp, src.noisy_m)
+            except Exception:
+                continue  # the oracle's grasp footprint is not visible in this view: skip the seed
+            tree = cKDTree(src.noisy_m)
+            idx = tree.query(contacts)[1]
+            X = mat.material_coords(env.sim.data, src.clean_m[idx], src_geoms[idx])
+            targets, truths = [], []
+            for t_s in TARGET_TIMES_S[setting]:
+                while env.sim.time_s < t_s:
+                    env.step(None)
+                frame, _ = _observe(rig, env, mat, noise, rng)
+                if len(frame.noisy_m) < 64:
+                    continue
+                targets.append(frame)
+                truths.append(mat.rest_to_world(env.sim.data, X, src_geoms[idx]))
+        env.close()
+        out.append(Sequence(seed, src, T_grasp, contacts, targets, truths))
+    return out
+
+
+def _snap(frame: Frame, pts: np.ndarray) -> np.ndarray:
+    """Noise-free position of the observed points nearest to ``pts``."""
+    return frame.clean_m[cKDTree(frame.noisy_m).query(pts)[1]]
+
+
+def _icp(src: np.ndarray, dst: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+    import trimesh
+
+    T0 = np.eye(4)
+    T0[:3, 3] = dst.mean(0) - src.mean(0)
+    sub = np.random.default_rng(0).choice(len(src), min(len(src), 1024), replace=False)
+    T, _, _ = trimesh.registration.icp(src[sub], dst, initial=T0, max_iterations=50, threshold=1e-6)
+    return transform_points(T, contacts)
+
+
+def _cpd(src: np.ndarray, dst: np.ndarray, contacts: np.ndarray, n: int = 400) -> np.ndarray:
+    from pycpd import DeformableRegistration
+
+    rng = np.random.default_rng(0)
+    Y = src[rng.choice(len(src), min(n, len(src)), replace=False)]
+    Xt = dst[rng.choice(len(dst), min(n, len(dst)), replace=False)]
+    reg = DeformableRegistration(X=Xt, Y=Y, alpha=2.0, beta=0.05, max_iterations=60, tolerance=1e-5)
+    reg.register()
+    moved = reg.transform_point_cloud(Y=np.vstack([Y, contacts]))
+    return moved[len(Y) :]
+
+
+def evaluate(ck: Checkpoint, task: str, setting: str, seeds: range, *, baselines: bool = True) -> dict[str, object]:
+    seqs = make_sequences(task, setting, seeds)
+    errors: dict[str, list[float]] = {"network": [], "icp": [], "cpd": []}
+    times: dict[str, list[float]] = {k: [] for k in errors}
+    path = GeometricPath(ck)
+    for seq in seqs:
+        path.reset()
+        path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m)
+        for frame, truth in zip(seq.targets, seq.truth_m, strict=True):
+            t0 = time.perf_counter()
+            res = path.update(frame.noisy_m)
+            times["network"].append(time.perf_counter() - t0)
+            pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
+            errors["network"] += (
+                list(np.linalg.norm(_snap(frame, pred) - truth, axis=1))
+                if np.all(np.isfinite(pred))
+                else [np.inf, np.inf]
+            )
+            if baselines:
+                for name, fn in (("icp", _icp), ("cpd", _cpd)):
+                    t0 = time.perf_counter()
+                    moved = fn(seq.source.noisy_m, frame.noisy_m, seq.contacts_m)
+                    times[name].append(time.perf_counter() - t0)
+                    errors[name] += list(np.linalg.norm(_snap(frame, moved) - truth, axis=1))
+
+    def stats(e: list[float], t: list[float]) -> dict[str, float]:
+        a = np.asarray(e)
+        if not len(a):
+            return {}
+        return {
+            "median_mm": round(1e3 * float(np.median(a)), 2),
+            "p90_mm": round(1e3 * float(np.percentile(a, 90)), 2),
+            "under_1cm_pct": round(100 * float(np.mean(a < 0.01)), 1),
+            "n_contacts": len(a),
+            "ms_per_frame": round(1e3 * float(np.median(t)), 1) if t else float("nan"),
+        }
+
+    return {
+        "task": task,
+        "object": ck.object,
+        "setting": setting,
+        "seeds": list(seeds),
+        "sequences": len(seqs),
+        "methods": {k: stats(errors[k], times[k]) for k in errors if errors[k]},
+    }

@@ -1,0 +1,66 @@
+"""Observation pre-processing for the geometric loop: segmented fused cloud → cleaned 1024 points.
+
+Per frame, in this order: drop non-finite points; statistical outlier removal on a k-NN graph (SciPy
+cKDTree: points whose mean neighbour distance is far above the cloud's typical one — flying pixels at
+depth edges, stray pixels of a neighbour in the mask); then farthest-point sampling to ``n`` points (or
+sampling with replacement when fewer are visible, reported as such). Everything is vectorised; nothing
+here is reused across frames because the cloud changes every frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dualmanip.errors import InvalidInputError
+from dualmanip.geometric.template import farthest_point_indices
+from dualmanip.types import FloatArray
+
+
+class EmptyCloudError(InvalidInputError):
+    """The segmented cloud is empty or too small to match (object out of view, empty mask)."""
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    n_points: int = 1024
+    min_points: int = 64  # fewer visible points than this: no correspondence is attempted
+    outlier_k: int = 8
+    outlier_std: float = 2.5
+    max_input_points: int = 12000  # random subset before outlier removal (bounds the k-NN cost)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    points_m: FloatArray  # (n, 3)
+    source_index: np.ndarray  # (n,) index into the input cloud
+    n_visible: int  # points that survived cleaning (before resampling)
+
+
+def prepare_cloud(
+    points_m: FloatArray, rng: np.random.Generator, cfg: PreprocessConfig = PreprocessConfig()
+) -> Prepared:
+    pts = np.asarray(points_m, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[-1] != 3:
+        raise InvalidInputError(f"cloud must have shape (N, 3), got {pts.shape}")
+    idx = np.flatnonzero(np.isfinite(pts).all(axis=1))
+    if len(idx) < cfg.min_points:
+        raise EmptyCloudError(
+            f"only {len(idx)} valid points in the segmented cloud (need {cfg.min_points}): object out of view?"
+        )
+    if len(idx) > cfg.max_input_points:
+        idx = np.sort(rng.choice(idx, cfg.max_input_points, replace=False))
+    sub = pts[idx]
+    d, _ = cKDTree(sub).query(sub, k=cfg.outlier_k + 1)
+    mean_d = d[:, 1:].mean(axis=1)
+    keep = mean_d < np.median(mean_d) + cfg.outlier_std * (np.std(mean_d) + 1e-9)
+    idx, sub = idx[keep], sub[keep]
+    if len(idx) < cfg.min_points:
+        raise EmptyCloudError(f"only {len(idx)} points left after outlier removal (need {cfg.min_points})")
+    if len(idx) >= cfg.n_points:
+        sel = farthest_point_indices(sub, cfg.n_points, start=int(rng.integers(len(sub))))
+    else:
+        sel = np.concatenate([np.arange(len(sub)), rng.choice(len(sub), cfg.n_points - len(sub), replace=True)])
+    return Prepared(sub[sel], idx[sel], len(sub))

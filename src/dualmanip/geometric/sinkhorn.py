@@ -1,0 +1,122 @@
+"""Sinkhorn normalisation of a similarity matrix into a soft assignment ``A`` (N observed x M template).
+
+Two forms, one semantics:
+
+* :func:`log_sinkhorn` — log-domain, numerically safe at any temperature; used for training.
+* :func:`scaling_sinkhorn` — the classic scaling (exp-kernel) form, ~8x cheaper on CPU; used at inference.
+
+Both add a *dustbin* row and column (SuperGlue-style) with a learned score: an observed point may match
+nothing (noise, a stray pixel from a neighbour) and a template point may be unobserved (the far side of a
+single-view cloud). Without it, balanced Sinkhorn must spread every template point's mass over the
+observation, which drags partial views toward the unseen side — measured in ``dualmanip corr-eval
+--sinkhorn balanced``. Rows of the returned ``A`` sum to ≤ 1; the missing mass is the dustbin share,
+a per-point confidence.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+
+def _marginals(n: int, m: int, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    norm = -math.log(n + m)
+    log_a = torch.cat(
+        [
+            torch.full((n,), norm, device=device, dtype=dtype),
+            torch.tensor([math.log(m) + norm], device=device, dtype=dtype),
+        ]
+    )
+    log_b = torch.cat(
+        [
+            torch.full((m,), norm, device=device, dtype=dtype),
+            torch.tensor([math.log(n) + norm], device=device, dtype=dtype),
+        ]
+    )
+    return log_a, log_b
+
+
+def _augment(scores: torch.Tensor, dustbin: torch.Tensor) -> torch.Tensor:
+    b, n, m = scores.shape
+    col = dustbin.expand(b, n, 1)
+    row = dustbin.expand(b, 1, m + 1)
+    return torch.cat([torch.cat([scores, col], dim=2), row], dim=1)
+
+
+def log_sinkhorn(
+    scores: torch.Tensor,
+    dustbin: torch.Tensor,
+    iterations: int = 20,
+    *,
+    balanced: bool = False,
+    grad_iterations: int | None = None,
+) -> torch.Tensor:
+    """Soft assignment from (B, N, M) scores (already divided by the temperature).
+
+    Returns (B, N, M) with rows summing to ≤ 1 (dustbin mass dropped). ``balanced=True`` skips the dustbin
+    (rows and columns then carry equal mass) — kept for the measurement that justifies the dustbin.
+    ``grad_iterations``: backpropagate through only the last few iterations (the earlier ones run without
+    autograd from the detached scores) — a truncated-unrolling approximation of the fixed point's gradient
+    that cuts training cost several-fold.
+    """
+    b, n, m = scores.shape
+    if balanced:
+        log_a = torch.full((n,), -math.log(n), device=scores.device, dtype=scores.dtype)
+        log_b = torch.full((m,), -math.log(m), device=scores.device, dtype=scores.dtype)
+        z = scores
+    else:
+        log_a, log_b = _marginals(n, m, scores.device, scores.dtype)
+        z = _augment(scores, dustbin)
+    u = torch.zeros_like(log_a).expand(b, -1).clone()
+    v = torch.zeros_like(log_b).expand(b, -1).clone()
+    k = iterations if grad_iterations is None else min(grad_iterations, iterations)
+    with torch.no_grad():
+        zd = z.detach()
+        for _ in range(iterations - k):
+            u = log_a - torch.logsumexp(zd + v.unsqueeze(1), dim=2)
+            v = log_b - torch.logsumexp(zd + u.unsqueeze(2), dim=1)
+    for _ in range(k):
+        u = log_a - torch.logsumexp(z + v.unsqueeze(1), dim=2)
+        v = log_b - torch.logsumexp(z + u.unsqueeze(2), dim=1)
+    logp = z + u.unsqueeze(2) + v.unsqueeze(1)
+    if balanced:
+        return torch.exp(logp) * n
+    return torch.exp(logp[:, :n, :m] + math.log(n + m))
+
+
+def scaling_sinkhorn(
+    scores: torch.Tensor,
+    dustbin: torch.Tensor,
+    iterations: int = 20,
+    *,
+    balanced: bool = False,
+    grad_iterations: int | None = None,
+) -> torch.Tensor:
+    """The same fixed point as :func:`log_sinkhorn` by alternating scalings of ``exp(scores - max)``."""
+    b, n, m = scores.shape
+    z = scores if balanced else _augment(scores, dustbin)
+    z = z - z.amax(dim=(1, 2), keepdim=True)
+    K = torch.exp(z)
+    if balanced:
+        a = torch.full((b, n), 1.0 / n, dtype=scores.dtype, device=scores.device)
+        bb = torch.full((b, m), 1.0 / m, dtype=scores.dtype, device=scores.device)
+    else:
+        log_a, log_b = _marginals(n, m, scores.device, scores.dtype)
+        a, bb = torch.exp(log_a).expand(b, -1), torch.exp(log_b).expand(b, -1)
+    v = torch.ones_like(bb)
+    tiny = torch.finfo(scores.dtype).tiny
+    k = iterations if grad_iterations is None else min(grad_iterations, iterations)
+    with torch.no_grad():
+        Kd = K.detach()
+        for _ in range(iterations - k):
+            u = a / (torch.bmm(Kd, v.unsqueeze(2)).squeeze(2) + tiny)
+            v = bb / (torch.bmm(Kd.transpose(1, 2), u.unsqueeze(2)).squeeze(2) + tiny)
+    u = a / (torch.bmm(K, v.unsqueeze(2)).squeeze(2) + tiny)
+    for _ in range(k):
+        u = a / (torch.bmm(K, v.unsqueeze(2)).squeeze(2) + tiny)
+        v = bb / (torch.bmm(K.transpose(1, 2), u.unsqueeze(2)).squeeze(2) + tiny)
+    P = u.unsqueeze(2) * K * v.unsqueeze(1)
+    if balanced:
+        return P * n
+    return P[:, :n, :m] * (n + m)

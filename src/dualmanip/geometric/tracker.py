@@ -1,0 +1,209 @@
+"""The geometric path at run time: per frame, segmented cloud → correspondence → transferred grasp.
+
+:class:`GeometricPath` holds what changes once per grasp (the template's features, the source
+assignment rows of the two contacts, the source grasp frame) and what carries from frame to frame (the
+warm-start pose of the template in the world). The first frame of a grasp has no warm start: several
+yaw hypotheses are scored in one batch and the best kept. Every result carries a confidence and a
+reason, so bad input (empty cloud, far-away or garbage points) routes to fallback instead of producing a
+confident wrong grasp.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from dualmanip.errors import InvalidInputError
+from dualmanip.geometric.checkpoint import Checkpoint
+from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
+from dualmanip.geometric.samples import normalizer
+from dualmanip.geometric.transfer import (
+    SourceGrasp,
+    contact_rows,
+    make_source_grasp,
+    reconstruct_grasp,
+    transfer_contacts,
+)
+from dualmanip.sim.geometry import invert_T, make_T
+from dualmanip.types import FloatArray
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    yaw_hypotheses: int = 8
+    log_domain: bool = False  # inference uses the scaling form (same fixed point, ~8x cheaper)
+    min_confidence: float = 0.35
+    max_residual_m: float = 0.02  # RMS distance of the rigidly mapped canonical points to the cloud
+    threads: int = 2
+
+
+@dataclass(frozen=True)
+class Correspondence:
+    points_m: FloatArray  # (N, 3) the prepared observation (world)
+    A: FloatArray  # (N, M)
+    T_world_norm: FloatArray  # template normalised frame → world (incl. scale)
+    row_mass: FloatArray  # (N,)
+    residual_m: float
+
+
+@dataclass(frozen=True)
+class TransferResult:
+    ok: bool
+    reason: str
+    T_world_grasp: FloatArray | None
+    contacts_world_m: FloatArray | None
+    confidence: float
+    residual_m: float
+    n_visible: int
+    timings_ms: dict[str, float]
+
+
+class GeometricPath:
+    def __init__(self, checkpoint: Checkpoint, config: TrackerConfig = TrackerConfig(), *, seed: int = 0) -> None:
+        torch.set_num_threads(config.threads)
+        self.ck, self.cfg = checkpoint, config
+        self.net = checkpoint.net.eval()
+        self.template = checkpoint.template
+        self.T_tmpl_norm = normalizer(self.template)
+        self.P_ref = torch.as_tensor(self.template.normalized, dtype=torch.float32).unsqueeze(0)
+        with torch.no_grad():
+            self.F_ref = self.net.encode(self.P_ref)  # once per object: the template never changes
+        self.rng = np.random.default_rng(seed)
+        self.T_world_norm: FloatArray | None = None
+        self.source: SourceGrasp | None = None
+        self.rows_s: FloatArray | None = None
+
+    # -- correspondence --------------------------------------------------------------------------------
+    def _run(self, P_world: FloatArray, T_world_norm: np.ndarray) -> tuple[list[Correspondence], dict[str, float]]:
+        """Correspondence under each warm start in ``T_world_norm`` (K, 4, 4), batched."""
+        t0 = time.perf_counter()
+        Tn = np.stack([invert_T(T) for T in T_world_norm])
+        Pn = np.einsum("kij,nj->kni", Tn[:, :3, :3], P_world) + Tn[:, None, :3, 3]
+        x = torch.as_tensor(Pn, dtype=torch.float32)
+        k = len(T_world_norm)
+        with torch.no_grad():
+            t1 = time.perf_counter()
+            F_obs, _ = self.net.encode(x)
+            t2 = time.perf_counter()
+            A = self.net.assign(
+                F_obs,
+                self.F_ref[0].expand(k, -1, -1),
+                log_domain=self.cfg.log_domain,
+                iterations=self.net.cfg.infer_iterations,
+            )
+            t3 = time.perf_counter()
+            mass = A.sum(2)
+            Z = (A / (mass.unsqueeze(2) + 1e-9)) @ self.P_ref.expand(k, -1, -1)
+            from dualmanip.geometric.network import weighted_procrustes
+
+            R, t = weighted_procrustes(Z, x, mass)
+            resid = ((Z @ R.transpose(1, 2) + t.unsqueeze(1) - x).norm(dim=2) * mass).sum(1) / mass.sum(1)
+        out = []
+        for i in range(k):
+            T_new = T_world_norm[i] @ make_T(R[i].numpy().astype(float), t[i].numpy().astype(float))
+            out.append(
+                Correspondence(P_world, A[i].numpy(), T_new, mass[i].numpy(), float(resid[i]) * self.template.scale_m)
+            )
+        t4 = time.perf_counter()
+        return out, {
+            "normalise": 1e3 * (t1 - t0),
+            "encoder": 1e3 * (t2 - t1),
+            "sinkhorn": 1e3 * (t3 - t2),
+            "rigid": 1e3 * (t4 - t3),
+        }
+
+    def _hypotheses(self, P_world: FloatArray) -> np.ndarray:
+        c = P_world.mean(axis=0)
+        Ts = []
+        for yaw in np.linspace(0, 2 * np.pi, self.cfg.yaw_hypotheses, endpoint=False):
+            R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1.0]])
+            T_world_tmpl = make_T(R, c - R @ self.template.center_m)
+            Ts.append(T_world_tmpl @ self.T_tmpl_norm)
+        return np.stack(Ts)
+
+    def correspond(self, cloud_world_m: FloatArray) -> tuple[Correspondence, dict[str, float], int]:
+        """Correspondence for one frame (warm-started from the last; a hypothesis search at the first)."""
+        t0 = time.perf_counter()
+        prep = prepare_cloud(cloud_world_m, self.rng, self.cfg.preprocess)
+        t_prep = 1e3 * (time.perf_counter() - t0)
+        if self.T_world_norm is None:
+            cands, timing = self._run(prep.points_m, self._hypotheses(prep.points_m))
+            score = [c.residual_m - 0.02 * c.row_mass.mean() for c in cands]
+            best = cands[int(np.argmin(score))]
+            refined, timing = self._run(prep.points_m, best.T_world_norm[None])
+            corr = refined[0]
+        else:
+            corr, timing = self._run(prep.points_m, self.T_world_norm[None])
+            corr = corr[0]
+        timing["preprocess"] = t_prep
+        return corr, timing, prep.n_visible
+
+    def reset(self) -> None:
+        """Forget the warm start and the grasp (a new object or a new episode)."""
+        self.T_world_norm, self.source, self.rows_s = None, None, None
+
+    # -- grasp -------------------------------------------------------------------------------------------
+    def set_grasp(
+        self, cloud_world_m: FloatArray, T_world_grasp: FloatArray, contacts_world_m: FloatArray
+    ) -> Correspondence:
+        """Anchor a grasp at time s: computes A_s once and keeps the contacts' assignment rows."""
+        corr, _, _ = self.correspond(cloud_world_m)
+        self.T_world_norm = corr.T_world_norm
+        self.source = make_source_grasp(T_world_grasp, contacts_world_m)
+        self.rows_s = contact_rows(corr.A, corr.points_m, contacts_world_m)
+        return corr
+
+    def update(self, cloud_world_m: FloatArray) -> TransferResult:
+        """Transfer the anchored grasp to this frame's cloud. Never raises for bad clouds: the result's
+        ``ok`` is False with the reason (empty/too few points, NaN, low confidence, large residual)."""
+        if self.source is None or self.rows_s is None:
+            raise InvalidInputError("set_grasp() must anchor a grasp before update()")
+        t0 = time.perf_counter()
+        try:
+            corr, timing, n_vis = self.correspond(cloud_world_m)
+        except InvalidInputError as exc:
+            return TransferResult(
+                False, str(exc), None, None, 0.0, float("inf"), 0, {"total": 1e3 * (time.perf_counter() - t0)}
+            )
+        t1 = time.perf_counter()
+        j, cos = transfer_contacts(self.rows_s, corr.A)
+        contacts = corr.points_m[j]
+        t2 = time.perf_counter()
+        try:
+            T = reconstruct_grasp(self.source, contacts)
+        except InvalidInputError as exc:
+            return TransferResult(False, str(exc), None, contacts, 0.0, corr.residual_m, n_vis, timing)
+        timing.update(
+            transfer=1e3 * (t2 - t1),
+            reconstruction=1e3 * (time.perf_counter() - t2),
+            total=1e3 * (time.perf_counter() - t0),
+        )
+        confidence = float(min(cos) * np.clip(corr.row_mass[j].min(), 0, 1))
+        if corr.residual_m > self.cfg.max_residual_m:
+            return TransferResult(
+                False,
+                f"correspondence residual {1e3 * corr.residual_m:.1f} mm too large",
+                T,
+                contacts,
+                confidence,
+                corr.residual_m,
+                n_vis,
+                timing,
+            )
+        if confidence < self.cfg.min_confidence:
+            return TransferResult(
+                False,
+                f"correspondence confidence {confidence:.2f} below {self.cfg.min_confidence}",
+                T,
+                contacts,
+                confidence,
+                corr.residual_m,
+                n_vis,
+                timing,
+            )
+        self.T_world_norm = corr.T_world_norm  # only a trusted frame moves the warm start
+        return TransferResult(True, "ok", T, contacts, confidence, corr.residual_m, n_vis, timing)

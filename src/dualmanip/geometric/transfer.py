@@ -1,0 +1,99 @@
+"""Contact transfer and grasp reconstruction (paper, "Grasp Transfer and Reconstruction").
+
+A grasp is two intended contacts ``c_1, c_2`` on the object. Through the shared template, source point
+``i`` and target point ``j`` have affinity ``C_{s→t}(i, j) = ⟨A_s(i,:), A_t(j,:)⟩``; each contact moves to
+the best-scoring target point. The grasp is rebuilt from the transferred contacts: centre = their
+midpoint plus the source grasp's offset from its own contact midpoint (the paper's height correction),
+closing axis = the contact direction, approach = the source approach made orthogonal to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dualmanip.errors import InvalidInputError
+from dualmanip.robot.spec import ROBOTIQ_2F140
+from dualmanip.types import FloatArray
+
+
+@dataclass(frozen=True)
+class SourceGrasp:
+    """What is kept of the initial grasp ``T_s^g`` for transfer (computed once per grasp)."""
+
+    T_world_grasp: FloatArray  # (4, 4)
+    contacts_world_m: FloatArray  # (2, 3)
+    offset_grasp_m: FloatArray  # (3,) TCP minus contact midpoint, in the grasp frame
+
+
+def contacts_from_grasp(
+    T_world_grasp: FloatArray, cloud_world_m: FloatArray, *, pad_half_m: tuple[float, float] | None = None
+) -> FloatArray:
+    """The two surface points a parallel-jaw grasp touches: the outermost cloud points along the closing
+    axis inside the pads' footprint (x within the pad width, z within the pad length). (2, 3), ordered
+    -y then +y. Raises :class:`InvalidInputError` when the footprint holds no points on either side."""
+    hx, hz = pad_half_m or (ROBOTIQ_2F140.pad_width_m / 2, ROBOTIQ_2F140.pad_length_m / 2)
+    R, p = T_world_grasp[:3, :3], T_world_grasp[:3, 3]
+    local = (np.asarray(cloud_world_m) - p) @ R
+    inside = (
+        (np.abs(local[:, 0]) <= hx) & (np.abs(local[:, 2]) <= hz) & (np.abs(local[:, 1]) <= ROBOTIQ_2F140.stroke_m / 2)
+    )
+    if inside.sum() < 2 or not (local[inside, 1] < 0).any() or not (local[inside, 1] > 0).any():
+        raise InvalidInputError("the grasp's pad footprint holds no object points on both sides")
+    sel = np.flatnonzero(inside)
+    lo, hi = sel[np.argmin(local[sel, 1])], sel[np.argmax(local[sel, 1])]
+    return np.stack([cloud_world_m[lo], cloud_world_m[hi]])
+
+
+def make_source_grasp(T_world_grasp: FloatArray, contacts_world_m: FloatArray) -> SourceGrasp:
+    mid = contacts_world_m.mean(axis=0)
+    offset = T_world_grasp[:3, :3].T @ (T_world_grasp[:3, 3] - mid)
+    return SourceGrasp(T_world_grasp.copy(), np.asarray(contacts_world_m, float).copy(), offset)
+
+
+def reconstruct_grasp(source: SourceGrasp, contacts_t_world_m: FloatArray) -> FloatArray:
+    """``T_t^g`` from the transferred contacts (2, 3), aligned with the source grasp's other axes."""
+    c1, c2 = contacts_t_world_m
+    d = c2 - c1
+    n = float(np.linalg.norm(d))
+    if not np.isfinite(n) or n < 1e-6:
+        raise InvalidInputError("transferred contacts coincide: cannot rebuild a closing axis")
+    y = d / n
+    R_s = source.T_world_grasp[:3, :3]
+    if y @ R_s[:, 1] < 0:  # the same jaw stays on the same side
+        y = -y
+    z = R_s[:, 2] - (R_s[:, 2] @ y) * y
+    if np.linalg.norm(z) < 1e-6:  # closing axis turned onto the approach: keep the source x instead
+        z = np.cross(R_s[:, 0], y)
+    z /= np.linalg.norm(z)
+    R_t = np.stack([np.cross(y, z), y, z], axis=1)
+    T = np.eye(4)
+    T[:3, :3] = R_t
+    T[:3, 3] = (c1 + c2) / 2 + R_t @ source.offset_grasp_m
+    return T
+
+
+def contact_rows(A_s: FloatArray, P_s: FloatArray, contacts_world_m: FloatArray, radius_m: float = 0.006) -> FloatArray:
+    """(2, M) source assignment rows for the contacts: the mean row of source points within
+    ``radius_m`` of each contact (its nearest point when none) — a little smoothing against noise."""
+    rows = []
+    for c in contacts_world_m:
+        d = np.linalg.norm(P_s - c, axis=1)
+        near = d < radius_m
+        if not near.any():
+            near = d == d.min()
+        rows.append(A_s[near].mean(axis=0))
+    return np.stack(rows)
+
+
+def transfer_contacts(rows_s: FloatArray, A_t: FloatArray) -> tuple[np.ndarray, FloatArray]:
+    """Indices (2,) of the best target points and their cosine affinities (2,) in [0, 1].
+
+    ``C = rows_s A_tᵀ`` is only ever needed for the two contact rows, so this is (2, M) x (M, N)."""
+    C = rows_s @ A_t.T
+    j = np.argmax(C, axis=1)
+    norm_s = np.linalg.norm(rows_s, axis=1)
+    norm_t = np.linalg.norm(A_t[j], axis=1)
+    cos = C[np.arange(len(j)), j] / np.maximum(norm_s * norm_t, 1e-12)
+    return j, np.clip(cos, 0.0, 1.0)

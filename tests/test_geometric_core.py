@@ -1,0 +1,177 @@
+"""Geometric path pieces with known answers: Sinkhorn, Procrustes, losses, transfer, reconstruction."""
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from dualmanip.errors import InvalidInputError
+from dualmanip.geometric.losses import LossWeights, View, chamfer, project, total_loss, view_losses
+from dualmanip.geometric.network import CorrespondenceNet, CorrOutput, NetConfig, weighted_procrustes
+from dualmanip.geometric.preprocess import EmptyCloudError, prepare_cloud
+from dualmanip.geometric.samples import template_edges
+from dualmanip.geometric.sinkhorn import log_sinkhorn, scaling_sinkhorn
+from dualmanip.geometric.transfer import contacts_from_grasp, make_source_grasp, reconstruct_grasp, transfer_contacts
+
+
+@pytest.mark.parametrize("fn", [log_sinkhorn, scaling_sinkhorn])
+def test_sinkhorn_marginals_hold(fn):
+    torch.manual_seed(0)
+    n, m = 200, 150
+    A = fn(torch.randn(2, n, m) * 5, torch.tensor(0.5), 200)
+    # Dustbin form: every row and column carries at most unit mass, and the augmented marginals are met.
+    assert torch.all(A.sum(2) <= 1 + 1e-4) and torch.all(A.sum(1) <= 1 + 1e-4)
+    B = fn(torch.randn(2, n, m) * 5, torch.tensor(0.0), 200, balanced=True)
+    torch.testing.assert_close(B.sum(2), torch.ones(2, n), atol=1e-3, rtol=0)
+    torch.testing.assert_close(B.sum(1), torch.full((2, m), n / m), atol=1e-3, rtol=0)
+
+
+def test_log_and_scaling_forms_agree():
+    torch.manual_seed(1)
+    s = torch.randn(1, 64, 80) * 8
+    torch.testing.assert_close(
+        log_sinkhorn(s, torch.tensor(1.0), 50), scaling_sinkhorn(s, torch.tensor(1.0), 50), atol=1e-5, rtol=1e-4
+    )
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 10_000))
+def test_weighted_procrustes_recovers_a_rigid_transform(seed):
+    rng = np.random.default_rng(seed)
+    src = rng.normal(size=(100, 3))
+    R = Rotation.random(random_state=seed).as_matrix()
+    t = rng.normal(size=3)
+    dst = src @ R.T + t
+    R_est, t_est = weighted_procrustes(
+        torch.tensor(src[None]), torch.tensor(dst[None]), torch.ones(1, 100, dtype=torch.float64)
+    )
+    angle = np.rad2deg(Rotation.from_matrix(R_est[0].numpy() @ R.T).magnitude())
+    assert angle < 1e-6 and np.allclose(t_est[0].numpy(), t, atol=1e-9)
+
+
+def _perfect(n: int = 64):
+    """A CorrOutput and View that agree exactly (identity correspondence, no deformation)."""
+    torch.manual_seed(0)
+    P = torch.randn(1, n, 3) * 0.3
+    K = torch.tensor([[[200.0, 0, 160], [0, 200, 120], [0, 0, 1]]])
+    T = torch.eye(4).unsqueeze(0)
+    T[0, 2, 3] = 3.0
+    uv = project(P, K, T)
+    A = torch.eye(n).unsqueeze(0)
+    out = CorrOutput(
+        A, A.sum(2), P.clone(), torch.eye(3)[None], torch.zeros(1, 3), torch.zeros_like(P), P.clone(), P.clone()
+    )
+    kp = torch.arange(0, n, 8)
+    view = View(P, P.clone(), K, T, uv, torch.zeros(1, 240, 320), uv.clone(), 320.0, kp, uv[:, kp].clone())
+    pairs = torch.stack([torch.arange(n), torch.arange(n)], 1).unsqueeze(0)
+    return out, view, pairs, P, template_edges(P[0], k=4)
+
+
+def test_each_loss_term_is_zero_on_a_perfect_prediction_and_positive_otherwise():
+    out, view, pairs, P, edges = _perfect()
+    w = LossWeights()
+    terms = view_losses(out, view, P, edges, w)
+    for name, value in terms.items():
+        # cdist's matmul form leaves ~1e-5 of rounding in distances between identical points
+        assert float(value) == pytest.approx(0.0, abs=1e-4 if name in ("cd", "fill") else 1e-6), name
+    loss, logs = total_loss(out, out, view, view, pairs, P, edges, w)
+    assert float(loss) == pytest.approx(0.0, abs=1e-3) and logs["pair"] == pytest.approx(0.0, abs=1e-9)
+    bad_delta = torch.randn_like(P) * 0.05
+    wrong = {
+        "three_d": out._replace(X=out.X + 0.05),
+        "canon": out._replace(Z=out.Z + 0.05),
+        "deform": out._replace(delta=bad_delta),
+        "arap": out._replace(delta=bad_delta),
+        "cd": out._replace(X=out.X * 1.5),
+        "kp": out._replace(P_hat=out.P_hat + 0.05),
+        "rep": out._replace(X=out.X + 0.05),
+        "collapse": out._replace(A=torch.zeros_like(out.A).index_fill_(2, torch.tensor([0]), 1.0)),
+    }
+    for name, o in wrong.items():
+        assert float(view_losses(o, view, P, edges, w)[name]) > 0, name
+    bad_mask = view._replace(mask_dist=torch.ones(1, 240, 320) * 5)
+    assert float(view_losses(out, bad_mask, P, edges, w)["mask"]) > 0
+    bad_fill = view._replace(mask_uv=view.mask_uv + 30)
+    assert float(view_losses(out, bad_fill, P, edges, w)["fill"]) > 0
+    _, logs = total_loss(out, out._replace(Z=out.Z + 0.1), view, view, pairs, P, edges, w)
+    assert logs["pair"] > 0
+    assert float(chamfer(P, P + 0.1)) > 0
+
+
+def test_a_tiny_network_overfits_one_pair():
+    out, view, pairs, P, edges = _perfect(96)
+    torch.manual_seed(0)
+    net = CorrespondenceNet(NetConfig(width=32, feature_dim=32, knn=8, train_iterations=8))
+    obs = P @ torch.tensor(Rotation.from_euler("z", 20, degrees=True).as_matrix(), dtype=torch.float32).T
+    v = view._replace(P=obs, Z_gt=P)
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    w = LossWeights()
+    losses = []
+    for _ in range(150):
+        o = net(P, obs)
+        loss, _ = total_loss(o, o, v, v, pairs, P, edges, w)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0] / 10
+
+
+def test_transfer_returns_the_right_contacts_on_a_known_correspondence():
+    rng = np.random.default_rng(0)
+    m = 50
+    perm_s, perm_t = rng.permutation(m), rng.permutation(m)
+    A_s, A_t = np.eye(m)[perm_s], np.eye(m)[perm_t]  # row i of A_s: source point i ↔ template perm_s[i]
+    P_s = rng.normal(size=(m, 3))
+    rows = A_s[[3, 17]]
+    j, cos = transfer_contacts(rows, A_t)
+    assert list(perm_t[j]) == list(perm_s[[3, 17]])
+    np.testing.assert_allclose(cos, 1.0)
+    assert P_s.shape == (m, 3)
+
+
+def test_grasp_reconstruction_follows_rigid_motion_of_the_contacts():
+    T_s = np.eye(4)
+    T_s[:3, :3] = np.diag([-1.0, 1.0, -1.0])
+    T_s[:3, 3] = [0.5, 0.0, 0.03]
+    contacts = np.array([[0.5, -0.02, 0.025], [0.5, 0.02, 0.025]])
+    src = make_source_grasp(T_s, contacts)
+    R = Rotation.from_euler("z", 40, degrees=True).as_matrix()
+    t = np.array([0.05, -0.1, 0.0])
+    T_t = reconstruct_grasp(src, contacts @ R.T + t)
+    np.testing.assert_allclose(T_t[:3, :3], R @ T_s[:3, :3], atol=1e-9)
+    np.testing.assert_allclose(T_t[:3, 3], R @ T_s[:3, 3] + t, atol=1e-9)
+    with pytest.raises(InvalidInputError, match="coincide"):
+        reconstruct_grasp(src, np.zeros((2, 3)))
+
+
+def test_contacts_from_grasp_picks_the_outermost_points_between_the_pads():
+    rng = np.random.default_rng(0)
+    box = rng.uniform([-0.02, -0.015, 0.0], [0.02, 0.015, 0.03], size=(2000, 3)) + [0.5, 0.0, 0.0]
+    T = np.eye(4)
+    T[:3, :3] = np.diag([-1.0, 1.0, -1.0])
+    T[:3, 3] = [0.5, 0.0, 0.02]
+    c = contacts_from_grasp(T, box)
+    assert c[0, 1] == pytest.approx(-0.015, abs=2e-3) and c[1, 1] == pytest.approx(0.015, abs=2e-3)
+    with pytest.raises(InvalidInputError):
+        contacts_from_grasp(T, box + [1.0, 0, 0])
+
+
+@pytest.mark.parametrize(
+    "cloud", [np.zeros((0, 3)), np.full((500, 3), np.nan), np.random.default_rng(0).normal(size=(10, 3))]
+)
+def test_bad_clouds_are_typed_errors(cloud):
+    with pytest.raises(EmptyCloudError):
+        prepare_cloud(cloud, np.random.default_rng(0))
+    with pytest.raises(InvalidInputError):
+        prepare_cloud(np.zeros((5, 2)), np.random.default_rng(0))
+
+
+def test_prepare_cloud_removes_outliers_and_returns_n_points():
+    rng = np.random.default_rng(0)
+    pts = np.vstack([rng.normal(0, 0.02, (3000, 3)), rng.normal(0, 0.02, (20, 3)) + 0.5])
+    prep = prepare_cloud(pts, rng)
+    assert prep.points_m.shape == (1024, 3)
+    assert np.all(np.linalg.norm(prep.points_m, axis=1) < 0.2)
