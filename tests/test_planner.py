@@ -94,11 +94,10 @@ FAN = Catalogue(
 SCENES = {"snake": SNAKE, "toy": TOY, "block": BLOCK, "ram": RAM, "gpu": GPU, "fan": FAN}
 
 # instruction: "scene | action | active | passive objects | grasp region | passive regions" (blank: see tests)
+PAPER_TOY = "position an Ultraman toy between the monster and astronaut figurines"
 PAPER = {
     "put a soft snake into a bowl": "snake | place | soft snake | bowl | middle | inside",
-    "position an Ultraman toy between the monster and astronaut figurines": (
-        "toy | position_between | ultraman toy | monster, astronaut | torso |"
-    ),
+    PAPER_TOY: ("toy | position_between | ultraman toy | monster, astronaut | torso |"),
     "place a block fish into a bucket": "block | place | block fish | bucket | body | opening",
     "insert the memory module into the RAM slot": "ram | insert | ram module | pc chassis | top edge | RAM slot",
     "insert the graphics card into the PCIe slot": "gpu | insert | graphics card | pc chassis | top edge | PCIe slot",
@@ -240,6 +239,27 @@ def test_insertion_names_the_connector_part_of_the_active_object():
     move = EmbeddedPlanner().plan("insert the memory module into the RAM slot", RAM).stages[1]
     assert move.active.region == "contacts"
     assert move.describe() == "insert the ram module (contacts) into the pc chassis (RAM slot)"
+
+
+def test_an_object_named_like_another_objects_region_wins_when_named():
+    # Catalogues may model a slot both as a chassis region and as its own fixture object.
+    slot = obj("ram slot", ["memory slot", "slot"], "fixture", False, [("groove", "the slot's groove")])
+    cat = Catalogue((*RAM.objects, slot))
+    assert stage_names(EmbeddedPlanner().plan("insert the ram into the RAM slot", cat))[2] == ("ram slot",)
+    move = EmbeddedPlanner().plan("insert the ram into the chassis RAM slot", cat).stages[1]
+    assert (move.passive[0].name, move.passive[0].region) == ("pc chassis", "RAM slot")
+
+
+def test_a_region_named_like_its_own_object_is_chosen_not_ambiguous():
+    figurines = Catalogue(
+        (
+            TOY.objects[0],
+            obj("monster", ["monster figurine"], "fixture", False, [("figurine", "the whole monster figurine")]),
+            obj("astronaut", ["astronaut figurine"], "fixture", False, [("figurine", "the whole astronaut")]),
+        )
+    )
+    move = EmbeddedPlanner().plan(PAPER_TOY, figurines).stages[1]
+    assert [(p.name, p.region) for p in move.passive] == [("monster", "figurine"), ("astronaut", "figurine")]
 
 
 def test_grasp_only_instruction_gives_one_stage_with_the_named_region():

@@ -117,7 +117,9 @@ def test_toy_standing_between_but_held_is_still_in_the_gripper():
     assert not s.success and "in the gripper" in s.reason
     # Let go and back off: the same toy now succeeds, so the only fault above was the grip.
     _step(env, 0.8, RobotCommand(ik.q_rad, 0.14))
-    up = ArmKinematics(env.sim.model).solve(T_grasp @ np.diag([1, 1, 1, 1.0]) + np.array([[0, 0, 0, 0]] * 2 + [[0, 0, 0, 0.15], [0, 0, 0, 0]]), ik.q_rad)
+    T_up = T_grasp.copy()
+    T_up[2, 3] += 0.15
+    up = ArmKinematics(env.sim.model).solve(T_up, ik.q_rad)
     _step(env, 2.0, RobotCommand(up.q_rad, 0.14))
     s = env.success()
     assert s.success, s.reason

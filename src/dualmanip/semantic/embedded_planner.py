@@ -20,7 +20,8 @@ region descriptions and the active object's names as tie-breakers), using stems 
 figurines → figurine) and a one-edit typo allowance for words of five letters or more. Unmatched filler
 words ("soft", "little", "thing") are tolerated when a name is fully present; a phrase with no match is
 an error that lists the scene's objects. Region phrases may name a region without its object ("into the
-RAM slot", "on its mounting location"): the object owning the region becomes the passive object.
+RAM slot", "on its mounting location"): the object owning the region becomes the passive object; a phrase
+that names an object outright beats another object's region of the same name.
 
 Conventions: the grasp region defaults to the active object's **first** region (catalogues list the grasp
 region first); an unnamed passive region is the object's only region, else the region sharing the most
@@ -164,12 +165,13 @@ class _Hit:
     region: Region | None
     explained: int  # phrase words explained by the object's name and the region's name
     full: bool  # a whole name/alias (or region name) appears in the phrase
+    named: int  # phrase words explained by the object's own name: "the RAM slot" object beats a region so named
     loose: int  # phrase words explained when the region's description counts too
     hint: int  # last tie-breaker: words the region shares with the active object
 
     @property
-    def key(self) -> tuple[int, bool, int, int]:
-        return self.explained, self.full, self.loose, self.hint
+    def key(self) -> tuple[int, bool, int, int, int]:
+        return self.explained, self.full, self.named, self.loose, self.hint
 
 
 def _name_hit(phrase: list[str], entry: ObjectEntry) -> tuple[set[int], bool, bool] | None:
@@ -204,7 +206,7 @@ def _hits(phrase: list[str], entries: Sequence[ObjectEntry], active: ObjectEntry
     for e in entries:
         obj = _name_hit(phrase, e)
         if obj is not None and obj[2]:
-            hits.append(_Hit(e, None, len(obj[0]), obj[1], len(obj[0]), 0))
+            hits.append(_Hit(e, None, len(obj[0]), obj[1], len(obj[0]), len(obj[0]), 0))
         for r in e.regions:
             words = _content(_tokens(r.name))
             got = _matched(phrase, words)
@@ -216,7 +218,8 @@ def _hits(phrase: list[str], entries: Sequence[ObjectEntry], active: ObjectEntry
             inside = all(phrase[i] in _GENERIC for i in range(len(phrase)) if i not in loose)
             if not (full or inside or (obj is not None and obj[2])):
                 continue
-            hits.append(_Hit(e, r, len(used), full or bool(obj and obj[1]), len(loose), _affinity(r, active)))
+            named = len(obj[0]) if obj else 0
+            hits.append(_Hit(e, r, len(used), full or bool(obj and obj[1]), named, len(loose), _affinity(r, active)))
     return hits
 
 
@@ -225,6 +228,8 @@ def _best(hits: list[_Hit], what: str) -> _Hit | None:
         return None
     top = max(h.key for h in hits)
     best = [h for h in hits if h.key == top]
+    if len({h.entry.name for h in best}) == 1 and any(h.region for h in best):
+        best = [h for h in best if h.region]  # "the astronaut figurine": the object's region so named
     if len({h.entry.name for h in best}) > 1 or len({h.region for h in best}) > 1:
         options = " or ".join(repr(f"{h.entry.name}" + (f" ({h.region.name})" if h.region else "")) for h in best)
         raise PlanningError(f"{what} is ambiguous: it could be {options}; name it more precisely")

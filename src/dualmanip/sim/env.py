@@ -71,9 +71,9 @@ class TaskEnv:
         mujoco.mj_forward(self.sim.model, self.sim.data)
         self.io = SimRobotIO(self.sim)
         self.plan: PerturbationPlan = self.task.perturbation(self.setting, rng_perturb, self.layout)
-        self.perturber = Perturber(self.sim.model, self.sim.data, self.plan)
         self._state = TaskState(self.sim.model, self.sim.data)
         self._active = self.task.catalogue().get(self.task.active_object)
+        self.perturber = Perturber(self.sim.model, self.sim.data, self.plan, trigger_body=self._active.root_body)
         pads = self.sim.model.geom_bodyid[[self.sim.id("geom", g) for g in FINGER_PAD_GEOMS]]
         self._pad_bodies = {int(b) for b in pads}
         self._active_bodies = {self._state.body_id(b) for b in self._active.bodies}

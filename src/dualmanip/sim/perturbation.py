@@ -2,8 +2,8 @@
 articulated objects) re-poses it, as a person nudging the object would.
 
 * ``static`` — nothing happens.
-* ``single-change`` — once the robot's TCP first comes within ``trigger_distance_m`` of the object (or at
-  ``trigger_time_s`` at the latest), the object is displaced by ``displacement_m`` and turned by
+* ``single-change`` — once the robot's TCP first comes within ``trigger_distance_m`` of the active
+  object's root body (i.e. while the gripper is closing in on it), or at ``trigger_time_s`` at the latest, the object is displaced by ``displacement_m`` and turned by
   ``yaw_rad`` over ``duration_s`` (min-jerk), optional joint targets are ramped, then it is let go.
 * ``continuous`` — from ``start_s`` the object follows a smooth seeded path (sum of sinusoids around its
   start, plus a yaw oscillation and oscillating joint targets) until it is grasped.
@@ -84,7 +84,8 @@ class PerturbationPlan:
                 displacement_m=(d * np.cos(ang), d * np.sin(ang)),
                 yaw_rad=float(rng.uniform(-max_yaw_rad, max_yaw_rad)),
                 duration_s=float(rng.uniform(0.8, 1.4)),
-                trigger_distance_m=float(rng.uniform(0.18, 0.3)),
+                # Close enough that the robot is committed to its approach (the pre-grasp stands 12 cm off).
+                trigger_distance_m=float(rng.uniform(0.08, 0.16)),
                 joint_targets={j: float(rng.uniform(-joint_range_rad, joint_range_rad)) for j in joints},
             )
         return cls(
@@ -108,8 +109,11 @@ def _yaw(a: float) -> FloatArray:
 class Perturber:
     """Runs a :class:`PerturbationPlan` inside an episode; call :meth:`update` every control tick."""
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, plan: PerturbationPlan) -> None:
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, plan: PerturbationPlan, *, trigger_body: str | None = None) -> None:
+        """``trigger_body``: the body whose distance to the TCP triggers a single change (default: the
+        perturbed body; the env passes the active object's root, which is where grasps go)."""
         self.model, self.data, self.plan = model, data, plan
+        self.trigger_body = trigger_body or plan.body
         self.state = TaskState(model, data)
         self.active = False
         self.finished = plan.setting == "static"
@@ -161,7 +165,7 @@ class Perturber:
                 self.finished = True
             return
         if not self.active:
-            near = np.linalg.norm(self.state.pos(p.body) - tcp_world_m) < p.trigger_distance_m
+            near = np.linalg.norm(self.state.pos(self.trigger_body) - tcp_world_m) < p.trigger_distance_m
             if (p.setting == "single-change" and (near or t >= p.trigger_time_s)) or (
                 p.setting == "continuous" and t >= p.start_s
             ):

@@ -39,7 +39,7 @@ from dualmanip.sim.tasks.pc_chassis import (
     chassis_assets,
     chassis_entry,
     chassis_xml,
-    perturbed_xy_valid,
+    placeable_xy,
     sample_chassis_pose,
     sample_clear_xy,
 )
@@ -158,7 +158,7 @@ class FanPlacement(Task):
         return SceneExtras(assets=assets, worldbody=chassis_xml(layout.poses["pc_chassis"]) + fan + pw, equality=pe)
 
     def perturbation_valid(self, layout: Layout, new_pos_world_m: FloatArray) -> bool:
-        return perturbed_xy_valid(layout.poses["pc_chassis"], new_pos_world_m[:2], FAN_RADIUS_M)
+        return placeable_xy(layout.poses["pc_chassis"], new_pos_world_m[:2], FAN_RADIUS_M)
 
     def check_success(self, state: TaskState) -> SuccessResult:
         T = invert_T(state.T_world(FAN_MOUNT_BODY)) @ state.T_world("fan")

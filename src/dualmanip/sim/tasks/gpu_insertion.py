@@ -50,7 +50,7 @@ from dualmanip.sim.tasks.pc_chassis import (
     chassis_assets,
     chassis_entry,
     chassis_xml,
-    perturbed_xy_valid,
+    placeable_xy,
     sample_chassis_pose,
     sample_clear_xy,
     slot_geoms,
@@ -231,7 +231,7 @@ class GpuInsertion(Task):
         return "gpu_stand"  # a person nudges the stand; the card rides along in it
 
     def perturbation_valid(self, layout: Layout, new_pos_world_m: FloatArray) -> bool:
-        return perturbed_xy_valid(layout.poses["pc_chassis"], new_pos_world_m[:2], STAND_RADIUS_M)
+        return placeable_xy(layout.poses["pc_chassis"], new_pos_world_m[:2], STAND_RADIUS_M)
 
     def check_success(self, state: TaskState) -> SuccessResult:
         return INSERTION.result(state)

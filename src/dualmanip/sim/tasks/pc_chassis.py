@@ -93,7 +93,7 @@ T_CHASSIS_FAN_MOUNT = pose_xyz_yaw(0.0, 0.14, TRAY_T_M + FAN_SEAT_T_M, 0.0)
 CHASSIS_XY_M = (0.56, -0.12)
 CHASSIS_JITTER_M = 0.05
 CHASSIS_YAW_JITTER_RAD = np.deg2rad(15.0)
-MAX_GRASP_RADIUS_M = 0.72
+MAX_GRASP_RADIUS_M = 0.68
 
 
 def _box(name: str, centre: FloatArray, half: FloatArray, attrs: str, R: FloatArray | None = None) -> str:
@@ -237,13 +237,11 @@ def clear_of_chassis(T_world_chassis: FloatArray, xy: FloatArray, radius_m: floa
     return bool(np.linalg.norm(d) > radius_m + margin_m)
 
 
-def graspable_xy(xy: FloatArray, margin_m: float = 0.02, max_radius_m: float = MAX_GRASP_RADIUS_M) -> bool:
-    return in_reach(xy, margin_m) and float(np.hypot(*xy)) <= max_radius_m
-
-
-def perturbed_xy_valid(T_world_chassis: FloatArray, xy: FloatArray, radius_m: float) -> bool:
-    """Where a scene change may push an object: well inside reach (a soft drag overshoots a little)."""
-    return graspable_xy(xy, 0.04, MAX_GRASP_RADIUS_M - 0.04) and clear_of_chassis(T_world_chassis, xy, radius_m)
+def placeable_xy(T_world_chassis: FloatArray, xy: FloatArray, radius_m: float) -> bool:
+    """Where an object may start or be pushed by a scene change: clear of the chassis and well inside the
+    reach of a top-down grasp (4 cm in from the workspace's edges, since a soft drag overshoots a little)."""
+    in_radius = float(np.hypot(*xy)) <= MAX_GRASP_RADIUS_M
+    return in_reach(xy, 0.04) and in_radius and clear_of_chassis(T_world_chassis, xy, radius_m)
 
 
 def sample_clear_xy(
@@ -252,7 +250,7 @@ def sample_clear_xy(
     """An object position in comfortable reach whose bounding disc clears the chassis."""
     for _ in range(tries):
         xy = np.array([rng.uniform(*REACH_X_M), rng.uniform(*REACH_Y_M)])
-        if graspable_xy(xy) and clear_of_chassis(T_world_chassis, xy, radius_m, 0.03):
+        if placeable_xy(T_world_chassis, xy, radius_m):
             return xy
     raise LayoutError(f"no position clear of the chassis for a {radius_m:.2f} m object after {tries} tries")
 

@@ -45,7 +45,7 @@ from dualmanip.sim.tasks.pc_chassis import (
     chassis_assets,
     chassis_entry,
     chassis_xml,
-    perturbed_xy_valid,
+    placeable_xy,
     sample_chassis_pose,
     sample_clear_xy,
     slot_geoms,
@@ -188,7 +188,7 @@ class RamInsertion(Task):
         return "ram_stand"  # a person nudges the stand; the module rides along in it
 
     def perturbation_valid(self, layout: Layout, new_pos_world_m: FloatArray) -> bool:
-        return perturbed_xy_valid(layout.poses["pc_chassis"], new_pos_world_m[:2], STAND_RADIUS_M)
+        return placeable_xy(layout.poses["pc_chassis"], new_pos_world_m[:2], STAND_RADIUS_M)
 
     def check_success(self, state: TaskState) -> SuccessResult:
         return INSERTION.result(state)

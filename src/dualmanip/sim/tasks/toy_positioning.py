@@ -74,9 +74,7 @@ BETWEEN_T = (0.2, 0.8)
 BETWEEN_LATERAL_M = 0.06
 UPRIGHT_DEG = 25.0
 RELEASE_GAP_M = 0.01  # soles this far above the table at release
-# Servo stiffness (N m / rad): stiff enough that the feet's friction while the toy is dragged bends the hips
-# only ~1 degree (a softer hip stores that bend and kicks the toy over when the perturber lets go).
-SERVO_KP = 5.0
+SERVO_KP = 5.0  # N m / rad: stiff, so a limb knocked or loaded while carried barely gives
 WELD_TIMECONST_S = 0.01
 PERTURBER_LIFT_M = 0.006
 WRIST_LIMIT_RAD = IIWA14.q_limits_rad[-1]
@@ -86,6 +84,10 @@ FINGERS = ("finger_left_body", "finger_right_body")
 def _toy_xml(T: FloatArray) -> str:
     hx, hy, hz = TORSO_HALF
     ghost = 'contype="0" conaffinity="0"'  # painted details: seen, never touched
+    eyes = "".join(
+        f'<geom type="ellipsoid" pos="0.011 {y} 0.024" size="0.004 0.005 0.003" rgba="1 0.9 0.3 1" {ghost}/>'
+        for y in (0.007, -0.007)
+    )
 
     def arm(side: str, s: int) -> str:
         return f"""
@@ -119,14 +121,10 @@ def _toy_xml(T: FloatArray) -> str:
             rgba="0.2 0.6 1 1" mass="0.001" {ghost}/>
       <body name="toy_head" pos="0 0 {hz + 0.002}">
         <joint name="toy_head" class="toy_joint" axis="0 0 1" range="-1.5 1.5"/>
-        <geom type="cylinder" pos="0 0 0.002" size="0.008 0.003" material="toy_silver" mass="0.001"/>
-        <geom name="toy_face" type="ellipsoid" pos="0 0 0.021" size="0.015 0.016 0.021" material="toy_silver"
-              mass="0.022"/>
+        <geom name="toy_face" type="ellipsoid" pos="0 0 0.021" size="0.015 0.016 0.021" mass="0.024"
+              material="toy_silver"/>
         <geom name="toy_crest" type="box" pos="0 0 0.040" size="0.013 0.002 0.005" material="toy_silver" mass="0.002"/>
-        <geom type="ellipsoid" pos="0.011 0.007 0.024" size="0.004 0.005 0.003" rgba="1 0.9 0.3 1" mass="0.0005"
-              {ghost}/>
-        <geom type="ellipsoid" pos="0.011 -0.007 0.024" size="0.004 0.005 0.003" rgba="1 0.9 0.3 1" mass="0.0005"
-              {ghost}/>
+        {eyes}
       </body>{arm("l", 1)}{arm("r", -1)}{leg("l", 1)}{leg("r", -1)}
     </body>"""
 
@@ -134,7 +132,8 @@ def _toy_xml(T: FloatArray) -> str:
 def _monster_xml(T: FloatArray) -> str:
     legs = "".join(
         f'<geom type="cylinder" pos="-0.005 {s * 0.022} 0.02" size="0.014 0.02" rgba="0.1 0.35 0.12 1"/>'
-        f'<geom type="capsule" fromto="0.02 {s * 0.03} 0.085 0.042 {s * 0.032} 0.065" size="0.007" material="monster_mat"/>'
+        f'<geom type="capsule" fromto="0.02 {s * 0.03} 0.085 0.042 {s * 0.032} 0.065" size="0.007" '
+        'material="monster_mat"/>'
         f'<geom type="sphere" pos="0.03 {s * 0.011} 0.125" size="0.004" rgba="1 0.85 0.1 1"/>'
         for s in (1, -1)
     )
@@ -193,6 +192,11 @@ DEFAULTS = """
     </default>"""
 
 
+def _figurine(name: str, aliases: tuple[str, ...], what: str) -> ObjectEntry:
+    region = Region("figurine", f"the whole {name} figurine", (name,))
+    return ObjectEntry(name, aliases, (name,), name, "fixture", False, (region,), f"{what} figurine fixed to the table")
+
+
 def _segment_coords(p_xy: FloatArray, a_xy: FloatArray, b_xy: FloatArray) -> tuple[float, float]:
     """(t along a→b, 0 at a and 1 at b; distance (m) from the segment's line) of a point."""
     d = b_xy - a_xy
@@ -239,36 +243,15 @@ class ToyPositioning(Task):
             ),
             "a posable silver-and-red Ultraman action figure standing on its feet",
         )
-        monster = ObjectEntry(
-            "monster",
-            ("monster figurine", "kaiju", "green monster", "monster toy", "dinosaur"),
-            ("monster",),
-            "monster",
-            "fixture",
-            False,
-            (Region("figurine", "the whole monster figurine", ("monster",)),),
-            "a green kaiju figurine with a tail and back spikes, fixed to the table",
-        )
-        astronaut = ObjectEntry(
-            "astronaut",
-            ("astronaut figurine", "spaceman", "white astronaut", "astronaut toy"),
-            ("astronaut",),
-            "astronaut",
-            "fixture",
-            False,
-            (Region("figurine", "the whole astronaut figurine", ("astronaut",)),),
-            "a white astronaut figurine with a gold visor, fixed to the table",
-        )
+        monster = _figurine("monster", ("monster figurine", "kaiju", "green monster", "monster toy"), "a green kaiju")
+        astronaut = _figurine("astronaut", ("astronaut figurine", "spaceman", "white astronaut"), "a white astronaut")
         return Catalogue((toy, monster, astronaut))
 
     # -- layout and its validity ------------------------------------------------------------------------
     @staticmethod
-    def _spot_ok(layout_or_pair: Layout | tuple[FloatArray, FloatArray], xy: FloatArray) -> bool:
-        """Whether the toy may stand at ``xy``: in reach, clear of both figurines, off to one side of them."""
-        if isinstance(layout_or_pair, Layout):
-            a, b = layout_or_pair.poses["monster"][:2, 3], layout_or_pair.poses["astronaut"][:2, 3]
-        else:
-            a, b = layout_or_pair
+    def _spot_ok(a: FloatArray, b: FloatArray, xy: FloatArray) -> bool:
+        """Whether the toy may stand at ``xy``: in reach, clear of the figurines at ``a`` and ``b``, and off
+        to one side of them (so carrying it to their midpoint never passes over one)."""
         if not in_reach(xy, 0.04) or min(np.linalg.norm(xy - a), np.linalg.norm(xy - b)) < TOY_CLEARANCE_M:
             return False
         v, u = xy - (a + b) / 2, (b - a) / np.linalg.norm(b - a)
@@ -284,7 +267,7 @@ class ToyPositioning(Task):
             toy_xy = rng.uniform([REACH_X_M[0], REACH_Y_M[0]], [REACH_X_M[1], REACH_Y_M[1]])
             # Room around the toy (every spot 6 cm away valid too), so the perturber has somewhere to take it.
             ring = [toy_xy + 0.06 * np.array([np.cos(k * np.pi / 4), np.sin(k * np.pi / 4)]) for k in range(8)]
-            if in_reach(a, 0.02) and in_reach(b, 0.02) and all(self._spot_ok((a, b), p) for p in [toy_xy, *ring]):
+            if in_reach(a, 0.02) and in_reach(b, 0.02) and all(self._spot_ok(a, b, p) for p in [toy_xy, *ring]):
                 # The figurines face the same way, across their line (towards either side), a little jittered.
                 facing = heading + rng.choice([-1.0, 1.0]) * np.pi / 2
                 return Layout(
@@ -332,7 +315,7 @@ class ToyPositioning(Task):
                 joints=SWING_SERVOS,
                 joint_range_rad=SWING_RANGE_RAD,
                 # Gentler paths after many misses: a cramped layout still gets a valid continuous motion.
-                continuous_amplitude_m=(0.03, 0.06) if attempt < 100 else (0.015, 0.03) if attempt < 200 else (0.01, 0.015),
+                continuous_amplitude_m=((0.03, 0.06), (0.015, 0.03), (0.01, 0.015))[attempt // 100],
             )
             plan = self._as_stride(plan)
             if all(self.perturbation_valid(layout, start + np.array([*d, 0.0])) for d in _path_offsets(plan)):
@@ -353,7 +336,8 @@ class ToyPositioning(Task):
         return replace(plan, joint_targets=stride(plan.joint_targets), joint_amplitudes=stride(plan.joint_amplitudes))
 
     def perturbation_valid(self, layout: Layout, new_pos_world_m: FloatArray) -> bool:
-        return self._spot_ok(layout, np.asarray(new_pos_world_m)[:2])
+        a, b = layout.poses["monster"][:2, 3], layout.poses["astronaut"][:2, 3]
+        return self._spot_ok(a, b, np.asarray(new_pos_world_m)[:2])
 
     # -- referee ----------------------------------------------------------------------------------------
     def check_success(self, state: TaskState) -> SuccessResult:
@@ -423,36 +407,21 @@ def _wrap(angle_rad: float) -> float:
 def _predicted_wrist_rad(state: TaskState, T_world_tcp: FloatArray, T_world_target: FloatArray) -> float:
     """Where the iiwa's J7 ends up (rad) if the TCP moves to the target the short way round. With the TCP
     pointing down its heading is about (base azimuth - J7 + const): a swing of J1 must be undone at J7."""
-    q7 = float(
-        state.data.qpos[
-            state.model.jnt_qposadr[mujoco.mj_name2id(state.model, mujoco.mjtObj.mjOBJ_JOINT, ARM_JOINTS[-1])]
-        ]
+    heading = _wrap(
+        np.arctan2(T_world_target[1, 0], T_world_target[0, 0]) - np.arctan2(T_world_tcp[1, 0], T_world_tcp[0, 0])
     )
-
-    def heading(T: FloatArray) -> float:
-        return float(np.arctan2(T[1, 0], T[0, 0]))
-
-    def azimuth(T: FloatArray) -> float:
-        return float(np.arctan2(T[1, 3], T[0, 3]))
-
-    d_az = _wrap(azimuth(T_world_target) - azimuth(T_world_tcp))
-    return q7 + d_az - _wrap(heading(T_world_target) - heading(T_world_tcp))
+    azimuth = _wrap(
+        np.arctan2(T_world_target[1, 3], T_world_target[0, 3]) - np.arctan2(T_world_tcp[1, 3], T_world_tcp[0, 3])
+    )
+    return float(state.data.joint(ARM_JOINTS[-1]).qpos[0]) + azimuth - heading
 
 
-def _path_offsets(plan: PerturbationPlan, horizon_s: float = 45.0) -> list[tuple[float, float]]:
-    """The xy displacements (m) the perturber may impose (single-change: the one; continuous: its path)."""
+def _path_offsets(plan: PerturbationPlan, horizon_s: float = 45.0) -> FloatArray:
+    """(N, 2) xy displacements (m) the perturber may impose: single-change its whole drag, continuous its path."""
     if plan.setting == "static":
-        return [(0.0, 0.0)]
-    if plan.setting == "single-change":  # the whole drag, not only where it ends
-        return [(s * plan.displacement_m[0], s * plan.displacement_m[1]) for s in np.linspace(0.0, 1.0, 11)]
-    tau = np.arange(0.0, horizon_s, 0.1)
-    ramp = np.minimum(1.0, tau)
-    return list(
-        zip(
-            *(
-                ramp * a * (np.sin(2 * np.pi * tau / p + ph) - np.sin(ph))
-                for a, p, ph in zip(plan.amplitudes_m, plan.periods_s, plan.phases_rad, strict=True)
-            ),
-            strict=True,
-        )
-    )
+        return np.zeros((1, 2))
+    if plan.setting == "single-change":
+        return np.linspace(0.0, 1.0, 11)[:, None] * np.asarray(plan.displacement_m)
+    tau = np.arange(0.0, horizon_s, 0.1)[:, None]
+    a, p, ph = (np.asarray(v) for v in (plan.amplitudes_m, plan.periods_s, plan.phases_rad))
+    return np.minimum(1.0, tau) * a * (np.sin(2 * np.pi * tau / p + ph) - np.sin(ph))
