@@ -176,7 +176,7 @@ def test_layout_spaces_the_figurines_and_keeps_the_toy_off_their_line():
         a, b, toy = (lay.poses[k][:2, 3] for k in ("monster", "astronaut", "toy"))
         assert 0.25 <= np.linalg.norm(b - a) <= 0.40
         assert min(np.linalg.norm(toy - a), np.linalg.norm(toy - b)) >= 0.17
-        assert task._spot_ok(lay, toy)
+        assert task.perturbation_valid(lay, lay.poses["toy"][:3, 3])
 
 
 def test_catalogue_aliases_and_regions_resolve_to_model_bodies():

@@ -101,3 +101,27 @@ def register(app: typer.Typer) -> None:
             print(json.dumps(report, indent=2))
         else:
             console.print(report)
+
+    @app.command()
+    def latency(
+        object: str = typer.Option("soft_snake", "--object", "-o"),
+        setting: str = typer.Option("continuous", "--setting", "-s"),
+        updates: int = typer.Option(20, min=1, help="Timed updates (the paper averages 20)."),
+        threads: int = typer.Option(2, min=1),
+        checkpoint: Path | None = typer.Option(None),
+        json_out: bool = typer.Option(False, "--json"),
+    ) -> None:
+        """Adaptation latency of the geometric path (segmented cloud → grasp), median/p95 per stage."""
+        from dualmanip.geometric.checkpoint import default_path, load_checkpoint
+        from dualmanip.geometric.dataset import object_of_task
+        from dualmanip.geometric.latency import measure
+
+        task = _task_for_object(object)
+        obj = object_of_task(task)
+        ck = load_checkpoint(checkpoint or default_path(obj), expect_object=obj)
+        with console.status("timing the geometric path …"):
+            report = measure(ck, task, setting, updates=updates, threads=threads)
+        if json_out:
+            print(json.dumps(report, indent=2))
+        else:
+            console.print(report)

@@ -7,6 +7,7 @@ refuses a corrupt, truncated or mismatched file with a :class:`CheckpointError` 
 
 from __future__ import annotations
 
+import json
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,6 +55,11 @@ def git_revision() -> str:
         return "unknown"
 
 
+def _plain(x: Any) -> Any:
+    """JSON-plain copy (numpy scalars → Python numbers) so ``torch.load(weights_only=True)`` accepts it."""
+    return json.loads(json.dumps(x, default=lambda v: v.item() if hasattr(v, "item") else str(v)))
+
+
 def save_checkpoint(ck: Checkpoint, path: Path, *, with_optimizer: bool = True) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
@@ -63,17 +69,23 @@ def save_checkpoint(ck: Checkpoint, path: Path, *, with_optimizer: bool = True) 
         "state_dict": {k: v.detach().cpu() for k, v in ck.net.state_dict().items()},
         "template": {k: torch.as_tensor(np.asarray(v)) for k, v in ck.template.to_arrays().items()},
         "step": ck.step,
-        "train_config": ck.train_config,
-        "loss_weights": ck.loss_weights,
-        "metrics": ck.metrics,
-        "optimizer": ck.optimizer_state if with_optimizer else None,
-        "extra": ck.extra or {},
+        "train_config": _plain(ck.train_config),
+        "loss_weights": _plain(ck.loss_weights),
+        "metrics": _plain(ck.metrics),
+        "optimizer": _optimizer_plain(ck.optimizer_state) if with_optimizer else None,
+        "extra": _plain(ck.extra or {}),
         "git_revision": git_revision(),
     }
     tmp = path.with_suffix(".tmp")
     torch.save(payload, tmp)
     tmp.replace(path)  # atomic: an interrupted save never leaves a half-written checkpoint
     return path
+
+
+def _optimizer_plain(state: dict[str, Any] | None) -> dict[str, Any] | None:
+    if state is None:
+        return None
+    return {k: (_plain(v) if k == "rng" else v) for k, v in state.items()}
 
 
 def load_checkpoint(path: Path, *, expect_object: str | None = None) -> Checkpoint:

@@ -108,7 +108,7 @@ class ViewSampler:
             rng.normal(0, c.warm_shift_m / 2, 3),
         )
         T_world_norm = T_world_tmpl @ self.T_tmpl_norm @ noise  # the warm start, in normalised units
-        T_norm_world = invert_T(T_world_norm)
+        T_norm_world = np.linalg.inv(T_world_norm)  # includes the template scale: not a rigid inverse
         Pn = P @ T_norm_world[:3, :3].T + T_norm_world[:3, 3]
         Zn = (Z - self.template.center_m) / self.template.scale_m
         obs = 2 * frame + main

@@ -27,7 +27,7 @@ from dualmanip.geometric.transfer import (
     reconstruct_grasp,
     transfer_contacts,
 )
-from dualmanip.sim.geometry import invert_T, make_T
+from dualmanip.sim.geometry import make_T
 from dualmanip.types import FloatArray
 
 
@@ -81,7 +81,7 @@ class GeometricPath:
     def _run(self, P_world: FloatArray, T_world_norm: np.ndarray) -> tuple[list[Correspondence], dict[str, float]]:
         """Correspondence under each warm start in ``T_world_norm`` (K, 4, 4), batched."""
         t0 = time.perf_counter()
-        Tn = np.stack([invert_T(T) for T in T_world_norm])
+        Tn = np.linalg.inv(T_world_norm)  # similarity transforms (template scale): not rigid inverses
         Pn = np.einsum("kij,nj->kni", Tn[:, :3, :3], P_world) + Tn[:, None, :3, 3]
         x = torch.as_tensor(Pn, dtype=torch.float32)
         k = len(T_world_norm)

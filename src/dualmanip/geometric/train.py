@@ -120,9 +120,9 @@ def train(
         step += 1
         logs["canon_err_mm"] = canonical_error_mm(out_t.Z.detach(), vt.Z_gt, sampler.template.scale_m)
         metrics = {k: round(v, 5) for k, v in logs.items()}
+        if step % cfg.save_every == 0 or step == cfg.steps:
+            checkpoint()
         if on_step is not None:
             on_step(step, metrics)
-        if step % cfg.save_every == 0 or step == cfg.steps:
-            ck = checkpoint()
     net.eval()
     return checkpoint()

@@ -196,7 +196,8 @@ class GpuInsertion(Task):
             for i, x in enumerate((-0.085, 0.04))
             for k, (face, sgn) in enumerate(((hp + 0.0015, 1), (SHROUD_Y_M[0] - 0.0015, -1)))
         )
-        groove = slot_geoms("gpu_stand", STAND_SLOT, 'material="gpu_stand_mat" mass="0.01"', (0, 0, top))
+        groove_attrs = 'material="gpu_stand_mat" mass="0.01" friction="0.3 0.005 0.0001"'  # smooth plastic: no wedging
+        groove = slot_geoms("gpu_stand", STAND_SLOT, groove_attrs, (0, 0, top))
         stand = f"""
     <body name="gpu_stand" pos="{pos_attr(Ts)}" quat="{quat_attr(Ts)}">
       <freejoint name="gpu_stand_free"/>

@@ -156,9 +156,8 @@ class RamInsertion(Task):
       {chips}
     </body>"""
         foot = STAND_FOOT_HALF_M
-        groove = slot_geoms(
-            "ram_stand", STAND_SLOT, 'material="ram_stand_mat" mass="0.005"', (0, 0, STAND_SLOT.housing_m)
-        )
+        groove_attrs = 'material="ram_stand_mat" mass="0.005" friction="0.3 0.005 0.0001"'  # smooth: no wedging
+        groove = slot_geoms("ram_stand", STAND_SLOT, groove_attrs, (0, 0, STAND_SLOT.housing_m))
         stand = f"""
     <body name="ram_stand" pos="{pos_attr(Ts)}" quat="{quat_attr(Ts)}">
       <freejoint name="ram_stand_free"/>

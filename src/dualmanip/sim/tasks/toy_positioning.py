@@ -2,17 +2,19 @@
 
 Task description
     A posable Ultraman action figure (22 cm tall, 0.21 kg; silver and red, chequered suit) stands on the
-    table. Its head turns (yaw) and its arms and legs swing (shoulder and hip pitch) on stiff joints that
-    keep a pose like a real toy's. The robot picks it up and stands it between a green monster (kaiju,
-    15.6 cm) and a white astronaut (13.4 cm) figurine, which are fixed to the table.
+    table. Its head turns (yaw) and its arms and legs swing (shoulder and hip pitch; ankles keep the soles
+    flat) on stiff joints that hold a pose like a real toy's (hidden position servos ``toy_*_a``, which the
+    perturber also drives). The robot picks it up and stands it between a green monster (kaiju, 15.6 cm)
+    and a white astronaut (13.4 cm) figurine, which are fixed to the table.
 Randomisations
     Figurine pair: midpoint, heading and spacing (25-40 cm); both face the same way, across the pair's
     line. Toy position and heading, away from the figurines and off to one side of their line (so that
     carrying it to the midpoint never sweeps it over a figurine). Limbs start at the rest pose.
-    Single-change: once the gripper comes near, the toy is dragged 5-20 cm and turned up to 90 degrees
-    (kept upright by the perturber's weld on the torso) and re-posed: head and arms to new angles within
-    +-0.9 rad, legs to a stride within +-0.35 rad. Continuous: the toy keeps sliding and turning on a
-    smooth seeded path, head and arms waving and legs striding, until it is grasped.
+    Single-change: once the gripper comes near, the toy is lifted 6 mm, carried 5-20 cm and turned up to
+    90 degrees (held upright by the perturber's weld on the torso), re-posed (head and arms to new angles
+    within +-0.9 rad, legs to a stride within +-0.35 rad) and set down. Continuous: the toy keeps moving
+    and turning on a smooth seeded path, head and arms waving and legs striding, until it is grasped.
+    Every displacement keeps it in reach, 17 cm from both figurines and off to one side of their line.
 Success conditions
     The torso is upright (its z axis within 25 degrees of vertical), the torso centre projects onto the
     monster-astronaut segment at 0.2 < t < 0.8 and lies within 6 cm of it, the toy is at rest and the
