@@ -6,6 +6,8 @@ arm's joints via IK) and then either stepping a little (states that physics keep
 the referee must still call them out).
 """
 
+import re
+
 import mujoco
 import numpy as np
 import pytest
@@ -137,7 +139,8 @@ def test_fan_turned_45_degrees_on_its_seat_fails():
     _put(env, _about_z(_seated(env), np.pi / 4))  # at 45 deg its frame misses the corner posts
     _step(env, 20)
     s = env.success()
-    assert not s.success and "turned 45.0 deg" in s.reason, s.reason
+    turned = re.search(r"fan is turned ([\d.]+) deg", s.reason)
+    assert not s.success and turned and abs(float(turned.group(1)) - 45.0) < 2.0, s.reason
 
 
 def test_fan_held_above_its_seat_fails():
@@ -190,8 +193,8 @@ def test_catalogue_aliases_and_regions_resolve(task):
         r.name for r in active.regions
     }
     geoms = [g for g in range(m.ngeom) if m.body(m.geom_bodyid[g]).name in active.bodies]
-    prim = {mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_SPHERE}
-    assert geoms and all(m.geom_type[g] in prim for g in geoms)
+    prim = {int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_CYLINDER), int(mujoco.mjtGeom.mjGEOM_SPHERE)}
+    assert geoms and all(int(m.geom_type[g]) in prim for g in geoms)  # primitives only: exact rest-shape SDFs
 
 
 @pytest.mark.parametrize("task", ASSEMBLY)

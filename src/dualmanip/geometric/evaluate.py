@@ -44,6 +44,7 @@ class Sequence:
     contacts_m: np.ndarray  # (2, 3) on the source cloud
     targets: list[Frame]
     truth_m: list[np.ndarray]  # per target (2, 3): where the contacts' material is
+    between: list[list[Frame]]  # camera frames between the previous target (or the source) and each target
 
 
 def _observe(
@@ -63,7 +64,8 @@ def _observe(
     return Frame(np.concatenate(noisy), np.concatenate(clean)), np.concatenate(geoms)
 
 
-def make_sequences(task: str, setting: str, seeds: range) -> list[Sequence]:
+def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 10.0) -> list[Sequence]:
+    """Episodes of the object alone (robot at home) with every camera frame a tracker would see."""
     out = []
     noise = StereoDepthNoise()
     for seed in seeds:
@@ -82,17 +84,27 @@ def make_sequences(task: str, setting: str, seeds: range) -> list[Sequence]:
             tree = cKDTree(src.noisy_m)
             idx = tree.query(contacts)[1]
             X = mat.material_coords(env.sim.data, src.clean_m[idx], src_geoms[idx])
-            targets, truths = [], []
+            targets, truths, between = [], [], []
+            frames: list[Frame] = []
+            period = 1.0 / camera_hz
+            next_frame = period
             for t_s in TARGET_TIMES_S[setting]:
-                while env.sim.time_s < t_s:
+                while env.sim.time_s < t_s - 1e-9:
                     env.step(None)
+                    if env.sim.time_s >= next_frame - 1e-9 and env.sim.time_s < t_s - 1e-9:
+                        next_frame += period
+                        f_mid, _ = _observe(rig, env, mat, noise, rng)
+                        if len(f_mid.noisy_m) >= 64:
+                            frames.append(f_mid)
                 frame, _ = _observe(rig, env, mat, noise, rng)
                 if len(frame.noisy_m) < 64:
                     continue
                 targets.append(frame)
                 truths.append(mat.rest_to_world(env.sim.data, X, src_geoms[idx]))
+                between.append(frames)
+                frames = []
         env.close()
-        out.append(Sequence(seed, src, T_grasp, contacts, targets, truths))
+        out.append(Sequence(seed, src, T_grasp, contacts, targets, truths, between))
     return out
 
 
@@ -101,14 +113,16 @@ def _snap(frame: Frame, pts: np.ndarray) -> np.ndarray:
     return frame.clean_m[cKDTree(frame.noisy_m).query(pts)[1]]
 
 
-def _icp(src: np.ndarray, dst: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+def _icp_step(prev: np.ndarray, cur: np.ndarray, T_acc: np.ndarray) -> np.ndarray:
+    """Accumulated rigid motion source → ``cur``: ICP of the previous frame onto this one (trimesh),
+    initialised by the centroid shift, composed onto ``T_acc``."""
     import trimesh
 
     T0 = np.eye(4)
-    T0[:3, 3] = dst.mean(0) - src.mean(0)
-    sub = np.random.default_rng(0).choice(len(src), min(len(src), 1024), replace=False)
-    T, _, _ = trimesh.registration.icp(src[sub], dst, initial=T0, max_iterations=50, threshold=1e-6)
-    return transform_points(T, contacts)
+    T0[:3, 3] = cur.mean(0) - prev.mean(0)
+    sub = np.random.default_rng(0).choice(len(prev), min(len(prev), 1024), replace=False)
+    T, _, _ = trimesh.registration.icp(prev[sub], cur, initial=T0, max_iterations=50, threshold=1e-6)
+    return T @ T_acc
 
 
 def _cpd(src: np.ndarray, dst: np.ndarray, contacts: np.ndarray, n: int = 400) -> np.ndarray:
@@ -117,10 +131,12 @@ def _cpd(src: np.ndarray, dst: np.ndarray, contacts: np.ndarray, n: int = 400) -
     rng = np.random.default_rng(0)
     Y = src[rng.choice(len(src), min(n, len(src)), replace=False)]
     Xt = dst[rng.choice(len(dst), min(n, len(dst)), replace=False)]
-    reg = DeformableRegistration(X=Xt, Y=Y, alpha=2.0, beta=0.05, max_iterations=60, tolerance=1e-5)
-    reg.register()
-    moved = reg.transform_point_cloud(Y=np.vstack([Y, contacts]))
-    return moved[len(Y) :]
+    # The contacts ride along as two extra source points, so their registered positions come out directly.
+    reg = DeformableRegistration(
+        X=Xt, Y=np.vstack([Y, contacts]), alpha=2.0, beta=0.05, max_iterations=60, tolerance=1e-5
+    )
+    TY, _ = reg.register()
+    return TY[-len(contacts) :]
 
 
 def evaluate(ck: Checkpoint, task: str, setting: str, seeds: range, *, baselines: bool = True) -> dict[str, object]:
@@ -131,7 +147,14 @@ def evaluate(ck: Checkpoint, task: str, setting: str, seeds: range, *, baselines
     for seq in seqs:
         path.reset()
         path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m)
-        for frame, truth in zip(seq.targets, seq.truth_m, strict=True):
+        icp_T = np.eye(4)
+        icp_prev = seq.source.noisy_m
+        for frame, truth, between in zip(seq.targets, seq.truth_m, seq.between, strict=True):
+            for mid in between:  # the tracker sees every frame; only the target frames are scored
+                path.update(mid.noisy_m)
+                if baselines:
+                    icp_T = _icp_step(icp_prev, mid.noisy_m, icp_T)
+                    icp_prev = mid.noisy_m
             t0 = time.perf_counter()
             res = path.update(frame.noisy_m)
             times["network"].append(time.perf_counter() - t0)
@@ -142,11 +165,19 @@ def evaluate(ck: Checkpoint, task: str, setting: str, seeds: range, *, baselines
                 else [np.inf, np.inf]
             )
             if baselines:
-                for name, fn in (("icp", _icp), ("cpd", _cpd)):
-                    t0 = time.perf_counter()
-                    moved = fn(seq.source.noisy_m, frame.noisy_m, seq.contacts_m)
-                    times[name].append(time.perf_counter() - t0)
-                    errors[name] += list(np.linalg.norm(_snap(frame, moved) - truth, axis=1))
+                # ICP tracks frame to frame (warm-started, as a rigid tracker would run); CPD registers the
+                # source directly onto the target (seconds per pair: it could not run every frame).
+                t0 = time.perf_counter()
+                icp_T = _icp_step(icp_prev, frame.noisy_m, icp_T)
+                icp_prev = frame.noisy_m
+                times["icp"].append(time.perf_counter() - t0)
+                errors["icp"] += list(
+                    np.linalg.norm(_snap(frame, transform_points(icp_T, seq.contacts_m)) - truth, axis=1)
+                )
+                t0 = time.perf_counter()
+                moved = _cpd(seq.source.noisy_m, frame.noisy_m, seq.contacts_m)
+                times["cpd"].append(time.perf_counter() - t0)
+                errors["cpd"] += list(np.linalg.norm(_snap(frame, moved) - truth, axis=1))
 
     def stats(e: list[float], t: list[float]) -> dict[str, float]:
         a = np.asarray(e)

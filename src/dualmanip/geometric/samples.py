@@ -105,7 +105,8 @@ class ViewSampler:
                     rng.uniform(-c.warm_yaw_rad, c.warm_yaw_rad),
                 ]
             ).as_matrix(),
-            rng.normal(0, c.warm_shift_m / 2, 3),
+            # Shift in normalised units: a partial view's centroid sits a centimetre or two off the template's.
+            rng.normal(0, c.warm_shift_m / self.template.scale_m, 3),
         )
         T_world_norm = T_world_tmpl @ self.T_tmpl_norm @ noise  # the warm start, in normalised units
         T_norm_world = np.linalg.inv(T_world_norm)  # includes the template scale: not a rigid inverse

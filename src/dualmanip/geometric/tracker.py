@@ -37,7 +37,9 @@ class TrackerConfig:
     yaw_hypotheses: int = 8
     log_domain: bool = False  # inference uses the scaling form (same fixed point, ~8x cheaper)
     min_confidence: float = 0.35
-    max_residual_m: float = 0.02  # RMS distance of the rigidly mapped canonical points to the cloud
+    max_residual_m: float = 0.02  # mean distance of the rigidly mapped canonical points to the cloud
+    reinit_residual_m: float = 0.008  # above this, the warm start is abandoned for a heading search
+    refine_passes: int = 1  # extra passes from the refined pose (each re-centres the observation)
     threads: int = 2
 
 
@@ -125,20 +127,43 @@ class GeometricPath:
             Ts.append(T_world_tmpl @ self.T_tmpl_norm)
         return np.stack(Ts)
 
+    def _pick(self, cands: list[Correspondence]) -> Correspondence:
+        """Lowest residual — but among near-ties (a near-symmetric object fits well flipped end for end)
+        the heading closest to the last trusted one, so source and target frames share one template frame
+        and transfer stays consistent."""
+        best = min(cands, key=lambda c: c.residual_m)
+        if self.T_world_norm is None:
+            return best
+        ties = [c for c in cands if c.residual_m <= 1.25 * best.residual_m + 0.001]
+        R_last = self.T_world_norm[:3, :3] / np.cbrt(np.linalg.det(self.T_world_norm[:3, :3]))
+        return max(
+            ties,
+            key=lambda c: float(
+                np.trace(R_last.T @ (c.T_world_norm[:3, :3] / np.cbrt(np.linalg.det(c.T_world_norm[:3, :3]))))
+            ),
+        )
+
     def correspond(self, cloud_world_m: FloatArray) -> tuple[Correspondence, dict[str, float], int]:
         """Correspondence for one frame (warm-started from the last; a hypothesis search at the first)."""
         t0 = time.perf_counter()
         prep = prepare_cloud(cloud_world_m, self.rng, self.cfg.preprocess)
         t_prep = 1e3 * (time.perf_counter() - t0)
-        if self.T_world_norm is None:
+        corr = None
+        if self.T_world_norm is not None:
+            warm, timing = self._run(prep.points_m, self.T_world_norm[None])
+            corr = warm[0]
+        if corr is None or corr.residual_m > self.cfg.reinit_residual_m:
+            # No warm start, or the object moved too far since the last trusted frame: search headings.
             cands, timing = self._run(prep.points_m, self._hypotheses(prep.points_m))
-            score = [c.residual_m - 0.02 * c.row_mass.mean() for c in cands]
-            best = cands[int(np.argmin(score))]
-            refined, timing = self._run(prep.points_m, best.T_world_norm[None])
-            corr = refined[0]
+            best = self._pick(cands)
+            for _ in range(self.cfg.refine_passes):
+                best = self._run(prep.points_m, best.T_world_norm[None])[0][0]
+            if corr is None or best.residual_m < corr.residual_m:
+                corr = best
+            timing["reinitialised"] = 1.0
         else:
-            corr, timing = self._run(prep.points_m, self.T_world_norm[None])
-            corr = corr[0]
+            for _ in range(self.cfg.refine_passes - 1):
+                corr = self._run(prep.points_m, corr.T_world_norm[None])[0][0]
         timing["preprocess"] = t_prep
         return corr, timing, prep.n_visible
 

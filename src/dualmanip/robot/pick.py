@@ -48,6 +48,7 @@ class PickConfig:
     close_timeout_s: float = 2.0
     phase_timeout_s: float = 10.0
     approach_speed_m_s: float = 0.12
+    reapproach_offset_m: float = 0.02  # grasp moved this far off the approach line → back to pre-grasp
 
 
 def offset_along_approach(T_world_grasp: FloatArray, distance_m: float) -> FloatArray:
@@ -113,6 +114,13 @@ class PickPrimitive:
             if pe < c.pregrasp_tol_m and re < c.pregrasp_tol_rad:
                 self._enter(PickPhase.APPROACH, now)
         elif self.phase is PickPhase.APPROACH:
+            # If the grasp moved off the line we are descending along, back out to the new pre-grasp
+            # rather than sweeping the open fingers sideways through the object.
+            d = self.kin.fk(self._q_cmd)[:3, 3] - self.T_world_grasp[:3, 3]
+            axis = self.T_world_grasp[:3, 2]
+            if float(np.linalg.norm(d - (d @ axis) * axis)) > c.reapproach_offset_m:
+                self._enter(PickPhase.PREGRASP, now)
+                return RobotCommand(self._q_cmd.copy(), width)
             self._q_cmd, pe, re = self.slow_servo.step(self._q_cmd, self.T_world_grasp, dt_s)
             tcp_err = float(np.linalg.norm(proprio.T_world_tcp[:3, 3] - self.T_world_grasp[:3, 3]))
             if pe < c.grasp_tol_m and re < c.grasp_tol_rad and tcp_err < 2 * c.grasp_tol_m:

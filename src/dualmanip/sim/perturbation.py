@@ -109,7 +109,9 @@ def _yaw(a: float) -> FloatArray:
 class Perturber:
     """Runs a :class:`PerturbationPlan` inside an episode; call :meth:`update` every control tick."""
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, plan: PerturbationPlan, *, trigger_body: str | None = None) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, data: mujoco.MjData, plan: PerturbationPlan, *, trigger_body: str | None = None
+    ) -> None:
         """``trigger_body``: the body whose distance to the TCP triggers a single change (default: the
         perturbed body; the env passes the active object's root, which is where grasps go)."""
         self.model, self.data, self.plan = model, data, plan

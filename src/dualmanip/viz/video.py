@@ -13,7 +13,9 @@ from dualmanip.types import CameraFrame
 
 def tile_frames(frames: dict[str, CameraFrame], caption: str = "") -> np.ndarray:
     """RGB images of the cameras side by side with a caption strip; (H, W, 3) uint8, even sizes."""
-    img = np.concatenate([f.rgb if f.rgb is not None else np.zeros((*f.depth_m.shape, 3), np.uint8) for f in frames.values()], axis=1)
+    img = np.concatenate(
+        [f.rgb if f.rgb is not None else np.zeros((*f.depth_m.shape, 3), np.uint8) for f in frames.values()], axis=1
+    )
     pil = Image.fromarray(img)
     if caption:
         draw = ImageDraw.Draw(pil)

@@ -190,14 +190,15 @@ class GpuInsertion(Task):
     </body>"""
         foot = STAND_FOOT_HALF_M
         top = STAND_SLOT.housing_m
-        sup = WallStyle('material="gpu_stand_mat" mass="0.01"', 0.004, 0.002, (0, 0, top))
+        # Smooth plastic, and its friction wins: an off-centre grip slides the card out, not the stand up.
+        smooth = 'material="gpu_stand_mat" mass="0.01" priority="1" friction="0.3 0.005 0.0001"'
+        sup = WallStyle(smooth, 0.004, 0.002, (0, 0, top))
         supports = "".join(  # uprights either side of the card, clear of the pads, keep it standing
             sup.wall(f"gpu_stand_sup{i}{k}", 0, x, 0.006, face, sgn, (foot[2] * 2 - top, 0.045))
             for i, x in enumerate((-0.085, 0.04))
             for k, (face, sgn) in enumerate(((hp + 0.0015, 1), (SHROUD_Y_M[0] - 0.0015, -1)))
         )
-        groove_attrs = 'material="gpu_stand_mat" mass="0.01" friction="0.3 0.005 0.0001"'  # smooth plastic: no wedging
-        groove = slot_geoms("gpu_stand", STAND_SLOT, groove_attrs, (0, 0, top))
+        groove = slot_geoms("gpu_stand", STAND_SLOT, smooth, (0, 0, top))
         stand = f"""
     <body name="gpu_stand" pos="{pos_attr(Ts)}" quat="{quat_attr(Ts)}">
       <freejoint name="gpu_stand_free"/>

@@ -154,7 +154,6 @@ def chassis_assets() -> str:
     <material name="pc_mb_mat" texture="pc_mb_tex" texrepeat="6 6"/>
     <material name="pc_steel" rgba="0.62 0.64 0.67 1" specular="0.4"/>
     <material name="pc_dark" rgba="0.08 0.08 0.09 1"/>
-    <material name="pc_latch" rgba="0.85 0.85 0.82 1"/>
     <material name="pc_socket" rgba="0.75 0.7 0.45 1"/>"""
 
 
@@ -304,7 +303,8 @@ class Insertion:
             return SuccessResult(False, f"{name} is only {1000 * depth:.1f} mm into the {slot} {of}")
         tilt = rotation_angle_rad(T[:3, :3], np.eye(3))
         if tilt > self.max_tilt_rad:
-            return SuccessResult(False, f"{name} is tilted {np.rad2deg(tilt):.1f} deg from the {slot}'s axis (max 5)")
+            limit = f"(max {np.rad2deg(self.max_tilt_rad):.0f})"
+            return SuccessResult(False, f"{name} is tilted {np.rad2deg(tilt):.1f} deg from the {slot}'s axis {limit}")
         if state.speed(self.body) > 0.05:
             return SuccessResult(False, f"{name} is still moving")
         if state.in_contact((self.body,), GRIPPER_BODIES):

@@ -156,13 +156,14 @@ class RamInsertion(Task):
       {chips}
     </body>"""
         foot = STAND_FOOT_HALF_M
-        groove_attrs = 'material="ram_stand_mat" mass="0.005" friction="0.3 0.005 0.0001"'  # smooth: no wedging
+        # Smooth plastic, and its friction wins: an off-centre grip slides the module out, not the stand up.
+        groove_attrs = 'material="ram_stand_mat" mass="0.005" priority="1" friction="0.3 0.005 0.0001"'
         groove = slot_geoms("ram_stand", STAND_SLOT, groove_attrs, (0, 0, STAND_SLOT.housing_m))
         stand = f"""
     <body name="ram_stand" pos="{pos_attr(Ts)}" quat="{quat_attr(Ts)}">
       <freejoint name="ram_stand_free"/>
       <geom name="ram_stand_foot" type="box" pos="0 0 {foot[2]}" size="{foot[0]} {foot[1]} {foot[2]}"
-            material="ram_stand_mat" mass="0.4" friction="0.9 0.01 0.001"/>
+            material="ram_stand_mat" mass="0.6" friction="0.9 0.01 0.001"/>
       {groove}
     </body>"""
         assets = (

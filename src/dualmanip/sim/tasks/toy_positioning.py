@@ -275,9 +275,9 @@ class ToyPositioning(Task):
                 return Layout(
                     seed,
                     {
-                        "toy": pose_xyz_yaw(*toy_xy, STAND_Z_M + 0.001, rng.uniform(-np.pi, np.pi)),
-                        "monster": pose_xyz_yaw(*a, 0.0, facing + rng.uniform(-0.3, 0.3)),
-                        "astronaut": pose_xyz_yaw(*b, 0.0, facing + rng.uniform(-0.3, 0.3)),
+                        "toy": pose_xyz_yaw(toy_xy[0], toy_xy[1], STAND_Z_M + 0.001, rng.uniform(-np.pi, np.pi)),
+                        "monster": pose_xyz_yaw(a[0], a[1], 0.0, facing + rng.uniform(-0.3, 0.3)),
+                        "astronaut": pose_xyz_yaw(b[0], b[1], 0.0, facing + rng.uniform(-0.3, 0.3)),
                     },
                     {"spacing_m": float(spacing)},
                 )

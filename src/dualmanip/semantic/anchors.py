@@ -1,0 +1,217 @@
+"""Named points and directions a stage's constraints tie together: the active object's, in its own frame, and
+the passive regions', in the world.
+
+The active object's frame is the method's own estimate, never the simulator's body frame: the robust frame
+(:func:`~dualmanip.semantic.grounding.region_frame`) of the object's observed cloud. When the object is in
+the gripper, :func:`estimate_in_hand` turns one observation and the TCP pose (proprioception) into
+``T_tcp_object``, the in-hand transform the pose solver needs; before a grasp, :func:`nominal_grasp` gives
+the top-down grasp the interaction module would make at the grasp region, so a plan can be solved ahead.
+
+Anchor names (what :mod:`~dualmanip.semantic.constraint_generation` and a VLM may use):
+
+* ``active.centre`` / ``active.bottom`` (the lowest point, below the centre) / ``active.grasp`` (the TCP,
+  between the pads) / ``active.region`` and ``active.region_tip`` (the stage's active region: its centre and
+  its lowest point) — points, object frame;
+* ``active.up`` (world up as the object is held now) / ``active.axis`` (its long axis) /
+  ``active.region_axis`` (the active region's direction, signed from the object's centre towards the region)
+  / ``active.closing_axis`` (the gripper's closing axis) — directions, object frame;
+* ``passive{i}.point`` / ``.top`` / ``.base`` / ``.support`` (the region's point at its top, lowest and most
+  populated heights) — points, world; ``passive{i}.normal`` / ``.axis`` / ``.direction`` — directions, world;
+* with two passive objects ``between.mid`` (halfway, at the lower base) and ``between.line`` (from the first to
+  the second, horizontal); and ``world.up``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from dualmanip.errors import InvalidInputError
+from dualmanip.semantic.grounding import (
+    UP,
+    Grounding,
+    GroundingError,
+    ground_points,
+    region_frame,
+    region_points,
+    weighted_percentile,
+)
+from dualmanip.semantic.segmentation import Segmenter
+from dualmanip.sim.geometry import invert_T, make_T
+from dualmanip.types import CameraFrame, FloatArray
+
+Frames = Mapping[str, CameraFrame] | Sequence[CameraFrame]
+
+
+@dataclass(frozen=True)
+class Anchor:
+    name: str
+    kind: Literal["point", "direction"]
+    frame: Literal["object", "world"]
+    value: FloatArray
+    description: str
+
+
+@dataclass(frozen=True)
+class ActiveObject:
+    """The active object as observed: its estimated frame and the cloud in it.
+
+    ``T_world_object``: the estimated object frame at observation time. ``T_tcp_object``: the in-hand
+    transform (the object frame in the TCP frame) — measured when held, nominal before a grasp.
+    """
+
+    name: str
+    T_world_object: FloatArray
+    T_tcp_object: FloatArray
+    points_object_m: FloatArray
+    weights: FloatArray
+    camera_count: int
+    held: bool
+    deformable: bool = False
+    region: Grounding | None = None  # the stage's active region, grounded in the same observation
+
+
+@dataclass(frozen=True)
+class AnchorSet:
+    """Anchors of one stage (see the module doc) plus the observations they came from."""
+
+    anchors: Mapping[str, Anchor]
+    active: ActiveObject
+    passive: tuple[Grounding, ...] = field(default=())
+
+    def __getitem__(self, name: str) -> FloatArray:
+        return self.anchors[name].value
+
+    def has(self, name: str) -> bool:
+        return name in self.anchors
+
+    def names(self, kind: str, frame: str) -> list[str]:
+        return [a.name for a in self.anchors.values() if a.kind == kind and a.frame == frame]
+
+
+def _frame_T(points: FloatArray, weights: FloatArray) -> FloatArray:
+    f = region_frame(points, weights)
+    return make_T(f.axes_world, f.centre_world_m)
+
+
+def observe_active(
+    frames: Frames,
+    segmenter: Segmenter,
+    name: str,
+    T_world_tcp: FloatArray,
+    *,
+    held: bool,
+    region_prompt: str | None = None,
+    region_description: str = "",
+    deformable: bool = False,
+) -> ActiveObject:
+    """The active object in one observation; ``T_world_tcp`` is the TCP now (held) or the planned grasp."""
+    pts = region_points(frames, segmenter, name)
+    if len(pts) < 15:
+        raise GroundingError(f"the {name} is not in view ({len(pts)} points); cannot estimate its pose")
+    T_world_object = _frame_T(pts.points_world_m, pts.weights)
+    region = None
+    if region_prompt is not None:
+        rp = region_points(frames, segmenter, region_prompt)
+        if len(rp) >= 15:
+            obj, _, reg = (s.strip() for s in region_prompt.partition(":"))
+            region = ground_points(rp, object_name=obj, region=reg or None, description=region_description or reg)
+    T_obj_world = invert_T(T_world_object)
+    p_obj = pts.points_world_m @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
+    return ActiveObject(
+        name=name,
+        T_world_object=T_world_object,
+        T_tcp_object=invert_T(np.asarray(T_world_tcp, float)) @ T_world_object,
+        points_object_m=p_obj,
+        weights=pts.weights,
+        camera_count=pts.camera_count,
+        held=held,
+        deformable=deformable,
+        region=region,
+    )
+
+
+def estimate_in_hand(
+    frames: Frames, segmenter: Segmenter, name: str, T_world_tcp: FloatArray, **kwargs: object
+) -> ActiveObject:
+    """:func:`observe_active` of the object held in the gripper (``T_world_tcp`` from proprioception)."""
+    return observe_active(frames, segmenter, name, T_world_tcp, held=True, **kwargs)  # type: ignore[arg-type]
+
+
+def nominal_grasp(grasp_region: Grounding) -> FloatArray:
+    """``T_world_tcp`` of a top-down grasp at the grasp region's centre, closing across its minor side."""
+    y = grasp_region.axes_world[:, 1].copy()
+    y[2] = 0.0
+    if np.linalg.norm(y) < 1e-6:
+        y = np.array([0.0, 1.0, 0.0])
+    y /= np.linalg.norm(y)
+    z = -UP
+    return make_T(np.stack([np.cross(y, z), y, z], axis=1), grasp_region.point_world_m)
+
+
+def _point(name: str, frame: Literal["object", "world"], v: FloatArray, what: str) -> Anchor:
+    return Anchor(name, "point", frame, np.asarray(v, float), what)
+
+
+def _dir(name: str, frame: Literal["object", "world"], v: FloatArray, what: str) -> Anchor:
+    v = np.asarray(v, float)
+    n = float(np.linalg.norm(v))
+    if n < 1e-9:
+        raise InvalidInputError(f"anchor {name} has no direction")
+    return Anchor(name, "direction", frame, v / n, what)
+
+
+def build_anchors(active: ActiveObject, passive: Sequence[Grounding] = ()) -> AnchorSet:
+    """Every anchor of a stage from the active object's observation and the grounded passive regions."""
+    a: dict[str, Anchor] = {}
+    T_ow = invert_T(active.T_world_object)
+    R_ow = T_ow[:3, :3]
+
+    def to_obj(p_world: FloatArray) -> FloatArray:
+        return R_ow @ p_world + T_ow[:3, 3]
+
+    p, w = active.points_object_m, active.weights
+    centre = np.zeros(3)
+    up = R_ow @ UP
+    height = p @ up  # along world up, in the object frame
+    a["active.centre"] = _point("active.centre", "object", centre, "centre of the active object")
+    low = float(weighted_percentile(height, w, 2.0))
+    a["active.bottom"] = _point("active.bottom", "object", centre + (low - 0.0) * up, "lowest point of the object")
+    a["active.grasp"] = _point("active.grasp", "object", invert_T(active.T_tcp_object)[:3, 3], "the TCP (pads)")
+    a["active.up"] = _dir("active.up", "object", up, "world up as the object is held now")
+    a["active.axis"] = _dir("active.axis", "object", np.array([1.0, 0.0, 0.0]), "the object's long axis")
+    R_ot = invert_T(active.T_tcp_object)[:3, :3]
+    a["active.closing_axis"] = _dir("active.closing_axis", "object", R_ot[:, 1], "the gripper's closing axis")
+    if active.region is not None:
+        g = active.region
+        rc = to_obj(g.point_world_m)
+        tip = to_obj(np.array([*g.point_world_m[:2], g.base_z_m]))
+        tip = rc + (tip - rc) @ up * up  # straight below the region's centre, at its lowest point
+        a["active.region"] = _point("active.region", "object", rc, f"centre of {g.label}")
+        a["active.region_tip"] = _point("active.region_tip", "object", tip, f"lowest point of {g.label}")
+        axis = R_ow @ g.axes_world[:, 0]
+        if axis @ rc < 0:  # from the object's centre towards the region, along the region's axis
+            axis = -axis
+        a["active.region_axis"] = _dir("active.region_axis", "object", axis, f"axis of {g.label}")
+    for i, g in enumerate(passive):
+        k = f"passive{i}"
+        c = g.point_world_m
+        a[f"{k}.point"] = _point(f"{k}.point", "world", c, f"centre of {g.label}")
+        a[f"{k}.top"] = _point(f"{k}.top", "world", [c[0], c[1], g.top_z_m], f"top of {g.label}")
+        a[f"{k}.base"] = _point(f"{k}.base", "world", [c[0], c[1], g.base_z_m], f"lowest point of {g.label}")
+        a[f"{k}.support"] = _point(f"{k}.support", "world", [c[0], c[1], g.support_z_m], f"main surface of {g.label}")
+        a[f"{k}.normal"] = _dir(f"{k}.normal", "world", g.axes_world[:, 2], f"normal of {g.label}")
+        a[f"{k}.axis"] = _dir(f"{k}.axis", "world", g.axes_world[:, 0], f"long axis of {g.label}")
+        a[f"{k}.direction"] = _dir(f"{k}.direction", "world", g.direction_world, f"interaction direction of {g.label}")
+    if len(passive) == 2:
+        p0, p1 = passive[0].point_world_m, passive[1].point_world_m
+        base = min(passive[0].base_z_m, passive[1].base_z_m)
+        mid = np.array([*(p0[:2] + p1[:2]) / 2, base])
+        a["between.mid"] = _point("between.mid", "world", mid, "halfway between the two passive objects")
+        line = np.array([p1[0] - p0[0], p1[1] - p0[1], 0.0])
+        a["between.line"] = _dir("between.line", "world", line, "from the first passive object to the second")
+    a["world.up"] = _dir("world.up", "world", UP, "straight up")
+    return AnchorSet(a, active, tuple(passive))
