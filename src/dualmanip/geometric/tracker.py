@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import torch
@@ -26,6 +27,7 @@ from dualmanip.geometric.transfer import (
     make_source_grasp,
     reconstruct_grasp,
     transfer_contacts,
+    transfer_contacts_canonical,
 )
 from dualmanip.sim.geometry import make_T
 from dualmanip.types import FloatArray
@@ -40,6 +42,10 @@ class TrackerConfig:
     max_residual_m: float = 0.02  # mean distance of the rigidly mapped canonical points to the cloud
     reinit_residual_m: float = 0.008  # above this, the warm start is abandoned for a heading search
     refine_passes: int = 1  # extra passes from the refined pose (each re-centres the observation)
+    # "canonical": nearest target in template coordinates; "affinity": the paper's argmax of A_s A_tᵀ.
+    # Chosen by `dualmanip corr-eval` measurements (see the closing notes / README).
+    transfer: Literal["canonical", "affinity"] = "canonical"
+    canonical_tol_m: float = 0.01  # canonical-coordinate mismatch at which confidence halves
     threads: int = 2
 
 
@@ -195,7 +201,11 @@ class GeometricPath:
                 False, str(exc), None, None, 0.0, float("inf"), 0, {"total": 1e3 * (time.perf_counter() - t0)}
             )
         t1 = time.perf_counter()
-        j, cos = transfer_contacts(self.rows_s, corr.A)
+        if self.cfg.transfer == "affinity":
+            j, cos = transfer_contacts(self.rows_s, corr.A)
+        else:
+            j, d = transfer_contacts_canonical(self.rows_s, corr.A, self.template.points_m)
+            cos = 0.5 ** (d / self.cfg.canonical_tol_m)
         contacts = corr.points_m[j]
         t2 = time.perf_counter()
         try:
@@ -208,6 +218,8 @@ class GeometricPath:
             total=1e3 * (time.perf_counter() - t0),
         )
         confidence = float(min(cos) * np.clip(corr.row_mass[j].min(), 0, 1))
+        if corr.residual_m <= self.cfg.max_residual_m:
+            self.T_world_norm = corr.T_world_norm  # the pose is trusted even when a contact is not
         if corr.residual_m > self.cfg.max_residual_m:
             return TransferResult(
                 False,
@@ -230,5 +242,4 @@ class GeometricPath:
                 n_vis,
                 timing,
             )
-        self.T_world_norm = corr.T_world_norm  # only a trusted frame moves the warm start
         return TransferResult(True, "ok", T, contacts, confidence, corr.residual_m, n_vis, timing)

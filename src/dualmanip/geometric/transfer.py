@@ -97,3 +97,16 @@ def transfer_contacts(rows_s: FloatArray, A_t: FloatArray) -> tuple[np.ndarray, 
     norm_t = np.linalg.norm(A_t[j], axis=1)
     cos = C[np.arange(len(j)), j] / np.maximum(norm_s * norm_t, 1e-12)
     return j, np.clip(cos, 0.0, 1.0)
+
+
+def transfer_contacts_canonical(rows_s: FloatArray, A_t: FloatArray, P_ref: FloatArray) -> tuple[np.ndarray, FloatArray]:
+    """Alternative read-out of the same shared-template correspondence: each contact's canonical
+    coordinate ``z = Â_s(i,:) P_ref`` (row-normalised) is matched to the target point whose canonical
+    coordinate ``Z_t = Â_t P_ref`` is nearest. The argmax of ``C = A_s A_tᵀ`` picks any point inside a
+    blurry assignment's support; the canonical read-out uses the assignment's mean, which is sharper.
+    Returns indices (2,) and a confidence exp(-d / 5 mm-equivalent) per contact, d in template units."""
+    z_c = (rows_s / np.maximum(rows_s.sum(axis=1, keepdims=True), 1e-12)) @ P_ref
+    Z_t = (A_t / np.maximum(A_t.sum(axis=1, keepdims=True), 1e-12)) @ P_ref
+    d = np.linalg.norm(Z_t[None, :, :] - z_c[:, None, :], axis=2)
+    j = np.argmin(d, axis=1)
+    return j, d[np.arange(len(j)), j]

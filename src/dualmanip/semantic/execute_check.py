@@ -1,0 +1,228 @@
+"""Do the semantic path's solved release poses complete the static tasks? Oracle grasp, method-side placement.
+
+One episode of :func:`run_check`:
+
+1. *privileged* — the oracle's pick (as in :func:`dualmanip.sim.oracle.run_oracle`): it tracks the true
+   object pose to grasp and lift it. This isolates the placement, which is what is measured here;
+2. *method side* — everything that decides where to release: the embedded planner's stages, masks from the
+   shared :class:`~dualmanip.semantic.segmentation.OracleSegmenter`, grounding of the passive regions in the
+   first observation, the in-hand estimate ``T_tcp_object`` from the observed cloud once lifted (relative to
+   the TCP from proprioception), the embedded constraints and the pose solver with the arm's IK. Nothing
+   here reads an object pose from :class:`~dualmanip.sim.tasks.base.TaskState`;
+3. the shared place primitive to the solved pose (transported high enough that the object's lowest point
+   clears the passive regions' tops), settle, and the task's referee.
+
+The result also carries, for diagnosis only, how far the method's release would put the object from where
+the oracle's release puts it (computed from simulator truth after the decision is made).
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dualmanip.robot.kinematics import ArmKinematics
+from dualmanip.robot.pick import PickPhase, PickPrimitive
+from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
+from dualmanip.runtime.clock import Rates
+from dualmanip.semantic.anchors import build_anchors, estimate_in_hand
+from dualmanip.semantic.constraint_generation import EmbeddedConstraintGenerator
+from dualmanip.semantic.embedded_planner import EmbeddedPlanner
+from dualmanip.semantic.grounding import Grounding, GroundingError, ground
+from dualmanip.semantic.plan import Plan, Stage
+from dualmanip.semantic.segmentation import OracleSegmenter, prompt_for
+from dualmanip.semantic.solver import SolveResult, solve_pose
+from dualmanip.sim.env import EnvConfig, TaskEnv
+from dualmanip.sim.geometry import invert_T, rotation_angle_rad
+from dualmanip.types import FloatArray, Observation
+
+MIN_CLEARANCE_M = 0.12
+
+
+@dataclass(frozen=True)
+class CheckConfig:
+    camera_hz: float = 5.0  # frames are only needed at two moments; a low rate keeps episodes fast
+    inspect_hold_s: float = 0.5  # hold still after the lift before looking at the object in hand
+    settle_s: float = 1.5
+    clearance_margin_m: float = 0.05
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    task: str
+    seed: int
+    success: bool
+    reason: str
+    solve_time_s: tuple[float, ...] = ()  # per solved stage
+    satisfied: bool | None = None
+    reachable: bool | None = None
+    residuals: dict[str, float] = field(default_factory=dict)
+    release_offset_m: float | None = None  # |method - oracle| object position at release (diagnostic)
+    release_angle_rad: float | None = None
+
+
+def _ground_passives(plan_stage: Stage, obs: Observation, seg: OracleSegmenter) -> tuple[Grounding, ...]:
+    return tuple(ground(obs.frames, seg, prompt_for(ref), description=ref.description) for ref in plan_stage.passive)
+
+
+def _clearance(res: SolveResult, anchors_bottom_obj: FloatArray, passive: tuple[Grounding, ...], margin: float) -> float:
+    """How far above the release pose to transport: the object's lowest point clears every passive top."""
+    low = (res.T_world_object @ np.array([*anchors_bottom_obj, 1.0]))[2]
+    top = max(g.top_z_m for g in passive)
+    return max(MIN_CLEARANCE_M, top + margin - low)
+
+
+def run_check(
+    env: TaskEnv, seed: int, *, config: CheckConfig = CheckConfig(), on_step: Callable[[TaskEnv], None] | None = None
+) -> CheckResult:
+    """One episode (see the module doc). ``env``: a static-setting :class:`TaskEnv` that renders."""
+    obs, _ = env.reset(seed)
+    assert env.sim is not None
+    task, io, dt = env.task, env.io, env.sim.rates.control_dt_s
+    state = env.task_state()  # privileged: the oracle's pick and the diagnostics only
+    catalogue = task.catalogue()
+    kin = ArmKinematics(env.sim.model)
+
+    def done(ok: bool, reason: str, **kw: object) -> CheckResult:
+        return CheckResult(task.name, seed, ok, reason, **kw)  # type: ignore[arg-type]
+
+    def step(command: object) -> bool:
+        _, _, _, trunc, _ = env.step(command)  # type: ignore[arg-type]
+        if on_step is not None:
+            on_step(env)
+        return trunc
+
+    # -- method: plan and ground the passive regions in the first observation --------------------------------
+    seg = OracleSegmenter(env.sim.model, env.sim.data, catalogue)
+    plan: Plan = EmbeddedPlanner().plan(task.instruction, catalogue)
+    stage = next(s for s in plan.stages if s.action != "grasp")
+    try:
+        passive = _ground_passives(stage, obs, seg)
+    except GroundingError as e:
+        return done(False, f"grounding failed: {e}")
+
+    # -- privileged: the oracle's pick ------------------------------------------------------------------------
+    pick = PickPrimitive(kin)
+    pick.reset(task.oracle_grasp(state), io.proprio())
+    truncated = False
+    while not pick.finished and not truncated:
+        pick.update_grasp(task.oracle_grasp(state))
+        truncated = step(pick.step(io.proprio(), io.finger_speed_m_s(), dt))
+    if pick.phase is not PickPhase.DONE:
+        return done(False, f"oracle pick failed: {pick.failure_reason or 'episode time limit'}")
+    hold = pick.step(io.proprio(), io.finger_speed_m_s(), dt)
+    for _ in range(int(config.inspect_hold_s / dt)):
+        step(hold)
+
+    # -- method: in-hand estimate, constraints, solve ------------------------------------------------------------
+    obs = env.observation()
+    assert obs.proprio is not None
+    entry = catalogue.get(stage.active.name)
+    try:
+        active = estimate_in_hand(
+            obs.frames,
+            seg,
+            stage.active.name,
+            obs.proprio.T_world_tcp,
+            region_prompt=prompt_for(stage.active) if stage.active.region else None,
+            region_description=stage.active.description,
+            deformable=entry.kind == "deformable",
+        )
+    except GroundingError as e:
+        return done(False, f"in-hand estimate failed: {e}")
+    anchors = build_anchors(active, passive)
+    constraints = EmbeddedConstraintGenerator().generate(stage, anchors)
+    res = solve_pose(
+        constraints,
+        active.T_tcp_object,
+        T_world_object_ref=active.T_world_object,
+        kinematics=kin,
+        q_seed=obs.proprio.q_rad,
+    )
+    # Diagnostic only (privileged, after the decision): where the oracle would have released.
+    T_tcp_obj_true = invert_T(obs.proprio.T_world_tcp) @ state.T_world(entry.root_body)
+    T_oracle = task.oracle_place(state, obs.proprio.T_world_tcp, T_tcp_obj_true)
+    offset = float(np.linalg.norm((res.T_world_tcp @ T_tcp_obj_true)[:3, 3] - (T_oracle @ T_tcp_obj_true)[:3, 3]))
+    angle = rotation_angle_rad(res.T_world_tcp[:3, :3], T_oracle[:3, :3])
+    info = {
+        "solve_time_s": (res.solve_time_s,),
+        "satisfied": res.satisfied,
+        "reachable": res.reachable,
+        "residuals": res.residuals,
+        "release_offset_m": offset,
+        "release_angle_rad": angle,
+    }
+    if not res.ok:
+        return done(False, f"no feasible release pose (satisfied={res.satisfied}, reachable={res.reachable})", **info)
+
+    # -- shared execution: place, settle, referee ---------------------------------------------------------------
+    clearance = _clearance(res, anchors["active.bottom"], passive, config.clearance_margin_m)
+    place = PlacePrimitive(kin, PlaceConfig(clearance_m=clearance))
+    place.reset(res.T_world_tcp, io.proprio(), q_cmd=pick.q_cmd)
+    while not place.finished and not truncated:
+        truncated = step(place.step(io.proprio(), dt))
+    if place.phase is not PlacePhase.DONE:
+        return done(False, f"place failed: {place.failure_reason or 'episode time limit'}", **info)
+    hold = io.hold()
+    for _ in range(int(config.settle_s / dt)):
+        step(hold)
+    s = env.success()
+    return done(s.success, s.reason, **info)
+
+
+def check_env(task: str, config: CheckConfig = CheckConfig()) -> TaskEnv:
+    """A static, rendering environment at ``config.camera_hz``."""
+    return TaskEnv(task, "static", EnvConfig(rates=Rates(camera_hz=config.camera_hz)))
+
+
+@dataclass(frozen=True)
+class TaskRate:
+    task: str
+    successes: int
+    trials: int
+    median_solve_time_s: float
+    results: tuple[CheckResult, ...]
+
+    def line(self) -> str:
+        fails = "; ".join(f"seed {r.seed}: {r.reason}" for r in self.results if not r.success)
+        return (
+            f"{self.task}: {self.successes}/{self.trials}, median solve {1000 * self.median_solve_time_s:.0f} ms"
+            + (f" — failures: {fails}" if fails else "")
+        )
+
+
+def check_rates(tasks: Iterable[str], seeds: Iterable[int] = range(15), config: CheckConfig = CheckConfig()) -> list[TaskRate]:
+    """:func:`run_check` over ``seeds`` for each task; per task the successes and the median solve time."""
+    out = []
+    for name in tasks:
+        env = check_env(name, config)
+        try:
+            results = tuple(run_check(env, s, config=config) for s in seeds)
+        finally:
+            env.close()
+        times = [t for r in results for t in r.solve_time_s]
+        out.append(
+            TaskRate(name, sum(r.success for r in results), len(results), statistics.median(times) if times else 0.0, results)
+        )
+    return out
+
+
+if __name__ == "__main__":  # python -m dualmanip.semantic.execute_check [TASK ...] [--seeds N]
+    import sys
+
+    from dualmanip.sim.tasks.registry import all_task_names
+
+    args = sys.argv[1:]
+    n = 15
+    if "--seeds" in args:
+        i = args.index("--seeds")
+        n = int(args[i + 1])
+        args = args[:i] + args[i + 2 :]
+    for rate in check_rates(args or all_task_names(), range(n)):
+        print(rate.line(), flush=True)
+        for r in rate.results:
+            off = "" if r.release_offset_m is None else f" offset {1000 * r.release_offset_m:.1f} mm"
+            print(f"    seed {r.seed}: {'ok ' if r.success else 'FAIL'} {r.reason}{off}", flush=True)
