@@ -198,16 +198,11 @@ def view(
     console.print(f"oracle: {'success' if result.success else 'failure'} ({result.reason}); wrote {video.close()}")
 
 
-@app.command()
-def demo(out: Path = typer.Option(DEFAULT_OUT, help="Output folder.")) -> None:
-    """The main job on the embedded defaults (for now: the installation check)."""
-    doctor(json_out=False, out=out, ik_trials=100)
-
-
 def _register_commands() -> None:
-    from dualmanip.commands import geometric
+    from dualmanip.commands import geometric, runtime
 
     geometric.register(app)
+    runtime.register(app)
 
 
 _register_commands()

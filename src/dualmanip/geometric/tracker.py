@@ -84,6 +84,7 @@ class GeometricPath:
         self.T_world_norm: FloatArray | None = None
         self.source: SourceGrasp | None = None
         self.rows_s: FloatArray | None = None
+        self.last: Correspondence | None = None  # the latest frame's correspondence (for recordings)
 
     # -- correspondence --------------------------------------------------------------------------------
     def _run(self, P_world: FloatArray, T_world_norm: np.ndarray) -> tuple[list[Correspondence], dict[str, float]]:
@@ -175,7 +176,7 @@ class GeometricPath:
 
     def reset(self) -> None:
         """Forget the warm start and the grasp (a new object or a new episode)."""
-        self.T_world_norm, self.source, self.rows_s = None, None, None
+        self.T_world_norm, self.source, self.rows_s, self.last = None, None, None, None
 
     # -- grasp -------------------------------------------------------------------------------------------
     def set_grasp(
@@ -200,6 +201,7 @@ class GeometricPath:
             return TransferResult(
                 False, str(exc), None, None, 0.0, float("inf"), 0, {"total": 1e3 * (time.perf_counter() - t0)}
             )
+        self.last = corr
         t1 = time.perf_counter()
         if self.cfg.transfer == "affinity":
             j, cos = transfer_contacts(self.rows_s, corr.A)
@@ -243,3 +245,8 @@ class GeometricPath:
                 timing,
             )
         return TransferResult(True, "ok", T, contacts, confidence, corr.residual_m, n_vis, timing)
+
+
+def canonical_coords(corr: Correspondence, template_points_m: FloatArray) -> FloatArray:
+    """(N, 3) template-frame coordinates of the observed points: row-normalised ``A`` times ``P_ref``."""
+    return (corr.A / np.maximum(corr.A.sum(axis=1, keepdims=True), 1e-12)) @ template_points_m

@@ -99,7 +99,9 @@ def transfer_contacts(rows_s: FloatArray, A_t: FloatArray) -> tuple[np.ndarray, 
     return j, np.clip(cos, 0.0, 1.0)
 
 
-def transfer_contacts_canonical(rows_s: FloatArray, A_t: FloatArray, P_ref: FloatArray) -> tuple[np.ndarray, FloatArray]:
+def transfer_contacts_canonical(
+    rows_s: FloatArray, A_t: FloatArray, P_ref: FloatArray
+) -> tuple[np.ndarray, FloatArray]:
     """Alternative read-out of the same shared-template correspondence: each contact's canonical
     coordinate ``z = Â_s(i,:) P_ref`` (row-normalised) is matched to the target point whose canonical
     coordinate ``Z_t = Â_t P_ref`` is nearest. The argmax of ``C = A_s A_tᵀ`` picks any point inside a

@@ -34,6 +34,7 @@ from dualmanip.semantic.grounding import (
     UP,
     Grounding,
     GroundingError,
+    RegionPoints,
     ground_points,
     region_frame,
     region_points,
@@ -97,6 +98,75 @@ def _frame_T(points: FloatArray, weights: FloatArray) -> FloatArray:
     return make_T(f.axes_world, f.centre_world_m)
 
 
+@dataclass(frozen=True)
+class InHandView:
+    """One look at the held object: its points (world, at capture time) per prompt, and the TCP pose then.
+
+    Build it with :func:`capture_view` as the frames arrive: the oracle segmenter's region masks need the
+    simulator state the frames were rendered at."""
+
+    T_world_tcp: FloatArray
+    points: Mapping[str, RegionPoints]
+
+
+def capture_view(frames: Frames, T_world_tcp: FloatArray, segmenter: Segmenter, prompts: Sequence[str]) -> InHandView:
+    """Segment ``prompts`` in ``frames`` now (every masked point: see ``region_points(cluster=False)``)."""
+    pts = {p: region_points(frames, segmenter, p, cluster=False) for p in prompts}
+    return InHandView(np.asarray(T_world_tcp, float).copy(), pts)
+
+
+def gather_in_hand(views: Sequence[InHandView], prompt: str, T_world_tcp_ref: FloatArray) -> RegionPoints:
+    """``prompt``'s points over every view, each moved rigidly with the gripper to where it would be with the
+    TCP at ``T_world_tcp_ref``: a held object moves with the TCP, so views from several poses fuse into one
+    cloud that shows its sides, front and back."""
+    pts, wts, raw, cams = [], [], [], 0
+    for v in views:
+        rp = v.points.get(prompt)
+        if rp is None or len(rp) == 0:
+            continue
+        T = np.asarray(T_world_tcp_ref, float) @ invert_T(v.T_world_tcp)
+        pts.append(rp.points_world_m @ T[:3, :3].T + T[:3, 3])
+        wts.append(rp.weights)
+        if rp.raw_mean_world_m is not None:
+            raw.append(T[:3, :3] @ rp.raw_mean_world_m + T[:3, 3])
+        cams += rp.camera_count
+    if not pts:
+        return RegionPoints(np.zeros((0, 3)), np.zeros(0), 0)
+    return RegionPoints(np.concatenate(pts), np.concatenate(wts), cams, np.mean(raw, axis=0) if raw else None)
+
+
+def _active_from_points(
+    name: str,
+    pts: RegionPoints,
+    region_pts: RegionPoints | None,
+    T_world_tcp: FloatArray,
+    *,
+    held: bool,
+    region_prompt: str | None,
+    region_description: str,
+    deformable: bool,
+) -> ActiveObject:
+    if len(pts) < 15:
+        raise GroundingError(f"the {name} is not in view ({len(pts)} points); cannot estimate its pose")
+    T_world_object = _frame_T(pts.points_world_m, pts.weights)
+    region = None
+    if region_pts is not None and region_prompt is not None and len(region_pts) >= 15:
+        obj, _, reg = (s.strip() for s in region_prompt.partition(":"))
+        region = ground_points(region_pts, object_name=obj, region=reg or None, description=region_description or reg)
+    T_obj_world = invert_T(T_world_object)
+    return ActiveObject(
+        name=name,
+        T_world_object=T_world_object,
+        T_tcp_object=invert_T(np.asarray(T_world_tcp, float)) @ T_world_object,
+        points_object_m=pts.points_world_m @ T_obj_world[:3, :3].T + T_obj_world[:3, 3],
+        weights=pts.weights,
+        camera_count=pts.camera_count,
+        held=held,
+        deformable=deformable,
+        region=region,
+    )
+
+
 def observe_active(
     frames: Frames,
     segmenter: Segmenter,
@@ -110,35 +180,45 @@ def observe_active(
 ) -> ActiveObject:
     """The active object in one observation; ``T_world_tcp`` is the TCP now (held) or the planned grasp."""
     pts = region_points(frames, segmenter, name)
-    if len(pts) < 15:
-        raise GroundingError(f"the {name} is not in view ({len(pts)} points); cannot estimate its pose")
-    T_world_object = _frame_T(pts.points_world_m, pts.weights)
-    region = None
-    if region_prompt is not None:
-        rp = region_points(frames, segmenter, region_prompt)
-        if len(rp) >= 15:
-            obj, _, reg = (s.strip() for s in region_prompt.partition(":"))
-            region = ground_points(rp, object_name=obj, region=reg or None, description=region_description or reg)
-    T_obj_world = invert_T(T_world_object)
-    p_obj = pts.points_world_m @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
-    return ActiveObject(
-        name=name,
-        T_world_object=T_world_object,
-        T_tcp_object=invert_T(np.asarray(T_world_tcp, float)) @ T_world_object,
-        points_object_m=p_obj,
-        weights=pts.weights,
-        camera_count=pts.camera_count,
+    rp = region_points(frames, segmenter, region_prompt) if region_prompt else None
+    return _active_from_points(
+        name,
+        pts,
+        rp,
+        T_world_tcp,
         held=held,
+        region_prompt=region_prompt,
+        region_description=region_description,
         deformable=deformable,
-        region=region,
     )
 
 
 def estimate_in_hand(
-    frames: Frames, segmenter: Segmenter, name: str, T_world_tcp: FloatArray, **kwargs: object
+    views: Sequence[InHandView],
+    name: str,
+    *,
+    T_world_tcp_ref: FloatArray | None = None,
+    region_prompt: str | None = None,
+    region_description: str = "",
+    deformable: bool = False,
 ) -> ActiveObject:
-    """:func:`observe_active` of the object held in the gripper (``T_world_tcp`` from proprioception)."""
-    return observe_active(frames, segmenter, name, T_world_tcp, held=True, **kwargs)  # type: ignore[arg-type]
+    """The held object from one or more views, expressed at the reference TCP pose (default: the first
+    view's); ``T_tcp_object`` is the in-hand transform the pose solver needs."""
+    if not views:
+        raise GroundingError(f"no view of the {name} in the gripper")
+    T_ref = np.asarray(views[0].T_world_tcp if T_world_tcp_ref is None else T_world_tcp_ref, float)
+    pts = gather_in_hand(views, name, T_ref)
+    rp = gather_in_hand(views, region_prompt, T_ref) if region_prompt else None
+    return _active_from_points(
+        name,
+        pts,
+        rp,
+        T_ref,
+        held=True,
+        region_prompt=region_prompt,
+        region_description=region_description,
+        deformable=deformable,
+    )
 
 
 def nominal_grasp(grasp_region: Grounding) -> FloatArray:

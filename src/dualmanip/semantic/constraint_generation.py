@@ -101,18 +101,28 @@ class EmbeddedConstraintGenerator:
                 ]
             elif container:
                 lo, hi = RELEASE_ABOVE_RIM_M
-                rel = [Above(A["active.bottom"], A["passive0.point"], lo, hi, label="above(active.bottom, passive0.point)")]
+                rel = [
+                    Above(A["active.bottom"], A["passive0.point"], lo, hi, label="above(active.bottom, passive0.point)")
+                ]
                 rel.append(upright)
             else:
                 lo, hi = SEAT_GAP_M
                 rel = [
-                    Above(A["active.bottom"], A["passive0.support"], lo, hi, label="above(active.bottom, passive0.support)"),
+                    Above(
+                        A["active.bottom"],
+                        A["passive0.support"],
+                        lo,
+                        hi,
+                        label="above(active.bottom, passive0.support)",
+                    ),
                     upright,
                 ]
                 active_half = _extent(A)
                 fold: Literal[2, 4] = 4 if _square(g.half_extent_m) and _square(active_half) else 2
                 rel.append(
-                    Parallel(A["active.axis"], A["passive0.axis"], fold=fold, label="parallel(active.axis, passive0.axis)")
+                    Parallel(
+                        A["active.axis"], A["passive0.axis"], fold=fold, label="parallel(active.axis, passive0.axis)"
+                    )
                 )
         elif stage.action == "insert":
             g = A.passive[0]
@@ -127,9 +137,19 @@ class EmbeddedConstraintGenerator:
             rel = [
                 Collinear(A[tip], A["active.up"], slot_top, up, label=f"collinear({tip}+active.up, passive0 vertical)"),
                 PointPlane(
-                    A[tip], slot_top, up, -INSERT_DEPTH_M, -INSERT_DEPTH_M, label=f"point_plane({tip}, passive0.support)"
+                    A[tip],
+                    slot_top,
+                    up,
+                    -INSERT_DEPTH_M,
+                    -INSERT_DEPTH_M,
+                    label=f"point_plane({tip}, passive0.support)",
                 ),
-                Parallel(A[axis], A["passive0.direction"], fold=1 if keyed else 2, label=f"parallel({axis}, passive0.direction)"),
+                Parallel(
+                    A[axis],
+                    A["passive0.direction"],
+                    fold=1 if keyed else 2,
+                    label=f"parallel({axis}, passive0.direction)",
+                ),
             ]
         elif stage.action == "position_between":
             lo, hi = BETWEEN_GAP_M
@@ -137,7 +157,9 @@ class EmbeddedConstraintGenerator:
                 Above(A["active.bottom"], A["between.mid"], lo, hi, label="above(active.bottom, between.mid)"),
                 upright,
                 Perpendicular(
-                    A["active.closing_axis"], A["between.line"], label="perpendicular(active.closing_axis, between.line)"
+                    A["active.closing_axis"],
+                    A["between.line"],
+                    label="perpendicular(active.closing_axis, between.line)",
                 ),
             ]
         else:  # pragma: no cover - Stage validation admits only the four actions
@@ -314,7 +336,12 @@ def constraint_system_prompt(anchors: AnchorSet, schema: dict[str, Any]) -> str:
 
 class _Client(Protocol):
     def chat_validated(
-        self, messages: Sequence[dict[str, Any]], schema: dict[str, Any], parse: Callable[[dict[str, Any]], Any], *, name: str
+        self,
+        messages: Sequence[dict[str, Any]],
+        schema: dict[str, Any],
+        parse: Callable[[dict[str, Any]], Any],
+        *,
+        name: str,
     ) -> Any: ...
 
 

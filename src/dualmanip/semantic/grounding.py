@@ -12,7 +12,8 @@ the far view still fills in what the close one misses) → a robust frame:
 * ``major`` / ``minor``: the sides of the smallest trimmed bounding rectangle in the plane across the
   normal (PCA cannot orient a square seat; the rectangle can), major the longer;
 * the **robust centroid** ``point_world_m``: the centre of the trimmed (2–98 %, weighted) extent in that
-  frame, which unlike the mean is not dragged towards whichever side the cameras happen to see;
+  frame, which unlike the mean is not dragged towards whichever side the cameras happen to see; for an
+  elongated region (a slot) its across-the-axis coordinate is the median of its centre line instead;
 * for an **opening** (a description naming an opening, open top, rim or mouth) the point is instead the
   centre of a circle fitted to the rim band (the top 1.5 cm of the region), at rim height: the visible
   walls of a container are one-sided, its rim is seen nearly all round;
@@ -42,7 +43,7 @@ from dualmanip.sim.cameras import backproject
 from dualmanip.types import CameraFrame, FloatArray
 
 MIN_POINTS = 15
-CLUSTER_VOXEL_M = 0.006
+CLUSTER_VOXEL_M = 0.004
 TRIM = (2.0, 98.0)
 FLAT_RATIO = 0.1  # least / middle principal variance below this: the points form a surface with a normal
 UP = np.array([0.0, 0.0, 1.0])
@@ -104,12 +105,18 @@ class Grounding:
 
 
 # -- point sets -------------------------------------------------------------------------------------------
-def largest_cluster(points: FloatArray, voxel_m: float = CLUSTER_VOXEL_M) -> NDArray[np.bool_]:
-    """Boolean selection of the points in the largest 26-connected cluster of ``voxel_m`` voxels."""
+def largest_cluster(points: FloatArray, voxel_m: float = CLUSTER_VOXEL_M, *, planar: bool = False) -> NDArray[np.bool_]:
+    """Boolean selection of the points in the largest 26-connected cluster of ``voxel_m`` voxels.
+
+    ``planar``: cluster the points' horizontal positions only (8-connected cells), so parts stacked on one
+    another (a latch tower on its slot, whose vertical faces the depth sensor drops) stay together."""
     n = points.shape[0]
     if n < 2:
         return np.ones(n, bool)
-    idx = np.floor(points / voxel_m).astype(np.int64)
+    pts = np.asarray(points, float)
+    if planar:
+        pts = np.column_stack([pts[:, 0], pts[:, 1], np.zeros(n)])
+    idx = np.floor(pts / voxel_m).astype(np.int64)
     idx -= idx.min(axis=0)
     dims = idx.max(axis=0) + 3
     keys = ((idx[:, 0] + 1) * dims[1] + idx[:, 1] + 1) * dims[2] + idx[:, 2] + 1
@@ -133,9 +140,17 @@ def largest_cluster(points: FloatArray, voxel_m: float = CLUSTER_VOXEL_M) -> NDA
 
 
 def region_points(
-    frames: Mapping[str, CameraFrame] | Sequence[CameraFrame], segmenter: Segmenter, prompt: str, *, stride: int = 1
+    frames: Mapping[str, CameraFrame] | Sequence[CameraFrame],
+    segmenter: Segmenter,
+    prompt: str,
+    *,
+    stride: int = 1,
+    cluster: bool = True,
 ) -> RegionPoints:
-    """The region's points over every camera: per camera its largest cluster, weighted by 1 / z^2."""
+    """The region's points over every camera: per camera its largest cluster, weighted by 1 / z^2.
+
+    ``cluster=False`` keeps every masked point: for an object held up in front of a camera, where nothing
+    detached belongs to the mask but the fingers may cut a thin region in two."""
     seq = list(frames.values()) if isinstance(frames, Mapping) else list(frames)
     pts, wts, raw, cams = [], [], [], 0
     for f in seq:
@@ -145,7 +160,10 @@ def region_points(
             continue
         p = cloud.points_world_m
         z = (p - f.T_world_cam[:3, 3]) @ f.T_world_cam[:3, 2]  # optical-axis depth of each point
-        keep = largest_cluster(p)
+        # Cells of 2.5 pixel footprints (at least 4 mm): a far, sparse view stays in one piece, while a
+        # detached part 1 cm away (the bracket posts beside a PCIe groove) is cut off in a close view.
+        voxel = max(CLUSTER_VOXEL_M, 2.5 * float(np.median(z)) / f.intrinsics.fx)
+        keep = largest_cluster(p, voxel, planar=True) if cluster else np.ones(len(p), bool)
         raw.append(p)
         pts.append(p[keep])
         wts.append(1.0 / np.maximum(z[keep], 0.05) ** 2)
@@ -360,6 +378,8 @@ def ground_points(
     z = p[:, 2]
     top, base = weighted_percentile(z, w, TRIM[::-1])
     point = frame.centre_world_m
+    if wants_axis(description):
+        point = _centre_line(p, frame)
     if is_opening(description) or (region is not None and is_opening(region)):
         rim = z >= top - RIM_BAND_M
         if rim.sum() >= MIN_POINTS:
@@ -380,6 +400,23 @@ def ground_points(
         support_z_m=support_level(z, w),
         skew_m=skew,
     )
+
+
+def _centre_line(p: FloatArray, frame: RegionFrame, bin_m: float = 0.004) -> FloatArray:
+    """The centre of an elongated region, its across-the-axis coordinate taken as the median over short
+    stretches along the axis of the midpoint between the stretch's two edges: where the edges run slantwise
+    across the pixel grid, their one-pixel quantisation averages out along the length."""
+    u, v = frame.axes_world[:, 0], frame.axes_world[:, 1]
+    d = p - frame.centre_world_m
+    a, b = d @ u, d @ v
+    mids = []
+    for k in np.unique(np.floor(a / bin_m)):
+        sel = np.floor(a / bin_m) == k
+        if sel.sum() >= 3:
+            mids.append(0.5 * (b[sel].min() + b[sel].max()))
+    if len(mids) < 5:
+        return frame.centre_world_m
+    return frame.centre_world_m + float(np.median(mids)) * v
 
 
 def support_level(z: FloatArray, w: FloatArray, bin_m: float = 0.002) -> float:

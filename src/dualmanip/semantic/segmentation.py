@@ -101,11 +101,15 @@ class OracleSegmenter:
     """Masks from the simulator's segmentation image (geom ids): the named oracle stand-in for SAM 3.
 
     ``data`` must hold the state the frame was rendered at (the latest camera frame is at most one camera
-    period old; for objects at rest that is the same state). See the module doc for what it reads.
+    period old; for objects at rest that is the same state): a region cut by a box in a frame more than
+    ``max_frame_age_s`` older than ``data`` raises :class:`InvalidInputError`. See the module doc.
     """
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, catalogue: Catalogue) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, data: mujoco.MjData, catalogue: Catalogue, *, max_frame_age_s: float = 0.3
+    ) -> None:
         self.model, self.data, self.catalogue = model, data, catalogue
+        self.max_frame_age_s = max_frame_age_s
         self._body_ids: dict[str, int] = {}
 
     @property
@@ -134,6 +138,12 @@ class OracleSegmenter:
         else:
             mask = self._pixels_of(frame, region.bodies)
             if region.local_box is not None:
+                age = float(self.data.time) - frame.time_s
+                if abs(age) > self.max_frame_age_s:
+                    raise InvalidInputError(
+                        f"the {frame.camera!r} frame is {age:.2f} s older than the simulator state; the oracle "
+                        "segmenter cuts regions with the current body pose, so segment frames as they arrive"
+                    )
                 mask &= ~self._pixels_of(frame, region.bodies[:1]) | self._box_pixels(frame, region)
         return Mask(frame.camera, mask, 1.0 if mask.any() else 0.0, label)
 

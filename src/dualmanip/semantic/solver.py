@@ -104,7 +104,9 @@ class _Problem:
         parts.append(np.array([max(ws.min_z_m + 0.005 - p[2], 0.0), max(reach, 0.0)]))
         if self.T_reach is not None:
             rot = Rotation.from_matrix(self.T_reach[:3, :3].T @ T_tcp[:3, :3]).as_rotvec()
-            parts.append(np.sqrt(self.cfg.reach_weight) * np.concatenate([p - self.T_reach[:3, 3], ANGLE_SCALE_M * rot]))
+            parts.append(
+                np.sqrt(self.cfg.reach_weight) * np.concatenate([p - self.T_reach[:3, 3], ANGLE_SCALE_M * rot])
+            )
         return np.concatenate(parts)
 
     def solve(self, x0: FloatArray) -> FloatArray:
@@ -148,7 +150,9 @@ def solve_pose(
     for k, R0 in enumerate(starts):
         n += 1
         prob = _Problem(constraints, T_obj_tcp, T_ref, R0, config)
-        x0 = np.concatenate([warm_start.T_world_object[:3, 3] if (k == 0 and warm_start) else T_ref[:3, 3], np.zeros(3)])
+        x0 = np.concatenate(
+            [warm_start.T_world_object[:3, 3] if (k == 0 and warm_start) else T_ref[:3, 3], np.zeros(3)]
+        )
         x = prob.solve(x0)
         T = prob.pose(x)
         reachable, q, margin = None, None, None

@@ -1,0 +1,127 @@
+"""`dualmanip run` (one episode of a method) and `dualmanip demo` (the main job on embedded defaults)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+console = Console()
+DEFAULT_OUT = Path("outputs")
+
+
+def run_one(
+    task: str, setting: str, method_name: str, seed: int, *, record: bool, out: Path, show_progress: bool = True
+) -> tuple[dict[str, object], list[Path]]:
+    from dualmanip.methods.registry import get_method
+    from dualmanip.runtime.episode import run_episode
+    from dualmanip.sim.env import EnvConfig, TaskEnv
+    from dualmanip.sim.tasks.registry import check_setting, get_task
+
+    t = get_task(task)
+    check_setting(setting)
+    method = get_method(method_name)
+    env = TaskEnv(t, setting, EnvConfig())
+    rec = None
+    if record:
+        from dualmanip.viz.recording import EpisodeRecorder
+
+        stem = out / f"{method_name}_{task}_{setting}_{seed}"
+        rec = EpisodeRecorder(
+            stem.with_suffix(".rrd"),
+            stem.with_suffix(".mp4"),
+            fps=env.config.rates.camera_hz,
+            title=f"{method_name} | {task} | {setting} | seed {seed}",
+        )
+    limit = t.max_episode_s
+    cols = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed:.1f}/{task.total:.0f} s sim"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*cols, console=console, disable=not show_progress, transient=True) as prog:
+        bar = prog.add_task(f"{method_name} · {task} · {setting} · seed {seed}", total=limit + 1.5)
+        seen = [0]
+
+        def on_tick(e: TaskEnv, m: object) -> None:
+            prog.update(bar, completed=min(e.sim.time_s, limit + 1.5) if e.sim else 0)
+            if rec is None or e.sim is None:
+                return
+            t_now = e.sim.time_s
+            phase = ""
+            rec.frames(t_now, e.frames, caption=f"{method_name}{' | perturbing' if e.perturber.active else ''}")
+            ev = getattr(m, "events", [])
+            for tt, text in ev[seen[0] :]:
+                rec.event(tt, text)
+            seen[0] = len(ev)
+            v = getattr(m, "last_verdict", None)
+            if v is not None and e.frames and abs(next(iter(e.frames.values())).time_s - t_now) < 1e-6:
+                rec.grasp(t_now, v[0], v[1], v[2], v[3])
+                path = getattr(m, "path", None)
+                if path is not None and getattr(path, "last", None) is not None:
+                    from dualmanip.sim.geometry import transform_points
+                    from dualmanip.geometric.samples import normalizer
+                    import numpy as np
+
+                    corr = path.last
+                    T = corr.T_world_norm @ np.linalg.inv(normalizer(path.template))
+                    rec.cloud(t_now, "object_cloud", corr.points_m)
+                    rec.correspondences(
+                        t_now, transform_points(T, path.template.points_m), corr.points_m, corr.A.argmax(axis=1)
+                    )
+            del phase
+
+        result = run_episode(env, method, seed, on_tick=on_tick)
+    env.close()
+    files = rec.close() if rec is not None else []
+    return result.to_dict(), files
+
+
+def _summary(r: dict[str, object]) -> str:
+    lat = r.get("adaptation_latency_median_ms")
+    lat_s = f"{lat:.1f} ms median / {r.get('adaptation_latency_p95_ms'):.1f} ms p95" if lat is not None else "n/a"
+    return (
+        f"{'SUCCESS' if r['success'] else 'FAILURE'}: {r['reason']}\n"
+        f"  method status: {r['method_status']}\n"
+        f"  geometric updates: {r['geometric_updates']}, replans: {r['replans']}, rejected grasps: {r['rejected_grasps']}\n"
+        f"  adaptation latency: {lat_s}\n"
+        f"  simulated {r['sim_time_s']:.1f} s in {r['wall_time_s']:.1f} s wall; perturbation: {'; '.join(r['perturbation_events']) or 'none'}"  # type: ignore[arg-type]
+    )
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def run(
+        task: str = typer.Option(..., "--task", "-t"),
+        setting: str = typer.Option("static", "--setting", "-s"),
+        method: str = typer.Option("dualmanip", "--method", "-m"),
+        seed: int = typer.Option(0, "--seed"),
+        record: bool = typer.Option(False, "--record", help="Write a rerun .rrd and an MP4 of the episode."),
+        out: Path = typer.Option(DEFAULT_OUT),
+        json_out: bool = typer.Option(False, "--json"),
+    ) -> None:
+        """Run one episode and print success, reason, geometric updates, replans and adaptation latency."""
+        result, files = run_one(task, setting, method, seed, record=record, out=out, show_progress=not json_out)
+        if json_out:
+            print(json.dumps({**result, "files": [str(f) for f in files]}, indent=2))
+        else:
+            console.print(_summary(result))
+            for f in files:
+                console.print(f"  wrote {f}")
+        if not result["success"]:
+            raise typer.Exit(1)
+
+    @app.command()
+    def demo(out: Path = typer.Option(DEFAULT_OUT), seed: int = typer.Option(0)) -> None:
+        """DualManip on snake-placement under continuous change (embedded defaults), recorded."""
+        result, files = run_one("snake-placement", "continuous", "dualmanip", seed, record=True, out=out)
+        console.print(_summary(result))
+        for f in files:
+            console.print(f"  wrote {f}")
+        rrd = [f for f in files if f.suffix == ".rrd"]
+        if rrd:
+            console.print(f"Open the recording with: .venv/bin/rerun {rrd[0]}   (the video plays anywhere)")

@@ -1,0 +1,318 @@
+"""DualManip: the slow semantic path once (and on replan requests), the fast geometric path every frame.
+
+Per episode:
+
+1. **Semantic path** (worker thread, charged at the declared VLM latency): plan the stages, ground the
+   passive regions, initialise the grasp inside the grounded region (antipodal sampler + feasibility).
+2. **Interaction module**: the initial grasp is re-checked on the latest scene and approved by the gate;
+   the geometric path is anchored on it (``A_s``, the contacts' rows — once per grasp).
+3. **Geometric path** (every camera frame, charged by its measured wall-clock time): correspondence →
+   transferred contacts → rebuilt grasp → feasibility → gate → the pick primitive's target. Unreliable or
+   infeasible updates are never commanded; several in a row trigger an asynchronous semantic re-grounding
+   while the arm holds still.
+4. **Placement**: the in-hand pose is estimated from the observation; the stage's constraints are solved
+   for the release pose; the shared place primitive executes it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Generator
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dualmanip.geometric.checkpoint import default_path, load_checkpoint
+from dualmanip.geometric.tracker import GeometricPath, TrackerConfig, canonical_coords
+from dualmanip.interaction.feasibility import FeasibilityChecker
+from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
+from dualmanip.methods.perception import object_view, robot_geom_lut, scene_cloud
+from dualmanip.methods.placement import plan_release
+from dualmanip.methods.semantic_job import SemanticFailure, SemanticResult, initial_grasp, make_plan, snapshot
+from dualmanip.robot.io import RobotCommand
+from dualmanip.robot.kinematics import ArmKinematics
+from dualmanip.robot.pick import PickPhase, PickPrimitive
+from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
+from dualmanip.runtime.async_worker import AsyncWorker
+from dualmanip.runtime.clock import Latency, LatencyScheduler
+from dualmanip.runtime.method import MethodContext, MethodStats
+from dualmanip.semantic.planner import get_planner
+from dualmanip.semantic.segmentation import prompt_for
+from dualmanip.types import FloatArray, Observation
+
+Gen = Generator[RobotCommand | None, Observation, None]
+
+
+@dataclass(frozen=True)
+class DualManipConfig:
+    planner: str = "embedded"
+    max_replans: int = 3
+    failures_to_replan: int = 4  # consecutive unreliable/infeasible geometric updates
+    region_radius_m: float = 0.01  # canonical distance that keeps a point in the transferred grasp region
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+
+
+class DualManip:
+    name = "dualmanip"
+
+    def __init__(self, config: DualManipConfig = DualManipConfig()) -> None:
+        self.config = config
+        self._stats = MethodStats()
+        self._done = False
+        self._failure = ""
+        self._gen: Gen | None = None
+        self.events: list[tuple[float, str]] = []
+        self.last_verdict: tuple[FloatArray, FloatArray | None, bool, str] | None = None  # for recordings
+
+    # -- Method protocol ---------------------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        return self._done
+
+    @property
+    def failure_reason(self) -> str:
+        return self._failure
+
+    @property
+    def stats(self) -> MethodStats:
+        return self._stats
+
+    def reset(self, ctx: MethodContext, obs: Observation) -> None:
+        self.ctx = ctx
+        self._stats, self._done, self._failure, self.events = MethodStats(), False, "", []
+        self.kin = ctx.kinematics
+        self.checker = FeasibilityChecker(self.kin)
+        self.gate = GraspGate(self.checker)
+        self.worker: AsyncWorker[SemanticResult] = AsyncWorker()
+        self.worker_checker = FeasibilityChecker(ArmKinematics(self.kin.model))  # its own MjData: thread-safe
+        self.robot_lut = robot_geom_lut(self.kin.model)
+        self.planner = get_planner(self.config.planner)
+        self.rng = np.random.default_rng([ctx.seed, 11])
+        self.plan, self.grasp_stage, self.move_stage = make_plan(self.planner, ctx.instruction, ctx.catalogue)
+        entry = ctx.catalogue.get(self.grasp_stage.active.name)
+        self.entry = entry
+        self.path = GeometricPath(
+            load_checkpoint(default_path(entry.name), expect_object=entry.name), self.config.tracker
+        )
+        self._gen = self._run(obs)
+        next(self._gen)
+
+    def step(self, obs: Observation) -> RobotCommand | None:
+        if self._done or self._gen is None:
+            return None
+        try:
+            return self._gen.send(obs)
+        except StopIteration:
+            self._done = True
+            return None
+
+    # -- helpers -------------------------------------------------------------------------------------------
+    def _event(self, t: float, text: str) -> None:
+        self.events.append((t, text))
+        self._stats.notes.append(f"{t:.2f}s {text}")
+
+    def _fail(self, reason: str) -> None:
+        self._failure = reason
+
+    def _declared_s(self) -> float | None:
+        return self.ctx.latency.vlm_call_s  # the embedded planner stands in for a model call: charge one
+
+    def _request_semantic(self, obs: Observation, q_seed: FloatArray) -> None:
+        """Snapshot now (segmenter on the current frames), plan and initialise the grasp in the worker."""
+        snap = snapshot(obs, self.ctx.segmenter, self.grasp_stage, self.move_stage, self.robot_lut)
+        rng = np.random.default_rng(self.rng.integers(2**31))
+        checker = self.worker_checker
+
+        def job() -> SemanticResult:
+            g, v, tried, rej = initial_grasp(snap, checker, q_seed, rng)
+            return SemanticResult(self.plan, snap, g, v, tried, rej)
+
+        self.worker.submit(job, input_time_s=obs.time_s, declared_latency_s=self._declared_s(), label="semantic")
+
+    def _wait_semantic(
+        self, obs: Observation, hold: RobotCommand | None
+    ) -> Generator[RobotCommand | None, Observation, tuple[SemanticResult | None, Observation]]:
+        while True:
+            done = self.worker.poll(obs.time_s)
+            if done:
+                r = done[-1]
+                if r.error is not None:
+                    self._event(obs.time_s, f"semantic path failed: {r.error}")
+                    return None, obs
+                self._event(obs.time_s, f"semantic result after {r.latency_s:.2f} s (wall {r.wall_s:.2f} s)")
+                return r.value, obs
+            obs = yield hold
+
+    def _approve(
+        self,
+        T: FloatArray,
+        opening: float,
+        obs: Observation,
+        view_pts: FloatArray,
+        in_region: np.ndarray,
+        scene: FloatArray,
+        confidence: float,
+    ) -> tuple[ApprovedGrasp | None, str]:
+        assert obs.proprio is not None
+        verdict = self.checker.check(
+            T,
+            opening,
+            scene_points=scene,
+            object_points=view_pts,
+            region_mask=in_region,
+            confidence=confidence,
+            q_seed=obs.proprio.q_rad,
+        )
+        approved = self.gate.approve(T, opening, verdict, obs.time_s)
+        reason = "feasible" if approved else "; ".join(verdict.reasons) or "refused by the gate"
+        self.last_verdict = (T, None, approved is not None, reason)
+        return approved, reason
+
+    # -- the episode -----------------------------------------------------------------------------------------
+    def _run(self, obs: Observation) -> Gen:
+        obs = yield None
+        assert obs.proprio is not None
+        self._request_semantic(obs, obs.proprio.q_rad)
+        result, obs = yield from self._wait_semantic(obs, None)
+        pick = PickPrimitive(self.kin)
+        dt = self.ctx.rates.control_dt_s
+        attempts = 0
+        while True:
+            if result is None:
+                self._fail("semantic path produced no feasible grasp")
+                return
+            # Interaction module: re-check the initial grasp on the latest scene and anchor the geometric path.
+            snap = result.snapshot
+            src = result.verdict.T_world_grasp
+            self.path.reset()
+            corr = self.path.set_grasp(snap.view.points_m, src, result.grasp.contacts_world_m)
+            # The grounded region in template coordinates (once per grasp): later frames carry it through A_t.
+            near = cKDTree(snap.view.points_m).query(corr.points_m)[1]
+            region_ref = canonical_coords(corr, self.path.template.points_m)[snap.view.in_region[near]]
+            region_tree = cKDTree(region_ref)
+            opening = result.grasp.opening_m
+            approved, why = self._approve(
+                src, opening, obs, snap.view.points_m, snap.view.in_region, scene_cloud(obs.frames, self.robot_lut), 1.0
+            )
+            if approved is None:
+                self._event(obs.time_s, f"initial grasp rejected on the latest scene: {why}")
+            assert obs.proprio is not None
+            pick.reset(approved.T_world_grasp if approved else src, obs.proprio)
+            holding = approved is None  # nothing approved yet: hold until the geometric path approves one
+            pending: LatencyScheduler[ApprovedGrasp | None] = LatencyScheduler()
+            failures = 0
+            last_frame = max((f.time_s for f in obs.frames.values()), default=-1.0)
+            hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), 0.14)
+            replan = False
+            while not pick.finished:
+                obs = yield (hold_cmd if holding else pick.step(obs.proprio, self._finger_speed(obs), dt))  # type: ignore[arg-type]
+                assert obs.proprio is not None
+                frame_t = max((f.time_s for f in obs.frames.values()), default=-1.0)
+                if frame_t > last_frame and pick.phase in (PickPhase.PREGRASP, PickPhase.APPROACH):
+                    last_frame = frame_t
+                    update = self._geometric_update(obs, opening, region_tree)
+                    pending.submit(update[0], frame_t, Latency.measured(update[1], "geometric"))
+                for d in pending.poll(obs.time_s):
+                    if d.payload is not None:
+                        failures = 0
+                        if holding:
+                            pick.reset(d.payload.T_world_grasp, obs.proprio)
+                            holding = False
+                        else:
+                            pick.update_grasp(d.payload.T_world_grasp)
+                    else:
+                        failures += 1
+                if failures >= self.config.failures_to_replan and pick.phase in (
+                    PickPhase.PREGRASP,
+                    PickPhase.APPROACH,
+                ):
+                    replan = True
+                    break
+            if pick.phase is PickPhase.DONE:
+                break
+            attempts += 1
+            self._stats.replans += 1
+            if attempts > self.config.max_replans:
+                self._fail(
+                    f"gave up after {self.config.max_replans} replans ({pick.failure_reason or 'unreliable geometric updates'})"
+                )
+                return
+            why = "unreliable/infeasible geometric updates" if replan else f"pick failed: {pick.failure_reason}"
+            self._event(obs.time_s, f"replanning: {why}")
+            hold_now = RobotCommand(obs.proprio.q_rad.copy(), 0.14)
+            self._request_semantic(obs, obs.proprio.q_rad)
+            result, obs = yield from self._wait_semantic(obs, hold_now)
+
+        # Placement (semantic path's constraint solver, local computation charged by its wall time).
+        q_cmd = pick.q_cmd
+        hold = RobotCommand(q_cmd.copy(), 0.0) if q_cmd is not None else None
+        for _ in range(int(0.3 / dt)):
+            obs = yield hold
+        t0 = time.perf_counter()
+        try:
+            release = plan_release(
+                obs, self.ctx.segmenter, self.move_stage, result.snapshot.passive, self.kin, self.entry
+            )
+        except Exception as exc:  # a typed grounding/solver failure ends the episode with its reason
+            self._fail(f"no release pose: {exc}")
+            return
+        wall = time.perf_counter() - t0
+        t_ready = obs.time_s + wall
+        while obs.time_s < t_ready:
+            obs = yield hold
+        assert obs.proprio is not None
+        place = PlacePrimitive(self.kin, PlaceConfig(clearance_m=release.clearance_m))
+        place.reset(release.T_world_tcp, obs.proprio, q_cmd=q_cmd)
+        while not place.finished:
+            obs = yield place.step(obs.proprio, dt)  # type: ignore[arg-type]
+        if place.phase is not PlacePhase.DONE:
+            self._fail(f"place failed: {place.failure_reason}")
+            return
+        self._event(obs.time_s, "placed")
+
+    def _finger_speed(self, obs: Observation) -> float:
+        # Proprioception: the finger speed follows from successive widths; the sim I/O exposes it directly.
+        w = obs.proprio.gripper_width_m if obs.proprio else 0.0
+        prev = getattr(self, "_prev_width", w)
+        self._prev_width = w
+        return abs(w - prev) / self.ctx.rates.control_dt_s
+
+    def _geometric_update(
+        self, obs: Observation, opening: float, region_tree: cKDTree
+    ) -> tuple[ApprovedGrasp | None, float]:
+        """One frame of the geometric path + feasibility + gate; returns the approval (or None) and the
+        wall-clock seconds it took (the latency charged before it may act)."""
+        t0 = time.perf_counter()
+        view = object_view(obs.frames, self.ctx.segmenter, prompt_for(self.grasp_stage.active, region=False), None)
+        res = self.path.update(view.points_m)
+        self._stats.geometric_updates += 1
+        approved = None
+        if res.ok and res.T_world_grasp is not None and self.path.last is not None:
+            Z = canonical_coords(self.path.last, self.path.template.points_m)
+            d, _ = region_tree.query(Z)
+            # The grounded region, carried through the template: no re-segmentation of the region.
+            in_region = np.zeros(len(view.points_m), bool)
+            src_idx = cKDTree(view.points_m).query(self.path.last.points_m)[1]
+            in_region[src_idx[d < self.config.region_radius_m]] = True
+            approved, why = self._approve(
+                res.T_world_grasp,
+                opening,
+                obs,
+                view.points_m,
+                in_region,
+                scene_cloud(obs.frames, self.robot_lut),
+                res.confidence,
+            )
+        else:
+            self.last_verdict = (
+                res.T_world_grasp if res.T_world_grasp is not None else np.eye(4),
+                res.contacts_world_m,
+                False,
+                res.reason,
+            )
+        if approved is None:
+            self._stats.rejected_grasps += 1
+        wall = time.perf_counter() - t0
+        self._stats.adaptation_latency_s.append(wall)
+        return approved, wall

@@ -1,0 +1,29 @@
+"""Methods by name (DualManip and the baselines), with "did you mean …?" for unknown names."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from dualmanip.errors import UnknownNameError
+from dualmanip.runtime.method import Method
+
+
+def _dualmanip() -> Method:
+    from dualmanip.methods.dualmanip import DualManip
+
+    return DualManip()
+
+
+METHODS: dict[str, Callable[[], Method]] = {"dualmanip": _dualmanip}
+
+
+def register_method(name: str, factory: Callable[[], Method]) -> None:
+    if name in METHODS:
+        raise ValueError(f"method {name!r} registered twice")
+    METHODS[name] = factory
+
+
+def get_method(name: str) -> Method:
+    if name not in METHODS:
+        raise UnknownNameError("method", name, METHODS)
+    return METHODS[name]()

@@ -1,0 +1,97 @@
+"""The semantic path as one job: plan, ground, initialise the grasp — run off the control loop.
+
+:func:`snapshot` is taken in the control loop (it calls the shared segmenter on the current frames, which
+in simulation reads the renderer's id image); :func:`run_semantic` then runs in the worker thread on that
+snapshot only, so it never races the simulation. Its model calls are charged at the declared VLM latency
+by the caller (:class:`~dualmanip.runtime.async_worker.AsyncWorker`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dualmanip.errors import DualManipError
+from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityVerdict
+from dualmanip.interaction.grasp_sampler import AntipodalSampler, GraspCandidate
+from dualmanip.methods.perception import ObjectView, object_view, scene_cloud
+from dualmanip.semantic.grounding import Grounding, ground
+from dualmanip.semantic.plan import Plan, Stage
+from dualmanip.semantic.planner import Planner
+from dualmanip.semantic.segmentation import prompt_for
+from dualmanip.sim.tasks.base import Catalogue
+from dualmanip.types import FloatArray, Observation
+
+
+class SemanticFailure(DualManipError):
+    """The semantic path could not produce a plan or a feasible initial grasp; the reason says why."""
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    time_s: float
+    obs: Observation
+    view: ObjectView
+    scene_m: FloatArray
+    passive: tuple[Grounding, ...]
+    grasp_stage: Stage
+    move_stage: Stage
+
+
+@dataclass(frozen=True)
+class SemanticResult:
+    plan: Plan
+    snapshot: Snapshot
+    grasp: GraspCandidate
+    verdict: FeasibilityVerdict
+    candidates_tried: int
+    rejections: tuple[str, ...]
+
+
+def make_plan(planner: Planner, instruction: str, catalogue: Catalogue) -> tuple[Plan, Stage, Stage]:
+    plan = planner.plan(instruction, catalogue)
+    grasp = next((s for s in plan.stages if s.action == "grasp"), None)
+    move = next((s for s in plan.stages if s.action != "grasp"), None)
+    if grasp is None or move is None:
+        raise SemanticFailure(f"the plan has no grasp-then-move stages: {[s.action for s in plan.stages]}")
+    return plan, grasp, move
+
+
+def snapshot(
+    obs: Observation, segmenter: object, grasp_stage: Stage, move_stage: Stage, robot_lut: np.ndarray
+) -> Snapshot:
+    view = object_view(
+        obs.frames, segmenter, prompt_for(grasp_stage.active, region=False), prompt_for(grasp_stage.active)
+    )
+    passive = tuple(
+        ground(obs.frames, segmenter, prompt_for(ref), description=ref.description) for ref in move_stage.passive
+    )  # type: ignore[arg-type]
+    return Snapshot(obs.time_s, obs, view, scene_cloud(obs.frames, robot_lut), passive, grasp_stage, move_stage)
+
+
+def initial_grasp(
+    snap: Snapshot, checker: FeasibilityChecker, q_seed: FloatArray, rng: np.random.Generator, *, n_candidates: int = 48
+) -> tuple[GraspCandidate, FeasibilityVerdict, int, tuple[str, ...]]:
+    """Best feasible grasp among the sampler's candidates whose contacts lie in the grounded region."""
+    v = snap.view
+    if len(v.points_m) < 32 or v.in_region.sum() < 8:
+        raise SemanticFailure(
+            f"the object or its grasp region is not visible ({len(v.points_m)} points, {int(v.in_region.sum())} in the region)"
+        )
+    cands = AntipodalSampler().sample(v.points_m, v.in_region, rng=rng, n_candidates=n_candidates)
+    reasons: list[str] = []
+    for i, c in enumerate(sorted(cands, key=lambda c: -c.score)):
+        verdict = checker.check(
+            c.T_world_grasp,
+            c.opening_m,
+            scene_points=snap.scene_m,
+            object_points=v.points_m,
+            region_mask=v.in_region,
+            q_seed=q_seed,
+        )
+        if verdict.feasible:
+            return c, verdict, i + 1, tuple(reasons)
+        reasons.append(verdict.reasons[0] if verdict.reasons else "infeasible")
+    common = max(set(reasons), key=reasons.count) if reasons else "no candidates in the region"
+    raise SemanticFailure(f"no feasible grasp among {len(cands)} candidates (most common: {common})")

@@ -1,0 +1,110 @@
+"""One episode: a task world, a method, the shared execution backend and the referee.
+
+This is the function the CLI (`dualmanip run`), the demo and the benchmark call. The method gets the
+observation every control tick and returns commands; every command goes through the robot I/O's
+validation; after the method finishes (or the episode's time runs out) the scene settles and the task's
+success check judges the physical outcome.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from dualmanip.robot.kinematics import ArmKinematics
+from dualmanip.runtime.method import LatencyPolicy, Method, MethodContext
+from dualmanip.sim.env import EnvConfig, TaskEnv
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    task: str
+    setting: str
+    method: str
+    seed: int
+    success: bool
+    reason: str
+    method_status: str
+    sim_time_s: float
+    wall_time_s: float
+    geometric_updates: int
+    replans: int
+    rejected_grasps: int
+    adaptation_latency_median_ms: float | None
+    adaptation_latency_p95_ms: float | None
+    perturbation_events: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+def run_episode(
+    env: TaskEnv,
+    method: Method,
+    seed: int,
+    *,
+    latency: LatencyPolicy = LatencyPolicy(),
+    settle_s: float = 1.5,
+    on_tick: Callable[[TaskEnv, Method], None] | None = None,
+) -> EpisodeResult:
+    from dualmanip.semantic.segmentation import OracleSegmenter
+
+    wall0 = time.perf_counter()
+    obs, _ = env.reset(seed)
+    assert env.sim is not None
+    cat = env.task.catalogue()
+    ctx = MethodContext(
+        kinematics=ArmKinematics(env.sim.model),
+        segmenter=OracleSegmenter(env.sim.model, env.sim.data, cat),
+        catalogue=cat,
+        instruction=env.task.instruction,
+        rates=env.config.rates,
+        latency=latency,
+        seed=seed,
+    )
+    method.reset(ctx, obs)
+    truncated = False
+    while not method.done and not truncated:
+        obs, _, _, truncated, _ = env.step(method.step(obs))
+        if on_tick is not None:
+            on_tick(env, method)
+    hold = env.io.hold()
+    for _ in range(int(settle_s / env.sim.rates.control_dt_s)):
+        env.step(hold)
+        if on_tick is not None:
+            on_tick(env, method)
+    verdict = env.success()
+    st = method.stats
+    lat = np.asarray(st.adaptation_latency_s) * 1e3
+    status = method.failure_reason or ("finished" if method.done else "episode time limit")
+    reason = (
+        verdict.reason
+        if verdict.success or not method.failure_reason
+        else f"{verdict.reason} ({method.failure_reason})"
+    )
+    return EpisodeResult(
+        task=env.task.name,
+        setting=env.setting,
+        method=method.name,
+        seed=seed,
+        success=verdict.success,
+        reason=reason,
+        method_status=status,
+        sim_time_s=round(env.sim.time_s, 3),
+        wall_time_s=round(time.perf_counter() - wall0, 3),
+        geometric_updates=st.geometric_updates,
+        replans=st.replans,
+        rejected_grasps=st.rejected_grasps,
+        adaptation_latency_median_ms=round(float(np.median(lat)), 2) if len(lat) else None,
+        adaptation_latency_p95_ms=round(float(np.percentile(lat, 95)), 2) if len(lat) else None,
+        perturbation_events=[f"{t:.2f}s {e}" for t, e in env.perturber.events],
+        notes=list(st.notes),
+    )
+
+
+def default_env(task: str, setting: str) -> TaskEnv:
+    return TaskEnv(task, setting, EnvConfig())

@@ -1,0 +1,77 @@
+"""The interface every manipulation method implements (DualManip and each baseline).
+
+A method lives inside the episode loop (:mod:`dualmanip.runtime.episode`): it is reset with the
+instruction and the first observation, sees every control tick's observation (new camera frames arrive at
+the camera rate; compare ``frame.time_s``), and returns the next robot command. What it may use is in
+:class:`MethodContext` — the robot's own kinematics, the shared segmenter (the oracle in simulation, the
+same for every method), the scene catalogue (names a planner grounds against) and the latency policy. It
+never receives simulator state.
+
+Latency in the loop: a method charges its computation to the clock through ``ctx.charge(...)`` /
+:class:`~dualmanip.runtime.clock.LatencyScheduler`; a result computed from a frame at time ``t`` may be
+acted on only at ``t + latency_s``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from dualmanip.robot.io import RobotCommand
+from dualmanip.robot.kinematics import ArmKinematics
+from dualmanip.runtime.clock import Rates
+from dualmanip.sim.tasks.base import Catalogue
+from dualmanip.types import Observation
+
+
+@dataclass(frozen=True)
+class LatencyPolicy:
+    """How model calls are charged: a declared figure per call kind (the paper's measurements by
+    default) or the measured wall-clock time of a real endpoint (``declared=None``)."""
+
+    vlm_call_s: float | None = 6.376  # GPT-5.6 call, the paper's Table III
+    local_vlm_call_s: float = 4.329  # Qwen3.5-2B local
+    charge_local_compute: bool = True  # local computation is charged by its measured wall-clock time
+
+
+@dataclass
+class MethodContext:
+    kinematics: ArmKinematics
+    segmenter: Any  # dualmanip.semantic.segmentation.Segmenter (the shared one)
+    catalogue: Catalogue
+    instruction: str
+    rates: Rates
+    latency: LatencyPolicy = field(default_factory=LatencyPolicy)
+    seed: int = 0
+
+
+@dataclass
+class MethodStats:
+    """What a method reports at the end of an episode (for `dualmanip run` and the benchmark)."""
+
+    geometric_updates: int = 0
+    replans: int = 0
+    adaptation_latency_s: list[float] = field(default_factory=list)
+    rejected_grasps: int = 0
+    notes: list[str] = field(default_factory=list)
+
+
+class Method(Protocol):
+    name: str
+
+    def reset(self, ctx: MethodContext, obs: Observation) -> None: ...
+
+    def step(self, obs: Observation) -> RobotCommand | None:
+        """One control tick: the next command (None = hold still)."""
+        ...
+
+    @property
+    def done(self) -> bool:
+        """The method considers the task finished (or given up: see ``failure_reason``)."""
+        ...
+
+    @property
+    def failure_reason(self) -> str: ...
+
+    @property
+    def stats(self) -> MethodStats: ...
