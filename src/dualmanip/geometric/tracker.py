@@ -40,13 +40,14 @@ class TrackerConfig:
     log_domain: bool = False  # inference uses the scaling form (same fixed point, ~8x cheaper)
     min_confidence: float = 0.35
     max_residual_m: float = 0.02  # mean distance of the rigidly mapped canonical points to the cloud
-    reinit_residual_m: float = 0.008  # above this, the warm start is abandoned for a heading search
+    reinit_residual_m: float = 0.015  # above this, the warm start is abandoned for a heading search
     refine_passes: int = 1  # extra passes from the refined pose (each re-centres the observation)
     # "canonical": nearest target in template coordinates; "affinity": the paper's argmax of A_s A_tᵀ.
     # Chosen by `dualmanip corr-eval` measurements (see the closing notes / README).
     transfer: Literal["canonical", "affinity"] = "canonical"
     canonical_tol_m: float = 0.01  # canonical-coordinate mismatch at which confidence halves
     threads: int = 2
+    iterations: int | None = 10  # Sinkhorn iterations at run time (None: the checkpoint's own setting)
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 
 from dualmanip.geometric.checkpoint import default_path, load_checkpoint
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig, canonical_coords
-from dualmanip.interaction.feasibility import FeasibilityChecker
+from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityConfig
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
 from dualmanip.methods.perception import object_view, robot_geom_lut, scene_cloud
 from dualmanip.methods.placement import plan_release
@@ -49,8 +49,13 @@ class DualManipConfig:
     planner: str = "embedded"
     max_replans: int = 3
     failures_to_replan: int = 4  # consecutive unreliable/infeasible geometric updates
-    region_radius_m: float = 0.01  # canonical distance that keeps a point in the transferred grasp region
+    region_radius_m: float = 0.015  # canonical distance that keeps a point in the transferred grasp region
+    min_tcp_z_m: float = 0.022  # height correction floor: pads (38 mm long) 3 mm above the table top
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    feasibility: FeasibilityConfig = field(
+        # A real depth cloud has a few stray points anywhere; ~10k-point scene clouds get a little more slack.
+        default_factory=lambda: FeasibilityConfig(collision_tolerance_points=12, contact_region_min_fraction=0.5)
+    )
 
 
 class DualManip:
@@ -82,10 +87,10 @@ class DualManip:
         self.ctx = ctx
         self._stats, self._done, self._failure, self.events = MethodStats(), False, "", []
         self.kin = ctx.kinematics
-        self.checker = FeasibilityChecker(self.kin)
+        self.checker = FeasibilityChecker(self.kin, self.config.feasibility)
         self.gate = GraspGate(self.checker)
         self.worker: AsyncWorker[SemanticResult] = AsyncWorker()
-        self.worker_checker = FeasibilityChecker(ArmKinematics(self.kin.model))  # its own MjData: thread-safe
+        self.worker_checker = FeasibilityChecker(ArmKinematics(self.kin.model), self.config.feasibility)  # own MjData
         self.robot_lut = robot_geom_lut(self.kin.model)
         self.planner = get_planner(self.config.planner)
         self.rng = np.random.default_rng([ctx.seed, 11])
@@ -289,6 +294,8 @@ class DualManip:
         self._stats.geometric_updates += 1
         approved = None
         if res.ok and res.T_world_grasp is not None and self.path.last is not None:
+            T_new = res.T_world_grasp.copy()
+            T_new[2, 3] = max(T_new[2, 3], self.config.min_tcp_z_m)
             Z = canonical_coords(self.path.last, self.path.template.points_m)
             d, _ = region_tree.query(Z)
             # The grounded region, carried through the template: no re-segmentation of the region.

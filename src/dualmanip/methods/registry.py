@@ -14,7 +14,30 @@ def _dualmanip() -> Method:
     return DualManip()
 
 
-METHODS: dict[str, Callable[[], Method]] = {"dualmanip": _dualmanip}
+def _rekep() -> Method:
+    from dualmanip.methods.rekep import ReKep
+
+    return ReKep()
+
+
+def _omnimanip() -> Method:
+    from dualmanip.methods.omnimanip import OmniManip
+
+    return OmniManip()
+
+
+def _open_loop() -> Method:
+    from dualmanip.methods.open_loop import OpenLoop
+
+    return OpenLoop()
+
+
+METHODS: dict[str, Callable[[], Method]] = {
+    "dualmanip": _dualmanip,
+    "rekep": _rekep,
+    "omnimanip": _omnimanip,
+    "open-loop": _open_loop,
+}
 
 
 def register_method(name: str, factory: Callable[[], Method]) -> None:

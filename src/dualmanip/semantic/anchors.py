@@ -244,6 +244,16 @@ def _dir(name: str, frame: Literal["object", "world"], v: FloatArray, what: str)
     return Anchor(name, "direction", frame, v / n, what)
 
 
+def _across(axis: FloatArray, up: FloatArray) -> FloatArray:
+    """A mostly level axis made exactly level (its component along ``up`` removed), so that "upright" and
+    "aligned with a level slot" never disagree over measurement noise; a steep axis is left as it is."""
+    a = np.asarray(axis, float)
+    if abs(a @ up) > 0.5:
+        return a
+    a = a - (a @ up) * up
+    return a / np.linalg.norm(a)
+
+
 def build_anchors(active: ActiveObject, passive: Sequence[Grounding] = ()) -> AnchorSet:
     """Every anchor of a stage from the active object's observation and the grounded passive regions."""
     a: dict[str, Anchor] = {}
@@ -259,10 +269,10 @@ def build_anchors(active: ActiveObject, passive: Sequence[Grounding] = ()) -> An
     height = p @ up  # along world up, in the object frame
     a["active.centre"] = _point("active.centre", "object", centre, "centre of the active object")
     low = float(weighted_percentile(height, w, 2.0))
-    a["active.bottom"] = _point("active.bottom", "object", centre + (low - 0.0) * up, "lowest point of the object")
+    a["active.bottom"] = _point("active.bottom", "object", low * up, "lowest point of the object")
     a["active.grasp"] = _point("active.grasp", "object", invert_T(active.T_tcp_object)[:3, 3], "the TCP (pads)")
     a["active.up"] = _dir("active.up", "object", up, "world up as the object is held now")
-    a["active.axis"] = _dir("active.axis", "object", np.array([1.0, 0.0, 0.0]), "the object's long axis")
+    a["active.axis"] = _dir("active.axis", "object", _across(np.array([1.0, 0.0, 0.0]), up), "the object's long axis")
     R_ot = invert_T(active.T_tcp_object)[:3, :3]
     a["active.closing_axis"] = _dir("active.closing_axis", "object", R_ot[:, 1], "the gripper's closing axis")
     if active.region is not None:
@@ -272,7 +282,7 @@ def build_anchors(active: ActiveObject, passive: Sequence[Grounding] = ()) -> An
         tip = rc + (tip - rc) @ up * up  # straight below the region's centre, at its lowest point
         a["active.region"] = _point("active.region", "object", rc, f"centre of {g.label}")
         a["active.region_tip"] = _point("active.region_tip", "object", tip, f"lowest point of {g.label}")
-        axis = R_ow @ g.axes_world[:, 0]
+        axis = _across(R_ow @ g.axes_world[:, 0], up)
         if axis @ rc < 0:  # from the object's centre towards the region, along the region's axis
             axis = -axis
         a["active.region_axis"] = _dir("active.region_axis", "object", axis, f"axis of {g.label}")

@@ -199,7 +199,7 @@ class RelationSpec(BaseModel):
     """One relation as the model names it: a relation kind and the anchors / numbers it needs."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", str_strip_whitespace=True)
-    relation: str = Field(max_length=40)
+    relation: str = Field(max_length=200)
     active_point: str | None = Field(default=None, max_length=60)
     active_axis: str | None = Field(default=None, max_length=60)
     target_point: str | None = Field(default=None, max_length=60)
@@ -346,7 +346,9 @@ class _Client(Protocol):
 
 
 class VLMConstraintGenerator:
-    """Asks a VLM which relations to use (see the module doc); ``client`` is a :class:`~dualmanip.semantic.vlm.VLMClient`."""
+    """Asks a VLM which relations to use (see the module doc).
+
+    ``client``: a :class:`~dualmanip.semantic.vlm.VLMClient` (anything with its ``chat_validated``)."""
 
     def __init__(self, client: _Client, *, model_name: str = "vlm") -> None:
         self.client = client

@@ -255,8 +255,8 @@ class Above(Relation):
 
 @dataclass(frozen=True)
 class Inside(Relation):
-    """Active point inside a vertical cylinder (``radius_m`` about ``centre_world``, z in ``centre ± half_height_m``)
-    or an axis-aligned box (``half_extents_m`` about ``centre_world``, in the frame of the columns of ``axes_world``)."""
+    """Active point inside a vertical cylinder (``radius_m`` about ``centre_world``, z within ``half_height_m`` of
+    the centre's) or a box (``half_extents_m`` about ``centre_world`` along the columns of ``axes_world``)."""
 
     point_object: FloatArray
     centre_world: FloatArray

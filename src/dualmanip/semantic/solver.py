@@ -7,13 +7,14 @@ solved with SciPy's trust-region least squares on the stacked residuals ``sqrt(l
 
 * a weak pull (``regularization``) towards the reference pose (the object where it is now): among the poses
   that satisfy the constraints equally, the nearest one wins, so the wrist does not spin for nothing;
-* a workspace term: the TCP stays above the table and inside the arm's reach sphere;
+* with kinematics, a workspace term: the TCP stays above the table and inside the arm's reach sphere;
 * a **reachability term** from :class:`~dualmanip.robot.kinematics.ArmKinematics`: when IK cannot reach a
   solution's TCP pose, the solve is repeated with a residual pulling the TCP towards the closest pose the
   arm does reach (twice at most), so a reachable compromise beats an exact but impossible pose.
 
 Multi-start over yaw (the constraints of a placement often leave the heading free or symmetric; the best
-heading is the one the arm reaches with its joints away from their limits) and a warm start for re-solves
+heading is the one the arm reaches with its joints away from their limits), then over the same headings
+turned upside down (only when no upright start gives a full solution), and a warm start for re-solves
 (the previous :class:`SolveResult` is tried first and kept when it still satisfies and is reachable).
 """
 
@@ -83,8 +84,10 @@ class _Problem:
         T_ref: FloatArray,
         R0: FloatArray,
         config: SolverConfig,
+        with_robot: bool,
     ) -> None:
         self.c, self.T_obj_tcp, self.T_ref, self.R0, self.cfg = constraints, T_obj_tcp, T_ref, R0, config
+        self.with_robot = with_robot
         self.sqrt_w = [np.sqrt(r.weight) for r in constraints.relations]
         self.T_reach: FloatArray | None = None
         self.regularization = config.regularization
@@ -99,9 +102,11 @@ class _Problem:
         rot_ref = Rotation.from_matrix(self.T_ref[:3, :3].T @ T[:3, :3]).as_rotvec()
         parts.append(eps * np.concatenate([T[:3, 3] - self.T_ref[:3, 3], ANGLE_SCALE_M * rot_ref]))
         T_tcp = T @ self.T_obj_tcp
-        ws, p = self.cfg.workspace, T_tcp[:3, 3]
-        reach = float(np.linalg.norm(p - np.asarray(ws.shoulder_world_m))) - (ws.max_radius_m - 0.02)
-        parts.append(np.array([max(ws.min_z_m + 0.005 - p[2], 0.0), max(reach, 0.0)]))
+        p = T_tcp[:3, 3]
+        if self.with_robot:
+            ws = self.cfg.workspace
+            reach = float(np.linalg.norm(p - np.asarray(ws.shoulder_world_m))) - (ws.max_radius_m - 0.02)
+            parts.append(np.array([max(ws.min_z_m + 0.005 - p[2], 0.0), max(reach, 0.0)]))
         if self.T_reach is not None:
             rot = Rotation.from_matrix(self.T_reach[:3, :3].T @ T_tcp[:3, :3]).as_rotvec()
             parts.append(
@@ -144,12 +149,14 @@ def solve_pose(
     if warm_start is not None:
         starts.append(warm_start.T_world_object[:3, :3])
     starts += [_yaw(d) @ T_ref[:3, :3] for d in config.yaw_starts_deg]
+    # Then upside-down starts: tried only when no yaw of the reference pose gives a full solution.
+    starts += [_yaw(d) @ T_ref[:3, :3] @ np.diag([1.0, -1.0, -1.0]) for d in config.yaw_starts_deg[:4]]
     best: SolveResult | None = None
     best_key: tuple[float, ...] | None = None
     n = 0
     for k, R0 in enumerate(starts):
         n += 1
-        prob = _Problem(constraints, T_obj_tcp, T_ref, R0, config)
+        prob = _Problem(constraints, T_obj_tcp, T_ref, R0, config, kinematics is not None)
         x0 = np.concatenate(
             [warm_start.T_world_object[:3, 3] if (k == 0 and warm_start) else T_ref[:3, 3], np.zeros(3)]
         )

@@ -1,0 +1,391 @@
+"""The skeleton every baseline shares with DualManip; only the adaptation hook differs.
+
+Per episode (a generator driven one control tick at a time, as in :mod:`dualmanip.methods.dualmanip`):
+
+1. **Semantic path** (worker thread, charged at the declared VLM latency): the same plan, grounding and
+   initial grasp as DualManip (:func:`~dualmanip.methods.semantic_job.initial_grasp`, the same seeded
+   candidates), so every method starts from the same grasp.
+2. **Interaction module**: the initial grasp is re-checked on the latest scene and approved by the gate;
+   :meth:`BaselineMethod.begin_grasp` anchors the method's own tracking on the plan.
+3. **Adaptation** (every camera frame while the arm is on its way to the grasp):
+   :meth:`BaselineMethod.adapt` returns a :class:`Proposal` (a grasp with the object cloud and grounded
+   region it was built on), :class:`Lost` (tracking failed) or None (nothing to update). A proposal goes
+   through feasibility → gate; the approval reaches the pick primitive after the update's measured
+   wall-clock time. Consecutive failures trigger an asynchronous semantic re-plan while the arm holds
+   still, as in DualManip. Nothing the gate did not approve is ever pursued.
+4. **Placement**: the shared in-hand estimate → constraint solve → place primitive
+   (:func:`~dualmanip.methods.placement.plan_release`).
+
+DualManip itself is not (yet) built on this class: its loop carries the grounded region through the
+template and records per-update verdicts for recordings; it was left untouched to keep its behaviour
+bit-for-bit. The two loops are the same apart from :meth:`BaselineMethod.adapt`.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Generator
+from dataclasses import dataclass, field
+from typing import ClassVar, NamedTuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dualmanip.errors import DualManipError
+from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityConfig
+from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
+from dualmanip.methods.perception import ObjectView, object_view, robot_geom_lut, scene_cloud
+from dualmanip.methods.placement import plan_release
+from dualmanip.methods.semantic_job import SemanticResult, Snapshot, initial_grasp, make_plan, snapshot
+from dualmanip.robot.io import RobotCommand
+from dualmanip.robot.kinematics import ArmKinematics
+from dualmanip.robot.pick import PickPhase, PickPrimitive
+from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
+from dualmanip.runtime.async_worker import AsyncWorker
+from dualmanip.runtime.clock import Latency, LatencyScheduler
+from dualmanip.runtime.method import MethodContext, MethodStats
+from dualmanip.semantic.planner import get_planner
+from dualmanip.semantic.segmentation import prompt_for
+from dualmanip.types import FloatArray, Observation
+
+Gen = Generator[RobotCommand | None, Observation, None]
+_ADAPTING = (PickPhase.PREGRASP, PickPhase.APPROACH)
+
+
+def shared_feasibility() -> FeasibilityConfig:
+    """DualManip's feasibility settings: every method is judged by the same checks."""
+    from dualmanip.methods.dualmanip import DualManipConfig
+
+    return getattr(DualManipConfig(), "feasibility", FeasibilityConfig())
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    planner: str = "embedded"
+    max_replans: int = 3
+    failures_to_replan: int = 4  # consecutive lost / infeasible updates before a semantic re-plan
+    region_radius_m: float = 0.01  # an observed point this close to the carried region is in the region
+    min_tcp_z_m: float = 0.022  # DualManip's floor for adapted grasps: pads (38 mm) stay 3 mm above the table
+    feasibility: FeasibilityConfig = field(default_factory=shared_feasibility)
+
+
+class Proposal(NamedTuple):
+    """An adapted grasp and what it was built on: TCP pose (4, 4, world), the object cloud (N, 3, world)
+    the feasibility check sees, its grounded-region flags (N,) bool, and a confidence in [0, 1]."""
+
+    T_world_grasp: FloatArray
+    object_points_m: FloatArray
+    in_region: np.ndarray
+    confidence: float = 1.0
+
+
+class Lost(NamedTuple):
+    """This frame's tracking failed; counts towards a re-plan."""
+
+    reason: str
+
+
+Adaptation = Proposal | Lost | None
+_FAILED = "failed"  # payload of a delivered update that was lost or refused
+
+
+def _frame_time(obs: Observation) -> float:
+    """Time (s) of the newest camera frame in ``obs`` (-1 without frames)."""
+    return max((f.time_s for f in obs.frames.values()), default=-1.0)
+
+
+def carry_region(region_ref_m: FloatArray, T_now_ref: FloatArray, points_m: FloatArray, radius_m: float) -> np.ndarray:
+    """(N,) bool: observed ``points_m`` within ``radius_m`` of the reference region points moved by the
+    tracked rigid motion ``T_now_ref`` (4, 4) — the grounded region carried without re-segmenting it."""
+    if len(region_ref_m) == 0 or len(points_m) == 0:
+        return np.zeros(len(points_m), bool)
+    moved = region_ref_m @ T_now_ref[:3, :3].T + T_now_ref[:3, 3]
+    d, _ = cKDTree(moved).query(points_m, distance_upper_bound=radius_m)
+    return np.isfinite(d)
+
+
+class BaselineMethod(ABC):
+    """A :class:`~dualmanip.runtime.method.Method` whose subclasses supply one adaptation mechanism."""
+
+    name: ClassVar[str]
+    #: True: every update is geometric tracking, its wall time is the adaptation latency (ReKep, OmniManip).
+    #: False: the subclass records its own latencies and updates (CLEA's model calls; open loop has none).
+    tracks_geometry: ClassVar[bool] = True
+
+    def __init__(self, config: BaselineConfig = BaselineConfig()) -> None:
+        self.config = config
+        self._stats = MethodStats()
+        self._done = False
+        self._failure = ""
+        self._gen: Gen | None = None
+        self.events: list[tuple[float, str]] = []
+        self.pursuing: ApprovedGrasp | None = None  # the grasp the pick primitive is heading for
+        self.result: SemanticResult | None = None  # the plan the current grasp came from
+        self.pending_snapshot: Snapshot | None = None  # the scene the latest semantic request plans on
+
+    # -- hooks -----------------------------------------------------------------------------------------------
+    @abstractmethod
+    def begin_grasp(self, result: SemanticResult, obs: Observation) -> None:
+        """Anchor the adaptation on a (re)planned grasp: ``result.snapshot`` holds the frames it was planned on."""
+
+    @abstractmethod
+    def adapt(self, obs: Observation) -> Adaptation:
+        """One new camera frame while the arm heads for the grasp; see the module docstring."""
+
+    def observe_frame(self, obs: Observation) -> None:
+        """Each new camera frame while the semantic path is pending (trackers keep up with the scene)."""
+
+    def wants_hold(self) -> bool:
+        """True to stop the arm now (until the next approved grasp arrives)."""
+        return False
+
+    def finish(self) -> None:
+        """End of episode: release threads or other resources."""
+
+    # -- Method protocol -----------------------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        return self._done
+
+    @property
+    def failure_reason(self) -> str:
+        return self._failure
+
+    @property
+    def stats(self) -> MethodStats:
+        return self._stats
+
+    def reset(self, ctx: MethodContext, obs: Observation) -> None:
+        self.ctx = ctx
+        self._stats, self._done, self._failure, self.events = MethodStats(), False, "", []
+        self.pursuing, self.result, self.pending_snapshot = None, None, None
+        self.kin = ctx.kinematics
+        self.checker = FeasibilityChecker(self.kin, self.config.feasibility)
+        self.gate = GraspGate(self.checker)
+        self.worker: AsyncWorker[SemanticResult] = AsyncWorker()
+        # A second checker with its own MjData for the worker thread (thread-safe).
+        self.worker_checker = FeasibilityChecker(ArmKinematics(self.kin.model), self.config.feasibility)
+        self.robot_lut = robot_geom_lut(self.kin.model)
+        self.planner = get_planner(self.config.planner)
+        self.rng = np.random.default_rng([ctx.seed, 11])  # the same stream as DualManip: the same initial grasp
+        self.plan, self.grasp_stage, self.move_stage = make_plan(self.planner, ctx.instruction, ctx.catalogue)
+        self.entry = ctx.catalogue.get(self.grasp_stage.active.name)
+        self.object_prompt = prompt_for(self.grasp_stage.active, region=False)
+        self._prev_width: float | None = None
+        self._gen = self._run(obs)
+        next(self._gen)
+
+    def step(self, obs: Observation) -> RobotCommand | None:
+        if self._done or self._gen is None:
+            return None
+        try:
+            return self._gen.send(obs)
+        except StopIteration:
+            self._done = True
+            self.finish()
+            self.worker.close()
+            return None
+
+    # -- helpers for subclasses --------------------------------------------------------------------------------
+    def event(self, t: float, text: str) -> None:
+        self.events.append((t, text))
+        self._stats.notes.append(f"{t:.2f}s {text}")
+
+    def current_view(self, obs: Observation) -> ObjectView:
+        """The active object's fused cloud on this observation (object mask only; no region segmentation)."""
+        return object_view(obs.frames, self.ctx.segmenter, self.object_prompt, None)
+
+    def planned_proposal(self, obs: Observation) -> Proposal:
+        """The current plan's grasp, unchanged, checked against this observation's object cloud with the
+        planned region carried over unmoved. (Checking the snapshot's own object cloud against a later
+        scene cloud fails on depth noise alone: the later frame's object points lie a few millimetres off
+        the snapshot's and count as obstacles.)"""
+        assert self.result is not None
+        v = self.result.snapshot.view
+        pts = self.current_view(obs).points_m
+        region = carry_region(v.points_m[v.in_region], np.eye(4), pts, self.config.region_radius_m)
+        return Proposal(self.result.verdict.T_world_grasp, pts, region, 1.0)
+
+    def semantic_job(self, obs: Observation, checker: FeasibilityChecker) -> Callable[[], SemanticResult]:
+        """Snapshot now (segmenter on the current frames) and return the job that plans on it off the loop."""
+        assert obs.proprio is not None
+        snap = snapshot(obs, self.ctx.segmenter, self.grasp_stage, self.move_stage, self.robot_lut)
+        self.pending_snapshot = snap
+        rng = np.random.default_rng(self.rng.integers(2**31))
+        q_seed = obs.proprio.q_rad.copy()
+
+        def job() -> SemanticResult:
+            g, v, tried, rej = initial_grasp(snap, checker, q_seed, rng)
+            return SemanticResult(self.plan, snap, g, v, tried, rej)
+
+        return job
+
+    # -- internals ---------------------------------------------------------------------------------------------
+    def _fail(self, reason: str) -> None:
+        self._failure = reason
+
+    def _request_semantic(self, obs: Observation) -> None:
+        job = self.semantic_job(obs, self.worker_checker)
+        self.worker.submit(job, input_time_s=obs.time_s, declared_latency_s=self.ctx.latency.vlm_call_s, label="semantic")
+
+    def _wait_semantic(
+        self, obs: Observation, hold: RobotCommand | None
+    ) -> Generator[RobotCommand | None, Observation, tuple[SemanticResult | None, Observation]]:
+        last_frame = _frame_time(obs)
+        while True:
+            if _frame_time(obs) > last_frame:
+                last_frame = _frame_time(obs)
+                self.observe_frame(obs)
+            done = self.worker.poll(obs.time_s)
+            if done:
+                r = done[-1]
+                if r.error is not None:
+                    self.event(obs.time_s, f"semantic path failed: {r.error}")
+                    return None, obs
+                self.event(obs.time_s, f"semantic result after {r.latency_s:.2f} s (wall {r.wall_s:.2f} s)")
+                return r.value, obs
+            obs = yield hold
+
+    def approve(self, p: Proposal, obs: Observation) -> tuple[ApprovedGrasp | None, str]:
+        """Feasibility on the latest scene, then the gate. Malformed input is a refusal, never a crash."""
+        assert obs.proprio is not None and self.result is not None
+        opening = self.result.grasp.opening_m  # the planned opening: adaptation moves the grasp, not the hand
+        try:
+            verdict = self.checker.check(
+                p.T_world_grasp,
+                opening,
+                scene_points=scene_cloud(obs.frames, self.robot_lut),
+                object_points=p.object_points_m,
+                region_mask=p.in_region,
+                confidence=p.confidence,
+                q_seed=obs.proprio.q_rad,
+            )
+        except DualManipError as exc:  # empty or NaN clouds, a non-rigid pose: refused with the reason
+            return None, f"not checkable: {exc}"
+        approved = self.gate.approve(p.T_world_grasp, opening, verdict, obs.time_s)
+        return approved, ("feasible" if approved else "; ".join(verdict.reasons) or "refused by the gate")
+
+    def _update(self, obs: Observation) -> tuple[ApprovedGrasp | str | None, float]:
+        """One frame of adaptation + feasibility + gate; the payload to deliver and its wall-clock seconds."""
+        t0 = time.perf_counter()
+        a = self.adapt(obs)
+        payload: ApprovedGrasp | str | None = None
+        if isinstance(a, Proposal):
+            if self.tracks_geometry and a.T_world_grasp[2, 3] < self.config.min_tcp_z_m:
+                T = a.T_world_grasp.copy()
+                T[2, 3] = self.config.min_tcp_z_m
+                a = a._replace(T_world_grasp=T)
+            approved, _ = self.approve(a, obs)
+            payload = approved if approved is not None else _FAILED
+        elif isinstance(a, Lost):
+            payload = _FAILED
+        wall = time.perf_counter() - t0
+        if a is not None and self.tracks_geometry:
+            self._stats.geometric_updates += 1
+            self._stats.adaptation_latency_s.append(wall)
+        if payload == _FAILED:
+            self._stats.rejected_grasps += 1
+        return payload, wall
+
+    def _finger_speed(self, obs: Observation) -> float:
+        w = obs.proprio.gripper_width_m if obs.proprio else 0.0
+        prev = w if self._prev_width is None else self._prev_width
+        self._prev_width = w
+        return abs(w - prev) / self.ctx.rates.control_dt_s
+
+    # -- the episode -------------------------------------------------------------------------------------------
+    def _run(self, obs: Observation) -> Gen:
+        obs = yield None
+        self._request_semantic(obs)
+        result, obs = yield from self._wait_semantic(obs, None)
+        pick = PickPrimitive(self.kin)
+        dt = self.ctx.rates.control_dt_s
+        attempts = 0
+        while True:
+            if result is None:
+                self._fail("semantic path produced no feasible grasp")
+                return
+            self.result = result
+            self.begin_grasp(result, obs)
+            approved, why = self.approve(self.planned_proposal(obs), obs)
+            if approved is None:
+                self.event(obs.time_s, f"initial grasp rejected on the latest scene: {why}")
+            assert obs.proprio is not None
+            pick.reset(approved.T_world_grasp if approved else result.verdict.T_world_grasp, obs.proprio)
+            self.pursuing = approved
+            hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), 0.14)
+            pending: LatencyScheduler[ApprovedGrasp | str | None] = LatencyScheduler()
+            failures = 0
+            last_frame = _frame_time(obs)
+            replan = False
+            while not pick.finished:
+                if self.pursuing is not None and self.wants_hold():
+                    self.pursuing = None
+                    hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), 0.14)
+                holding = self.pursuing is None
+                obs = yield (hold_cmd if holding else pick.step(obs.proprio, self._finger_speed(obs), dt))
+                assert obs.proprio is not None
+                frame_t = _frame_time(obs)
+                if frame_t > last_frame and pick.phase in _ADAPTING:
+                    last_frame = frame_t
+                    payload, wall = self._update(obs)
+                    if payload is not None:
+                        pending.submit(payload, frame_t, Latency.measured(wall, self.name))
+                for d in pending.poll(obs.time_s):
+                    if isinstance(d.payload, ApprovedGrasp):
+                        failures = 0
+                        if self.pursuing is None:  # held (nothing approved yet, or the method asked to stop)
+                            pick.reset(d.payload.T_world_grasp, obs.proprio)
+                        else:
+                            pick.update_grasp(d.payload.T_world_grasp)
+                        self.pursuing = d.payload
+                    else:
+                        failures += 1
+                if failures >= self.config.failures_to_replan and pick.phase in _ADAPTING:
+                    replan = True
+                    break
+            if pick.phase is PickPhase.DONE:
+                break
+            attempts += 1
+            self.pursuing = None
+            if attempts > self.config.max_replans:
+                why = pick.failure_reason or "lost or infeasible updates"
+                self._fail(f"gave up after {self.config.max_replans} replans ({why})")
+                return
+            self._stats.replans += 1
+            why = "lost or infeasible updates" if replan else f"pick failed: {pick.failure_reason}"
+            self.event(obs.time_s, f"replanning: {why}")
+            self._request_semantic(obs)
+            result, obs = yield from self._wait_semantic(obs, RobotCommand(obs.proprio.q_rad.copy(), 0.14))
+
+        yield from self._place(obs, pick)
+
+    def _place(self, obs: Observation, pick: PickPrimitive) -> Gen:
+        """Placement exactly as DualManip does it (local computation charged by its wall time)."""
+        assert self.result is not None
+        dt = self.ctx.rates.control_dt_s
+        q_cmd = pick.q_cmd
+        hold = RobotCommand(q_cmd.copy(), 0.0) if q_cmd is not None else None
+        for _ in range(int(0.3 / dt)):
+            obs = yield hold
+        t0 = time.perf_counter()
+        try:
+            release = plan_release(
+                obs, self.ctx.segmenter, self.move_stage, self.result.snapshot.passive, self.kin, self.entry
+            )
+        except Exception as exc:  # a typed grounding/solver failure ends the episode with its reason
+            self._fail(f"no release pose: {exc}")
+            return
+        t_ready = obs.time_s + (time.perf_counter() - t0)
+        while obs.time_s < t_ready:
+            obs = yield hold
+        assert obs.proprio is not None
+        place = PlacePrimitive(self.kin, PlaceConfig(clearance_m=release.clearance_m))
+        place.reset(release.T_world_tcp, obs.proprio, q_cmd=q_cmd)
+        while not place.finished:
+            obs = yield place.step(obs.proprio, dt)  # type: ignore[arg-type]
+        if place.phase is not PlacePhase.DONE:
+            self._fail(f"place failed: {place.failure_reason}")
+            return
+        self.event(obs.time_s, "placed")
