@@ -108,7 +108,7 @@ def carry_region(region_ref_m: FloatArray, T_now_ref: FloatArray, points_m: Floa
 class BaselineMethod(ABC):
     """A :class:`~dualmanip.runtime.method.Method` whose subclasses supply one adaptation mechanism."""
 
-    name: ClassVar[str]
+    name: str
     #: True: every update is geometric tracking, its wall time is the adaptation latency (ReKep, OmniManip).
     #: False: the subclass records its own latencies and updates (CLEA's model calls; open loop has none).
     tracks_geometry: ClassVar[bool] = True

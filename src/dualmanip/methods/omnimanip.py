@@ -1,7 +1,7 @@
 """OmniManip-like baseline: object-level rigid 6-D pose tracking moves the grasp (paper, "Baselines" (2)).
 
-The object's cloud on the scene the plan was made on is the reference model (cleaned, 1024 farthest
-points, per-point normals). Every camera frame — from the moment the semantic request is made, so the
+The object's cloud on the scene the plan was made on is the reference model (outliers removed, per-point
+normals). Every camera frame — from the moment the semantic request is made, so the
 pose is current when the plan arrives — the newly observed cloud is registered to the model by
 point-to-plane ICP (SciPy k-d tree; Huber-weighted Gauss–Newton on se(3); the correspondence radius
 shrinks from ``max_corr_m`` to ``min_corr_m``), warm-started from the previous pose. The observation is
@@ -23,7 +23,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from dualmanip.geometric.preprocess import EmptyCloudError, PreprocessConfig, prepare_cloud
 from dualmanip.methods.base import Adaptation, BaselineConfig, BaselineMethod, Lost, Proposal, carry_region
 from dualmanip.methods.semantic_job import SemanticResult, Snapshot
 from dualmanip.types import FloatArray, Observation
@@ -44,8 +43,9 @@ class ICPConfig:
 class OmniManipConfig:
     base: BaselineConfig = field(default_factory=BaselineConfig)
     icp: ICPConfig = field(default_factory=ICPConfig)
-    model_points: int = 1024
+    model_points: int = 4000  # the whole cleaned cloud of the planned view, up to this many points
     observed_points: int = 512
+    min_points: int = 30
     normal_k: int = 16
     min_fitness: float = 0.5
 
@@ -152,12 +152,10 @@ class OmniManip(BaselineMethod):
         self.T_now_ref = np.eye(4)
         self._region_ref = snap.view.points_m[snap.view.in_region]
         self._rng = np.random.default_rng(0)
-        try:
-            model = prepare_cloud(snap.view.points_m, self._rng, PreprocessConfig(n_points=self.om.model_points)).points_m
-        except EmptyCloudError:
+        model = _cleaned(snap.view.points_m, self.om.model_points, self._rng)
+        if len(model) < self.om.min_points:
             self._icp = None
             return
-        model = np.unique(model, axis=0)  # resampling with replacement repeats points
         self._icp = PointToPlaneICP(model, estimate_normals(model, self.om.normal_k), self.om.icp)
 
     def _track(self, obs: Observation) -> tuple[FloatArray, RigidFit] | Lost:
@@ -165,10 +163,9 @@ class OmniManip(BaselineMethod):
         if self._icp is None:
             return Lost("no pose model")
         pts = self.current_view(obs).points_m
-        try:
-            sub = prepare_cloud(pts, self._rng, PreprocessConfig(n_points=self.om.observed_points)).points_m
-        except EmptyCloudError as exc:
-            return Lost(str(exc))
+        sub = _cleaned(pts, self.om.observed_points, self._rng)
+        if len(sub) < self.om.min_points:
+            return Lost(f"only {len(sub)} object points observed (need {self.om.min_points})")
         T0 = invert(self.T_now_ref)
         normals = estimate_normals(sub, self.om.normal_k)
         fit = self._icp.fit(sub, T0, normals)
@@ -181,3 +178,15 @@ class OmniManip(BaselineMethod):
             return Lost(f"pose tracking lost (fitness {fit.fitness:.2f} < {self.om.min_fitness})")
         self.T_now_ref = invert(fit.T_model_obs)
         return pts, fit
+
+
+def _cleaned(points_m: FloatArray, n: int, rng: np.random.Generator, *, k: int = 8, n_std: float = 2.5) -> FloatArray:
+    """Statistical outlier removal (mean k-NN distance), then a uniform random subset of at most ``n``.
+    Uniform, not farthest-point: farthest-point sampling favours exactly the noisiest points."""
+    pts = points_m[np.isfinite(points_m).all(axis=1)]
+    if len(pts) <= k:
+        return pts
+    d, _ = cKDTree(pts).query(pts, k=k + 1)
+    md = d[:, 1:].mean(axis=1)
+    pts = pts[md < np.median(md) + n_std * md.std()]
+    return pts[np.sort(rng.choice(len(pts), n, replace=False))] if len(pts) > n else pts

@@ -26,6 +26,18 @@ def _omnimanip() -> Method:
     return OmniManip()
 
 
+def _clea() -> Method:
+    from dualmanip.methods.clea import CLEA
+
+    return CLEA(profile="gpt")
+
+
+def _clea_qwen() -> Method:
+    from dualmanip.methods.clea import CLEA
+
+    return CLEA(profile="qwen")
+
+
 def _open_loop() -> Method:
     from dualmanip.methods.open_loop import OpenLoop
 
@@ -36,6 +48,8 @@ METHODS: dict[str, Callable[[], Method]] = {
     "dualmanip": _dualmanip,
     "rekep": _rekep,
     "omnimanip": _omnimanip,
+    "clea": _clea,
+    "clea-qwen": _clea_qwen,
     "open-loop": _open_loop,
 }
 
