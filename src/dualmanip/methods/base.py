@@ -12,13 +12,18 @@ Per episode (a generator driven one control tick at a time, as in :mod:`dualmani
    region it was built on), :class:`Lost` (tracking failed) or None (nothing to update). A proposal goes
    through feasibility → gate; the approval reaches the pick primitive after the update's measured
    wall-clock time. Consecutive failures trigger an asynchronous semantic re-plan while the arm holds
-   still, as in DualManip. Nothing the gate did not approve is ever pursued.
+   still, as in DualManip. Nothing the gate did not approve is ever pursued. Trackers see every frame
+   from the moment a plan is requested (:meth:`BaselineMethod.observe_frame`), so they adapt on the
+   very frame the plan arrives; adapted grasps get DualManip's height floor (``min_tcp_z_m``), and
+   tracked tilts below ``min_tilt_deg`` are treated as sensor noise (:func:`level_small_tilt`).
 4. **Placement**: the shared in-hand estimate → constraint solve → place primitive
    (:func:`~dualmanip.methods.placement.plan_release`).
 
 DualManip itself is not (yet) built on this class: its loop carries the grounded region through the
 template and records per-update verdicts for recordings; it was left untouched to keep its behaviour
-bit-for-bit. The two loops are the same apart from :meth:`BaselineMethod.adapt`.
+bit-for-bit. The loops differ only in the adaptation step and in one detail of the interaction module:
+here the planned grasp is re-checked against the latest frame's object cloud (DualManip checks the
+snapshot's object cloud against the latest scene cloud).
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from typing import ClassVar, NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from dualmanip.errors import DualManipError
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityConfig
@@ -67,6 +73,7 @@ class BaselineConfig:
     failures_to_replan: int = 4  # consecutive lost / infeasible updates before a semantic re-plan
     region_radius_m: float = 0.01  # an observed point this close to the carried region is in the region
     min_tcp_z_m: float = 0.022  # DualManip's floor for adapted grasps: pads (38 mm) stay 3 mm above the table
+    min_tilt_deg: float = 5.0  # tracked tilts below this are sensor noise (see level_small_tilt)
     feasibility: FeasibilityConfig = field(default_factory=shared_feasibility)
 
 
@@ -95,6 +102,26 @@ def _frame_time(obs: Observation) -> float:
     return max((f.time_s for f in obs.frames.values()), default=-1.0)
 
 
+def level_small_tilt(T_now_ref: FloatArray, centre_ref_m: FloatArray, max_tilt_rad: float) -> FloatArray:
+    """``T_now_ref`` (4, 4) with its tilt (the rotation left after the turn about world z) removed when
+    below ``max_tilt_rad``, pivoting about the tracked object centre ``centre_ref_m`` (3,) so the centre
+    stays where it was tracked. Depth noise on a few-centimetre object makes a tracked roll/pitch jitter
+    by a few degrees, and a tilted grasp then fails the table check; a larger tilt is followed."""
+    q = Rotation.from_matrix(T_now_ref[:3, :3]).as_quat()  # x, y, z, w
+    twist_q = np.array([0.0, 0.0, q[2], q[3]])
+    if np.linalg.norm(twist_q) < 1e-9:
+        return T_now_ref
+    twist = Rotation.from_quat(twist_q / np.linalg.norm(twist_q))
+    tilt = (Rotation.from_matrix(T_now_ref[:3, :3]) * twist.inv()).magnitude()
+    if tilt >= max_tilt_rad:
+        return T_now_ref
+    centre_now = T_now_ref[:3, :3] @ centre_ref_m + T_now_ref[:3, 3]
+    T = np.eye(4)
+    T[:3, :3] = twist.as_matrix()
+    T[:3, 3] = centre_now - T[:3, :3] @ centre_ref_m
+    return T
+
+
 def carry_region(region_ref_m: FloatArray, T_now_ref: FloatArray, points_m: FloatArray, radius_m: float) -> np.ndarray:
     """(N,) bool: observed ``points_m`` within ``radius_m`` of the reference region points moved by the
     tracked rigid motion ``T_now_ref`` (4, 4) — the grounded region carried without re-segmenting it."""
@@ -109,8 +136,8 @@ class BaselineMethod(ABC):
     """A :class:`~dualmanip.runtime.method.Method` whose subclasses supply one adaptation mechanism."""
 
     name: str
-    #: True: every update is geometric tracking, its wall time is the adaptation latency (ReKep, OmniManip).
-    #: False: the subclass records its own latencies and updates (CLEA's model calls; open loop has none).
+    #: True: every update is geometric tracking; the wall time of :meth:`adapt` is the adaptation latency
+    #: (ReKep, OmniManip). False: the subclass records its own (CLEA's model calls; open loop has none).
     tracks_geometry: ClassVar[bool] = True
 
     def __init__(self, config: BaselineConfig = BaselineConfig()) -> None:
@@ -133,14 +160,19 @@ class BaselineMethod(ABC):
     def adapt(self, obs: Observation) -> Adaptation:
         """One new camera frame while the arm heads for the grasp; see the module docstring."""
 
-    def observe_frame(self, obs: Observation) -> None:
+    def observe_frame(self, obs: Observation) -> None:  # noqa: B027 (an optional hook)
         """Each new camera frame while the semantic path is pending (trackers keep up with the scene)."""
+
+    def replan_call_s(self) -> float | None:
+        """Declared latency of a re-plan's model call (None: measured); the first plan always uses
+        ``ctx.latency.vlm_call_s`` so every method starts from the same plan at the same time."""
+        return self.ctx.latency.vlm_call_s
 
     def wants_hold(self) -> bool:
         """True to stop the arm now (until the next approved grasp arrives)."""
         return False
 
-    def finish(self) -> None:
+    def finish(self) -> None:  # noqa: B027 (an optional hook)
         """End of episode: release threads or other resources."""
 
     # -- Method protocol -----------------------------------------------------------------------------------
@@ -225,9 +257,10 @@ class BaselineMethod(ABC):
     def _fail(self, reason: str) -> None:
         self._failure = reason
 
-    def _request_semantic(self, obs: Observation) -> None:
+    def _request_semantic(self, obs: Observation, *, replan: bool = False) -> None:
         job = self.semantic_job(obs, self.worker_checker)
-        self.worker.submit(job, input_time_s=obs.time_s, declared_latency_s=self.ctx.latency.vlm_call_s, label="semantic")
+        declared = self.replan_call_s() if replan else self.ctx.latency.vlm_call_s  # the first plan: shared
+        self.worker.submit(job, input_time_s=obs.time_s, declared_latency_s=declared, label="semantic")
 
     def _wait_semantic(
         self, obs: Observation, hold: RobotCommand | None
@@ -267,9 +300,15 @@ class BaselineMethod(ABC):
         return approved, ("feasible" if approved else "; ".join(verdict.reasons) or "refused by the gate")
 
     def _update(self, obs: Observation) -> tuple[ApprovedGrasp | str | None, float]:
-        """One frame of adaptation + feasibility + gate; the payload to deliver and its wall-clock seconds."""
+        """One frame of adaptation + feasibility + gate; the payload to deliver and its wall-clock seconds.
+
+        The whole update is what the robot waits for, so that is the latency charged. The adaptation latency
+        reported in the stats is the adaptation alone (tracking and grasp reconstruction), as the paper's
+        Table III measures it: the shared feasibility check (IK restarts on an unreachable grasp take up to
+        a second) is excluded there."""
         t0 = time.perf_counter()
         a = self.adapt(obs)
+        adapt_s = time.perf_counter() - t0
         payload: ApprovedGrasp | str | None = None
         if isinstance(a, Proposal):
             if self.tracks_geometry and a.T_world_grasp[2, 3] < self.config.min_tcp_z_m:
@@ -283,7 +322,7 @@ class BaselineMethod(ABC):
         wall = time.perf_counter() - t0
         if a is not None and self.tracks_geometry:
             self._stats.geometric_updates += 1
-            self._stats.adaptation_latency_s.append(wall)
+            self._stats.adaptation_latency_s.append(adapt_s)
         if payload == _FAILED:
             self._stats.rejected_grasps += 1
         return payload, wall
@@ -317,7 +356,8 @@ class BaselineMethod(ABC):
             hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), 0.14)
             pending: LatencyScheduler[ApprovedGrasp | str | None] = LatencyScheduler()
             failures = 0
-            last_frame = _frame_time(obs)
+            # A tracker kept up with the scene while the plan was being made: adapt on this very frame.
+            last_frame = -np.inf if self.tracks_geometry else _frame_time(obs)
             replan = False
             while not pick.finished:
                 if self.pursuing is not None and self.wants_hold():
@@ -356,7 +396,8 @@ class BaselineMethod(ABC):
             self._stats.replans += 1
             why = "lost or infeasible updates" if replan else f"pick failed: {pick.failure_reason}"
             self.event(obs.time_s, f"replanning: {why}")
-            self._request_semantic(obs)
+            assert obs.proprio is not None
+            self._request_semantic(obs, replan=True)
             result, obs = yield from self._wait_semantic(obs, RobotCommand(obs.proprio.q_rad.copy(), 0.14))
 
         yield from self._place(obs, pick)
@@ -384,7 +425,8 @@ class BaselineMethod(ABC):
         place = PlacePrimitive(self.kin, PlaceConfig(clearance_m=release.clearance_m))
         place.reset(release.T_world_tcp, obs.proprio, q_cmd=q_cmd)
         while not place.finished:
-            obs = yield place.step(obs.proprio, dt)  # type: ignore[arg-type]
+            assert obs.proprio is not None
+            obs = yield place.step(obs.proprio, dt)
         if place.phase is not PlacePhase.DONE:
             self._fail(f"place failed: {place.failure_reason}")
             return

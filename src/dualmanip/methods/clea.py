@@ -114,6 +114,9 @@ class CLEA(BaselineMethod):
         lat = self.ctx.latency
         return lat.vlm_call_s if self.profile == "gpt" else lat.local_vlm_call_s
 
+    def replan_call_s(self) -> float | None:
+        return self._call_s()  # a re-plan after a failed pick is CLEA's own model too
+
     # -- hooks -------------------------------------------------------------------------------------------------
     def reset(self, ctx: MethodContext, obs: Observation) -> None:
         if getattr(self, "_calls", None) is not None:
@@ -148,7 +151,9 @@ class CLEA(BaselineMethod):
 
     def finish(self) -> None:
         self._calls.close()
-        self._stats.notes.append(f"{self._n_verify} verification calls, {self._n_broken} found the plan broken")
+        self._stats.notes.append(
+            f"{self._n_verify} verification calls returned, {self._n_broken} found the plan broken"
+        )
 
     # -- model calls -------------------------------------------------------------------------------------------
     def _submit_verification(self, obs: Observation) -> None:
@@ -163,7 +168,9 @@ class CLEA(BaselineMethod):
 
     def _submit_replan(self, obs: Observation) -> None:
         job = self.semantic_job(obs, self._call_checker)
-        self._calls.submit(job, input_time_s=obs.time_s, declared_latency_s=self._call_s(), label=f"replan:{self._generation}")
+        self._calls.submit(
+            job, input_time_s=obs.time_s, declared_latency_s=self._call_s(), label=f"replan:{self._generation}"
+        )
         self._in_flight = True
 
     def _collect(self, obs: Observation) -> Proposal | None:

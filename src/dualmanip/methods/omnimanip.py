@@ -10,8 +10,9 @@ still matches one part of a complete model. When the warm start ends in a poor f
 observed points within ``inlier_m`` of the model) a second start from the centroid offset is tried and
 the better kept; a fit still below ``min_fitness`` is a lost frame.
 
-The tracked pose ``T_now_ref`` moves the planned grasp rigidly (``T_now_ref @ T_world_grasp``) and carries
-the grounded region; the proposal goes through feasibility and the gate, with the fitness as confidence.
+The tracked pose ``T_now_ref`` moves the planned grasp rigidly (``T_now_ref @ T_world_grasp``; tilts below
+the shared threshold levelled, :func:`~dualmanip.methods.base.level_small_tilt`) and carries the grounded
+region; the proposal goes through feasibility and the gate, with the fitness as confidence.
 A deforming or articulated object is, by construction, tracked as one rigid body — that is the idea.
 """
 
@@ -23,7 +24,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from dualmanip.methods.base import Adaptation, BaselineConfig, BaselineMethod, Lost, Proposal, carry_region
+from dualmanip.methods.base import (
+    Adaptation,
+    BaselineConfig,
+    BaselineMethod,
+    Lost,
+    Proposal,
+    carry_region,
+    level_small_tilt,
+)
 from dualmanip.methods.semantic_job import SemanticResult, Snapshot
 from dualmanip.types import FloatArray, Observation
 
@@ -144,7 +153,7 @@ class OmniManip(BaselineMethod):
             return tracked
         pts, fit = tracked
         region = carry_region(self._region_ref, self.T_now_ref, pts, self.config.region_radius_m)
-        return Proposal(self.T_now_ref @ self._T_grasp_ref, pts, region, fit.fitness)
+        return Proposal(self._T_grasp_now @ self._T_grasp_ref, pts, region, fit.fitness)
 
     # -- tracking ----------------------------------------------------------------------------------------------
     def _set_model(self, snap: Snapshot) -> None:
@@ -177,6 +186,9 @@ class OmniManip(BaselineMethod):
         if fit.fitness < self.om.min_fitness:
             return Lost(f"pose tracking lost (fitness {fit.fitness:.2f} < {self.om.min_fitness})")
         self.T_now_ref = invert(fit.T_model_obs)
+        self._T_grasp_now = level_small_tilt(
+            self.T_now_ref, self._icp.model.mean(0), np.deg2rad(self.config.min_tilt_deg)
+        )
         return pts, fit
 
 

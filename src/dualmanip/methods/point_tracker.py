@@ -64,7 +64,7 @@ def _gray(rgb: NDArray[np.uint8]) -> NDArray[np.uint8]:
         raise InvalidInputError(
             f"the point tracker needs an (H, W, 3) RGB image, got {None if rgb is None else rgb.shape}"
         )
-    return cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY)
+    return np.asarray(cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY), np.uint8)
 
 
 @dataclass(frozen=True)
@@ -114,20 +114,27 @@ class LucasKanadeTracker:
         live = np.flatnonzero(self._ok)
         if len(live):
             c = self.config
-            kw = dict(
-                winSize=(c.window_px, c.window_px),
-                maxLevel=c.pyramid_levels,
-                criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, c.max_iterations, c.epsilon_px),
-                minEigThreshold=c.min_eigen,
+            win, crit = (
+                (c.window_px, c.window_px),
+                (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, c.max_iterations, c.epsilon_px),
             )
+
+            def flow(
+                a: NDArray[np.uint8], b: NDArray[np.uint8], p: NDArray[np.float32]
+            ) -> tuple[np.ndarray, np.ndarray]:
+                q, st, _ = cv2.calcOpticalFlowPyrLK(
+                    a, b, p, None, winSize=win, maxLevel=c.pyramid_levels, criteria=crit, minEigThreshold=c.min_eigen
+                )
+                return np.asarray(q, np.float32), np.asarray(st).ravel() == 1
+
             p0 = self._pts[live].astype(np.float32).reshape(-1, 1, 2)
-            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self._prev, cur, p0, None, **kw)
-            p0r, st2, _ = cv2.calcOpticalFlowPyrLK(cur, self._prev, p1, None, **kw)
+            p1, st1 = flow(self._prev, cur, p0)
+            p0r, st2 = flow(cur, self._prev, p1)  # forward–backward: a good track comes back to where it began
             fb = np.linalg.norm((p0r - p0).reshape(-1, 2), axis=1)
             h, w = cur.shape
             p1 = p1.reshape(-1, 2).astype(np.float64)
             inside = (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
-            good = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < c.fb_max_px) & inside
+            good = st1 & st2 & (fb < c.fb_max_px) & inside
             self._pts[live[good]] = p1[good]
             self._ok[live[~good]] = False
         self._prev = cur
@@ -149,7 +156,7 @@ class CoTracker3Tracker:
                 "and pass its path, or use the embedded 'lucas-kanade' tracker"
             )
         try:
-            from cotracker.predictor import CoTrackerOnlinePredictor  # type: ignore[import-not-found]
+            from cotracker.predictor import CoTrackerOnlinePredictor
         except ImportError as exc:
             raise ConfigError(
                 "CoTracker3 needs the 'cotracker' package (pip install git+https://github.com/facebookresearch/"
@@ -209,4 +216,4 @@ def get_tracker(name: str, **kwargs: object) -> PointTracker:
 
     if name not in TRACKERS:
         raise UnknownNameError("point tracker", name, TRACKERS)
-    return TRACKERS[name](**kwargs)  # type: ignore[arg-type,no-any-return]
+    return TRACKERS[name](**kwargs)

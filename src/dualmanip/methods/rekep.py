@@ -7,18 +7,25 @@ Per plan (:meth:`ReKep.begin_grasp`), on the fixed camera's frame the plan was m
   to the most trackable pixel nearby (largest minimum eigenvalue of the image gradient, inside the
   eroded object mask), plus one keypoint at each of the two grasp contacts (the visible object pixel
   nearest to it) — ReKep's proposal step, with the grasp's own contacts added;
-* **binding**: the grasp is expressed relative to the keypoints near the contacts (the two contact
-  keypoints and the ``n_local`` nearest others), so it follows their rigid motion;
+* **binding**: the grasp is expressed relative to the keypoints near the contacts — the rigid fit weighs
+  each keypoint by exp(-d²/2σ²) of its distance d to the grasp (the contact keypoints weigh 1), so the
+  grasp follows the motion of the object part it holds;
 * the point tracker is run through the frames seen since that snapshot, so it is up to date.
 
 Per frame (:meth:`ReKep.adapt`): track the keypoints (pyramidal Lucas–Kanade with a forward–backward
-check, or CoTracker3), lift each to 3-D with the depth image (median depth of the object's pixels in a
-small window; a point that left the object mask is invalid), fit the rigid motion of the local keypoints
-to their reference positions (Kabsch, one trimming pass; all keypoints when fewer than three local ones
-survive), move the grasp with it, and carry the grounded region along. Lost keypoints are re-seeded at
-their predicted pixel when that pixel is on the object at the predicted depth. Keypoints hidden behind
-the robot itself (its own pixels, which it knows) are not failures: with too few visible the last grasp
-is kept. The proposal then goes through feasibility and the gate like every other method's.
+check, or CoTracker3); lift each to 3-D with depth (the median of the object cloud, fused from both
+cameras, that projects onto the keypoint's pixel — the wrist camera's close views are less noisy than
+the fixed camera's; a keypoint that left the object has no such points and is invalid); fit the rigid
+motion of the keypoints to their reference positions (weighted Kabsch, one trimming pass); move the
+grasp with it and carry the grounded region along. Lost keypoints are re-seeded at their predicted pixel
+when the object is seen there. Keypoints hidden behind the robot itself (its own pixels, which it knows)
+are not failures: with too few visible the last grasp is kept.
+
+Lifted keypoints are a few millimetres noisy, which over a few centimetres is degrees of rotation: the
+fit carries a MAP rotation prior (``rotation_sigma_rad`` around "not turned since the plan") that holds
+only the directions the keypoints barely span, and tilts below the shared threshold are levelled
+(:func:`~dualmanip.methods.base.level_small_tilt`). The proposal then goes through feasibility and the
+gate like every other method's.
 """
 
 from __future__ import annotations
@@ -29,9 +36,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dualmanip.errors import ConfigError
-from dualmanip.geometric.samples import rigid_fit
 from dualmanip.geometric.template import farthest_point_indices
-from dualmanip.methods.base import Adaptation, BaselineConfig, BaselineMethod, Lost, Proposal, carry_region
+from dualmanip.methods.base import (
+    Adaptation,
+    BaselineConfig,
+    BaselineMethod,
+    Lost,
+    Proposal,
+    carry_region,
+    level_small_tilt,
+)
 from dualmanip.methods.point_tracker import PointTracker, get_tracker
 from dualmanip.methods.semantic_job import SemanticResult
 from dualmanip.sim.world import FIXED_CAMERA
@@ -183,9 +197,10 @@ class ReKep(BaselineMethod):
         self.tracker = self._tracker_override or get_tracker(self.rk.tracker)
         self._T_now_ref = np.eye(4)
         self._region_ref = snap.view.points_m[snap.view.in_region]
+        self._centre_ref = snap.view.points_m.mean(0) if len(snap.view.points_m) else np.zeros(3)
         self._T_grasp_ref = np.array(result.verdict.T_world_grasp)
         proposed = self._propose(frame, snap.view.points_m, result.grasp.contacts_world_m)
-        self._kp_ref = None if proposed is None else proposed[0]
+        self._kp_ref: FloatArray = np.zeros((0, 3)) if proposed is None else proposed[0]
         if proposed is None:
             return
         self.tracker.start(frame.rgb, proposed[1])
@@ -196,7 +211,7 @@ class ReKep(BaselineMethod):
 
     def adapt(self, obs: Observation) -> Adaptation:
         frame = obs.frames.get(self.rk.camera)
-        if self._kp_ref is None:
+        if len(self._kp_ref) == 0:
             return Lost("too few object pixels in the fixed camera to propose keypoints")
         if frame is None or frame.rgb is None:
             return Lost(f"no RGB from the {self.rk.camera!r} camera")
@@ -212,19 +227,21 @@ class ReKep(BaselineMethod):
             if self._robot_hides(frame, uv, ~valid):
                 return None  # the gripper itself hides the keypoints: keep the last grasp, not a failure
             return Lost(f"only {int(valid.sum())} of {len(valid)} keypoints tracked")
+        T = level_small_tilt(T, self._centre_ref, np.deg2rad(self.config.min_tilt_deg))
         self._T_now_ref = T
         region = carry_region(self._region_ref, T, pts, self.config.region_radius_m)
         return Proposal(T @ self._T_grasp_ref, pts, region, 1.0)
 
     # -- keypoints ---------------------------------------------------------------------------------------------
     def _object_mask(self, frame: CameraFrame) -> NDArray[np.bool_]:
-        return self.ctx.segmenter.segment(frame, self.object_prompt).mask & (frame.depth_m > 0)  # type: ignore[no-any-return]
+        mask: NDArray[np.bool_] = self.ctx.segmenter.segment(frame, self.object_prompt).mask
+        return mask & (frame.depth_m > 0)
 
     def _propose(
         self, frame: CameraFrame, cloud_m: FloatArray, contacts_m: FloatArray
     ) -> tuple[FloatArray, FloatArray] | None:
-        """Reference keypoints on ``frame``: world points (K, 3) and pixels (K, 2); sets which carry the
-        grasp (``self._local``). None when the object shows too few pixels."""
+        """Reference keypoints on ``frame``: world points (K, 3) and pixels (K, 2); sets how much each
+        carries the grasp (``self._weights``). None when the object shows too few pixels."""
         import cv2
 
         c = self.rk
@@ -245,7 +262,9 @@ class ReKep(BaselineMethod):
         picked = []
         for s in seeds:  # snap each seed to the most trackable candidate pixel within the radius
             near = np.flatnonzero(np.abs(uv_all - uv_all[s]).max(axis=1) <= c.snap_radius_px)
-            picked.append(int(near[np.argmax(trackable[near])]))
+            best = int(near[np.argmax(trackable[near])])
+            if best not in picked:  # two seeds may snap to the same pixel
+                picked.append(best)
         contact_idx = []
         for cm in contacts_m:
             d = np.linalg.norm(p_all - cm, axis=1)
@@ -266,15 +285,13 @@ class ReKep(BaselineMethod):
 
     def _fit(self, now_m: FloatArray, valid: np.ndarray) -> tuple[FloatArray | None, np.ndarray]:
         """The grasp's rigid motion from the valid keypoints, weighted towards those near the contacts,
-        with the rotation prior centred on the last pose."""
+        with the rotation prior centred on "not turned since the plan"."""
         idx = np.flatnonzero(valid)
         if len(idx) < 3:
             return None, np.zeros(0, np.intp)
         c, w = self.rk, self._weights[idx]
         prior = c.point_sigma_m**2 / (2 * c.rotation_sigma_rad**2) * w.sum()
-        T, used = fit_rigid(
-            self._kp_ref[idx], now_m[idx], w, c.inlier_m, R_prior=np.eye(3), prior=prior
-        )
+        T, used = fit_rigid(self._kp_ref[idx], now_m[idx], w, c.inlier_m, R_prior=np.eye(3), prior=prior)
         return (T, idx[used]) if T is not None else (None, np.zeros(0, np.intp))
 
     def _reseed(self, frame: CameraFrame, cloud_m: FloatArray, valid: np.ndarray, T: FloatArray | None) -> None:

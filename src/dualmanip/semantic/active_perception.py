@@ -60,9 +60,11 @@ def inspection_poses(
     aim_world_m: FloatArray,
     distances_m: Iterable[float],
     yaws_deg: Iterable[float],
+    min_joint_margin_rad: float = 0.02,
 ) -> list[FloatArray]:
     """TCP poses (pointing down) that hold the object's centre ``c_tcp_m`` (TCP frame) on the ray from the
-    camera towards ``aim_world_m``, at the nearest of ``distances_m`` where every heading is reachable, turned
+    camera towards ``aim_world_m``, at the nearest of ``distances_m`` where the arm reaches every heading with
+    its joints ``min_joint_margin_rad`` clear of their limits, turned
     about the vertical by ``yaws_deg`` from facing the camera with the closing axis; ordered by the wrist
     joint so that going through them never winds it past its limit."""
     cam = T_world_cam[:3, 3]
@@ -81,7 +83,8 @@ def inspection_poses(
             R = np.stack([np.cross(y, z), y, z], axis=1)
             T = make_T(R, p - R @ c_tcp_m)
             ik = kin.solve(T, q_now)
-            if not ik.reachable:
+            margin = float(np.min(np.minimum(ik.q_rad - kin.q_lower, kin.q_upper - ik.q_rad)))
+            if not ik.reachable or margin < min_joint_margin_rad:
                 break
             poses.append(T)
             q7.append(float(ik.q_rad[-1]))
@@ -177,7 +180,8 @@ def inspect_in_hand(
     config: PerceptionConfig,
     step: Callable[[object], bool],
 ) -> tuple[list[InHandView], FloatArray | None]:
-    """Show the held object to the fixed camera from several headings (method side: cameras + proprio)."""
+    """Show the held object to the fixed camera from several headings, then return to the first view's pose
+    (method side: cameras + proprio). Returns every view and the joint command the arm ends at."""
     obs = env.observation()
     cams = [f for n, f in obs.frames.items() if n != WRIST_CAMERA]
     if not cams or q_cmd is None:
@@ -208,4 +212,6 @@ def inspect_in_hand(
         obs = env.observation()
         assert obs.proprio is not None
         out.append(capture_view(obs.frames, obs.proprio.T_world_tcp, seg, prompts))
+    # Back to the lift pose: the placement then starts from the posture the pick left, not from a turned wrist.
+    q, _ = _servo_to(env, q, views[0].T_world_tcp, kin, config.move_s, step, 0.0)
     return out, q

@@ -232,7 +232,7 @@ def nominal_grasp(grasp_region: Grounding) -> FloatArray:
     return make_T(np.stack([np.cross(y, z), y, z], axis=1), grasp_region.point_world_m)
 
 
-def _point(name: str, frame: Literal["object", "world"], v: FloatArray, what: str) -> Anchor:
+def _point(name: str, frame: Literal["object", "world"], v: FloatArray | Sequence[float], what: str) -> Anchor:
     return Anchor(name, "point", frame, np.asarray(v, float), what)
 
 

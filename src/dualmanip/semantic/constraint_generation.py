@@ -369,7 +369,7 @@ class VLMConstraintGenerator:
                 {"type": "text", "text": text + " The image shows the scene with the anchors drawn on it."},
                 {"type": "image_url", "image_url": {"url": image_data_uri(image)}},
             ]
-        messages = [
+        messages: list[dict[str, Any]] = [
             {"role": "system", "content": constraint_system_prompt(anchors, schema)},
             {"role": "user", "content": user},
         ]

@@ -153,12 +153,13 @@ def run_check(
     if precise:
         views, q_cmd = inspect_in_hand(env, views, seg, prompts, q_cmd, kin, config.perception, step)
         obs = env.observation()
-        assert obs.proprio is not None
+    proprio = obs.proprio
+    assert proprio is not None
     try:
         active = estimate_in_hand(
             views,
             stage.active.name,
-            T_world_tcp_ref=obs.proprio.T_world_tcp,
+            T_world_tcp_ref=proprio.T_world_tcp,
             region_prompt=region_prompt,
             region_description=stage.active.description,
             deformable=entry.kind == "deformable",
@@ -172,11 +173,11 @@ def run_check(
         active.T_tcp_object,
         T_world_object_ref=active.T_world_object,
         kinematics=local_kin,
-        q_seed=obs.proprio.q_rad,
+        q_seed=proprio.q_rad,
     )
     # Diagnostic only (privileged, after the decision): where the oracle would have released.
-    T_tcp_obj_true = invert_T(obs.proprio.T_world_tcp) @ state.T_world(entry.root_body)
-    T_oracle = task.oracle_place(state, obs.proprio.T_world_tcp, T_tcp_obj_true)
+    T_tcp_obj_true = invert_T(proprio.T_world_tcp) @ state.T_world(entry.root_body)
+    T_oracle = task.oracle_place(state, proprio.T_world_tcp, T_tcp_obj_true)
     offset = float(np.linalg.norm((res.T_world_tcp @ T_tcp_obj_true)[:3, 3] - (T_oracle @ T_tcp_obj_true)[:3, 3]))
     angle = rotation_angle_rad(res.T_world_tcp[:3, :3], T_oracle[:3, :3])
     info = {

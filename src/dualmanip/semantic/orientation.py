@@ -76,7 +76,7 @@ class SofarOrientation:
     def __init__(self, path: str | os.PathLike[str] | None = None) -> None:
         where = path if path is not None else os.environ.get(SOFAR_ENV)
         try:
-            import sofar  # type: ignore[import-not-found]  # noqa: F401
+            import sofar  # noqa: F401
         except ImportError:
             raise ConfigError(
                 "the Sofar orientation model is not installed: install Sofar (github.com/qizekun/SoFar) in this "

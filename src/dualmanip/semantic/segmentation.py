@@ -211,7 +211,7 @@ class Sam3Segmenter:
             raise ConfigError(f"SAM 3 weights directory {str(where)!r} does not exist; fix {SAM3_ENV} or path=")
         try:
             import torch
-            from transformers import Sam3Model, Sam3Processor  # type: ignore[attr-defined]
+            from transformers import Sam3Model, Sam3Processor
         except ImportError as e:
             raise ConfigError(
                 f"SAM 3 needs Hugging Face transformers with Sam3Model (transformers>=5; `pip install "

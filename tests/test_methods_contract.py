@@ -1,0 +1,53 @@
+"""Contract over every registered method (DualManip and the baselines), dm_control style: each one builds,
+runs a short episode on the shared backend without raising, reports sane statistics, and never steps the
+pick primitive towards a grasp the gate did not approve."""
+
+import numpy as np
+import pytest
+
+from dualmanip.interaction.feasibility import symmetric_twin
+from dualmanip.methods.registry import METHODS, get_method
+from dualmanip.robot.pick import PickPrimitive
+from dualmanip.runtime.clock import Rates
+from dualmanip.runtime.episode import run_episode
+from dualmanip.runtime.method import LatencyPolicy
+from dualmanip.sim.env import EnvConfig, TaskEnv
+
+# Short and cheap: 2 s of simulated time, camera frames at 4 Hz, 0.5 s model calls (both profiles).
+FAST_ENV = EnvConfig(rates=Rates(camera_hz=4.0), max_episode_s=2.0)
+CALL_S = 0.5
+FAST_LATENCY = LatencyPolicy(vlm_call_s=CALL_S, local_vlm_call_s=CALL_S)
+
+
+def test_every_paper_method_is_registered():
+    assert {"dualmanip", "rekep", "omnimanip", "clea", "clea-qwen", "open-loop"} <= set(METHODS)
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_method_runs_an_episode_and_pursues_only_approved_grasps(name, monkeypatch):
+    stepped: list[np.ndarray] = []  # every grasp pose the pick primitive was driven towards
+    step = PickPrimitive.step
+
+    def recording_step(self, *args, **kwargs):
+        stepped.append(np.array(self.T_world_grasp))
+        return step(self, *args, **kwargs)
+
+    monkeypatch.setattr(PickPrimitive, "step", recording_step)
+    method = get_method(name)
+    assert method.name == name
+    result = run_episode(TaskEnv("block-placement", "static", FAST_ENV), method, 0, latency=FAST_LATENCY, settle_s=0.2)
+
+    assert result.reason and result.method_status
+    st = method.stats
+    assert st.geometric_updates >= 0 and st.replans >= 0 and st.rejected_grasps >= 0
+    lat = np.asarray(st.adaptation_latency_s, float)
+    assert np.all(np.isfinite(lat)) and np.all(lat >= 0)
+    if name.startswith("clea"):
+        assert np.all(lat >= 2 * CALL_S - 1e-9)  # a verification and a re-plan call, each charged
+    gate = method.gate  # type: ignore[attr-defined]
+    approved = [r.T_world_grasp for r in gate.log if r.approved]
+    assert approved, f"{name}: the gate approved nothing in a static scene ({[r.reasons for r in gate.log][:3]})"
+    assert st.rejected_grasps <= len(gate.log) + st.geometric_updates
+    for T in stepped:  # pursued ⇒ approved (the gate may hand back the pose's 180° twin)
+        assert any(np.allclose(T, A, atol=1e-6) or np.allclose(T, symmetric_twin(A), atol=1e-6) for A in approved)
+    assert stepped, f"{name}: the arm never moved towards a grasp"
