@@ -5,8 +5,9 @@ While the arm heads for the grasp, CLEA keeps one model call in flight at a time
 call has returned it submits a **verification** call: the model is shown the current observation and the
 one the current grasp was planned on, and judges whether the plan still holds. If it does not, CLEA
 **re-plans**: the semantic path runs again on the observation at hand (snapshot → grounding → initial
-grasp: a second model call). Every call is charged its declared latency (``profile="gpt"``:
-``ctx.latency.vlm_call_s``; ``profile="qwen"``: ``ctx.latency.local_vlm_call_s``), so a re-planned grasp
+grasp: a second model call). A verification + re-plan cycle is charged the paper's measured adaptation
+latency in total, half per call (``profile="gpt"``: ``ctx.latency.vlm_call_s`` = 6.376 s;
+``profile="qwen"``: ``ctx.latency.local_vlm_call_s`` = 4.329 s), so a re-planned grasp
 reaches the robot two calls after the change was seen — by then the scene may have moved on. That is the
 behaviour being measured. The new grasp is checked on the latest scene and approved by the gate like any
 other; adaptation latency is recorded per verification + re-plan (the charged time from the verified
@@ -109,13 +110,20 @@ class CLEA(BaselineMethod):
         self.name = "clea" if profile == "gpt" else "clea-qwen"
         self.verifier: PlanVerifier = verifier or config.verifier
 
-    def _call_s(self) -> float | None:
-        """Declared latency of one model call (None: the measured wall time of a real endpoint)."""
+    def _cycle_s(self) -> float | None:
+        """The paper's measured latency of one adaptation (verification + re-planning): 6.376 s with GPT,
+        4.329 s with a local Qwen3.5-2B (None: the measured wall time of a real endpoint)."""
         lat = self.ctx.latency
         return lat.vlm_call_s if self.profile == "gpt" else lat.local_vlm_call_s
 
+    def _call_s(self) -> float | None:
+        """One of the cycle's two calls (verify, re-plan): half the cycle each, so an adaptation costs the
+        paper's Table III figure in total."""
+        c = self._cycle_s()
+        return None if c is None else c / 2
+
     def replan_call_s(self) -> float | None:
-        return self._call_s()  # a re-plan after a failed pick is CLEA's own model too
+        return self._cycle_s()  # a re-plan after a failed pick is a full cycle of CLEA's own model
 
     # -- hooks -------------------------------------------------------------------------------------------------
     def reset(self, ctx: MethodContext, obs: Observation) -> None:

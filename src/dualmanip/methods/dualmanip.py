@@ -51,6 +51,7 @@ class DualManipConfig:
     failures_to_replan: int = 4  # consecutive unreliable/infeasible geometric updates
     region_radius_m: float = 0.015  # canonical distance that keeps a point in the transferred grasp region
     min_tcp_z_m: float = 0.022  # height correction floor: pads (38 mm long) 3 mm above the table top
+    backoff_m: float = 0.15  # rise this much (gripper open) before a re-plan looks at the scene
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     feasibility: FeasibilityConfig = field(
         # A real depth cloud has a few stray points anywhere; ~10k-point scene clouds get a little more slack.
@@ -197,8 +198,14 @@ class DualManip:
             region_ref = canonical_coords(corr, self.path.template.points_m)[snap.view.in_region[near]]
             region_tree = cKDTree(region_ref)
             opening = result.grasp.opening_m
+            # Re-check on the latest frame (the plan is `latency` old): its object cloud and region mask.
+            latest = object_view(
+                obs.frames, self.ctx.segmenter, prompt_for(self.grasp_stage.active, region=False), prompt_for(self.grasp_stage.active)
+            )
+            if len(latest.points_m) < 32:
+                latest = snap.view
             approved, why = self._approve(
-                src, opening, obs, snap.view.points_m, snap.view.in_region, scene_cloud(obs.frames, self.robot_lut), 1.0
+                src, opening, obs, latest.points_m, latest.in_region, scene_cloud(obs.frames, self.robot_lut), 1.0
             )
             if approved is None:
                 self._event(obs.time_s, f"initial grasp rejected on the latest scene: {why}")
@@ -245,6 +252,8 @@ class DualManip:
                 return
             why = "unreliable/infeasible geometric updates" if replan else f"pick failed: {pick.failure_reason}"
             self._event(obs.time_s, f"replanning: {why}")
+            obs = yield from self._back_off(obs, pick.q_cmd)
+            assert obs.proprio is not None
             hold_now = RobotCommand(obs.proprio.q_rad.copy(), 0.14)
             self._request_semantic(obs, obs.proprio.q_rad)
             result, obs = yield from self._wait_semantic(obs, hold_now)
@@ -276,6 +285,26 @@ class DualManip:
             return
         self._event(obs.time_s, "placed")
 
+    def _back_off(self, obs: Observation, q_cmd: FloatArray | None) -> Generator[RobotCommand | None, Observation, Observation]:
+        """Open the gripper and rise ``backoff_m`` so the cameras see the object again before re-planning
+        (near the object the wrist camera is inside its minimum range and the arm hides it from the other)."""
+        from dualmanip.robot.motion import CartesianServo
+
+        assert obs.proprio is not None
+        q = (q_cmd if q_cmd is not None else obs.proprio.q_rad).copy()
+        T = self.kin.fk(q)
+        T[2, 3] = min(T[2, 3] + self.config.backoff_m, 0.45)
+        servo = CartesianServo(self.kin)
+        t_end = obs.time_s + 3.0
+        while obs.time_s < t_end:
+            q, pe, _ = servo.step(q, T, self.ctx.rates.control_dt_s)
+            obs = yield RobotCommand(q.copy(), 0.14)
+            if pe < 0.01:
+                break
+        for _ in range(int(0.3 / self.ctx.rates.control_dt_s)):  # a fresh frame from the new viewpoint
+            obs = yield RobotCommand(q.copy(), 0.14)
+        return obs
+
     def _finger_speed(self, obs: Observation) -> float:
         # Proprioception: the finger speed follows from successive widths; the sim I/O exposes it directly.
         w = obs.proprio.gripper_width_m if obs.proprio else 0.0
@@ -303,7 +332,7 @@ class DualManip:
             src_idx = cKDTree(view.points_m).query(self.path.last.points_m)[1]
             in_region[src_idx[d < self.config.region_radius_m]] = True
             approved, why = self._approve(
-                res.T_world_grasp,
+                T_new,
                 opening,
                 obs,
                 view.points_m,
@@ -321,5 +350,8 @@ class DualManip:
         if approved is None:
             self._stats.rejected_grasps += 1
         wall = time.perf_counter() - t0
-        self._stats.adaptation_latency_s.append(wall)
+        if "total" in res.timings_ms:
+            # The paper's adaptation latency: segmented cloud → reconstructed grasp. The robot still waits
+            # for the whole update (segmentation, feasibility and gate included): `wall` is what is charged.
+            self._stats.adaptation_latency_s.append(res.timings_ms["total"] / 1e3)
         return approved, wall

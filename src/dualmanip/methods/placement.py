@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
-from dualmanip.semantic.anchors import InHandView, build_anchors, estimate_in_hand
+from dualmanip.semantic.anchors import build_anchors, capture_view, estimate_in_hand
 from dualmanip.semantic.constraint_generation import EmbeddedConstraintGenerator
 from dualmanip.semantic.grounding import Grounding
 from dualmanip.semantic.plan import Stage
@@ -48,13 +48,14 @@ def plan_release(
     from dualmanip.errors import DualManipError
 
     assert obs.proprio is not None
-    views = [InHandView(obs.frames, obs.proprio.T_world_tcp)]
+    region_prompt = prompt_for(stage.active) if stage.active.region else None
+    prompts = [stage.active.name] + ([region_prompt] if region_prompt else [])
+    views = [capture_view(obs.frames, obs.proprio.T_world_tcp, segmenter, prompts)]  # type: ignore[arg-type]
     active = estimate_in_hand(
         views,
-        segmenter,  # type: ignore[arg-type]
         stage.active.name,
         T_world_tcp_ref=obs.proprio.T_world_tcp,
-        region_prompt=prompt_for(stage.active) if stage.active.region else None,
+        region_prompt=region_prompt,
         region_description=stage.active.description,
         deformable=entry.kind == "deformable",
     )
