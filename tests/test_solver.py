@@ -152,14 +152,15 @@ def test_one_episode_places_the_fish_with_the_solved_pose():
 
 
 # -- the done-when measurement: 15 seeds per task (slow) ----------------------------------------------------------
-# Measured (see the module doc of dualmanip.semantic.execute_check); the assembly bars sit at the measured rates.
+# The general tasks must reach 14/15 (the done-when). The assembly bars sit one under the rates measured when
+# this was written (seeds 0-14: RAM 14/15 and 15/15 in two runs, GPU 15/15 twice, fan 13/15 and 14/15).
 BARS = {
     "block-placement": 14,
     "snake-placement": 14,
     "toy-positioning": 14,
     "ram-insertion": 13,
-    "gpu-insertion": 12,
-    "fan-placement": 13,
+    "gpu-insertion": 14,
+    "fan-placement": 12,
 }
 
 
