@@ -184,7 +184,8 @@ def test_clea_holds_and_replans_after_a_failed_verification_charging_both_model_
     st = method.stats
     assert st.replans >= 1 and st.geometric_updates == 0
     assert len(st.adaptation_latency_s) == st.replans
-    assert all(lat >= 2 * call_s - 1e-9 for lat in st.adaptation_latency_s)  # a verification, then a re-plan
+    # a verification, then a re-plan: together the paper's per-adaptation figure (half of it each)
+    assert all(lat >= call_s - 1e-9 for lat in st.adaptation_latency_s)
     assert any("re-planning, arm held" in n for n in st.notes)
 
 

@@ -56,7 +56,6 @@ def test_render_all_shapes_and_dtypes(frames, scene):
         # background pixels carry no depth, and every pixel with depth belongs to a geom
         assert np.all(f.depth_m[f.segmentation < 0] == 0)
         assert np.all(f.segmentation[f.depth_m > 0] >= 0)
-    assert (frames["fixed"].segmentation == -1).any()  # the fixed camera sees past the floor's edge
 
 
 def test_table_plane_backprojects_flat(frames, scene):
@@ -240,3 +239,17 @@ def test_noise_occlusion_shadow_left_of_foreground():
     assert (out[:, : 100 - int(np.ceil(shadow_px)) - 1] > 0).all()  # the wall further left is seen
     assert (out[:, 101:149] > 0).all() and (out[:, 151:] > 0).all()  # right of the box: both cameras see it
     assert (out[:, 149:151] == 0).all()  # the mixed-pixel band on the box's right edge
+
+
+def test_background_has_id_minus_one_and_no_depth():
+    from dualmanip.sim.cameras import CameraRig
+    from dualmanip.sim.simulation import Simulation
+
+    sim = Simulation()
+    sim.data.qpos[:7] = 0.0  # arm straight up: the wrist camera looks at the sky
+    mujoco.mj_forward(sim.model, sim.data)
+    with CameraRig(sim.model, shadows=False) as rig:
+        f = rig.render(sim.data, "wrist")
+    sky = f.segmentation == -1
+    assert sky.mean() > 0.5
+    assert np.all(f.depth_m[sky] == 0)

@@ -152,8 +152,8 @@ def test_one_episode_places_the_fish_with_the_solved_pose():
 
 
 # -- the done-when measurement: 15 seeds per task (slow) ----------------------------------------------------------
-# The general tasks must reach 14/15 (the done-when). The assembly bars sit one under the rates measured when
-# this was written (seeds 0-14: RAM 14/15 and 15/15 in two runs, GPU 15/15 twice, fan 13/15 and 14/15).
+# The general tasks must reach 14/15 (the done-when; measured 15/15 each). The assembly bars sit one under the
+# rates measured when this was written (seeds 0-14: RAM 14/15, GPU 15/15, fan 13/15).
 BARS = {
     "block-placement": 14,
     "snake-placement": 14,

@@ -199,10 +199,11 @@ def view(
 
 
 def _register_commands() -> None:
-    from dualmanip.commands import geometric, runtime
+    from dualmanip.commands import geometric, runtime, semantic
 
     geometric.register(app)
     runtime.register(app)
+    semantic.register(app)
 
 
 _register_commands()

@@ -200,7 +200,10 @@ class DualManip:
             opening = result.grasp.opening_m
             # Re-check on the latest frame (the plan is `latency` old): its object cloud and region mask.
             latest = object_view(
-                obs.frames, self.ctx.segmenter, prompt_for(self.grasp_stage.active, region=False), prompt_for(self.grasp_stage.active)
+                obs.frames,
+                self.ctx.segmenter,
+                prompt_for(self.grasp_stage.active, region=False),
+                prompt_for(self.grasp_stage.active),
             )
             if len(latest.points_m) < 32:
                 latest = snap.view
@@ -285,7 +288,9 @@ class DualManip:
             return
         self._event(obs.time_s, "placed")
 
-    def _back_off(self, obs: Observation, q_cmd: FloatArray | None) -> Generator[RobotCommand | None, Observation, Observation]:
+    def _back_off(
+        self, obs: Observation, q_cmd: FloatArray | None
+    ) -> Generator[RobotCommand | None, Observation, Observation]:
         """Open the gripper and rise ``backoff_m`` so the cameras see the object again before re-planning
         (near the object the wrist camera is inside its minimum range and the arm hides it from the other)."""
         from dualmanip.robot.motion import CartesianServo
