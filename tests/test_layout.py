@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dualmanip.sim.tasks.common import LayoutError, REACH_X_M, REACH_Y_M, in_reach, sample_separated
+from dualmanip.sim.tasks.common import REACH_X_M, REACH_Y_M, LayoutError, in_reach, sample_separated
 
 
 def test_sampled_positions_are_separated_and_in_reach():

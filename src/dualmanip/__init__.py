@@ -12,12 +12,12 @@ from dualmanip.errors import DualManipError
 def _choose_gl_backend() -> None:
     # MuJoCo reads MUJOCO_GL when it is first imported, so the off-screen default (egl) must be set
     # before any submodule imports mujoco. Problems are reported again, with a fix, by the renderer.
+    import contextlib
+
     from dualmanip.sim.gl import configure_gl
 
-    try:
+    with contextlib.suppress(DualManipError):
         configure_gl()
-    except DualManipError:
-        pass
 
 
 _choose_gl_backend()

@@ -63,9 +63,10 @@ def run_one(
                 rec.grasp(t_now, v[0], v[1], v[2], v[3])
                 path = getattr(m, "path", None)
                 if path is not None and getattr(path, "last", None) is not None:
-                    from dualmanip.sim.geometry import transform_points
-                    from dualmanip.geometric.samples import normalizer
                     import numpy as np
+
+                    from dualmanip.geometric.samples import normalizer
+                    from dualmanip.sim.geometry import transform_points
 
                     corr = path.last
                     T = corr.T_world_norm @ np.linalg.inv(normalizer(path.template))

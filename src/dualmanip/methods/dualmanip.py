@@ -29,7 +29,7 @@ from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityCon
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
 from dualmanip.methods.perception import object_view, robot_geom_lut, scene_cloud
 from dualmanip.methods.placement import plan_release
-from dualmanip.methods.semantic_job import SemanticFailure, SemanticResult, initial_grasp, make_plan, snapshot
+from dualmanip.methods.semantic_job import SemanticResult, initial_grasp, make_plan, snapshot
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.pick import PickPhase, PickPrimitive
