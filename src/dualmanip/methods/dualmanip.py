@@ -48,7 +48,7 @@ Gen = Generator[RobotCommand | None, Observation, None]
 class DualManipConfig:
     planner: str = "embedded"
     max_replans: int = 3
-    failures_to_replan: int = 4  # consecutive unreliable/infeasible geometric updates
+    failures_to_replan: int = 8  # consecutive unreliable/infeasible geometric updates (0.8 s at 10 Hz)
     region_radius_m: float = 0.015  # canonical distance that keeps a point in the transferred grasp region
     min_tcp_z_m: float = 0.022  # height correction floor: pads (38 mm long) 3 mm above the table top
     backoff_m: float = 0.15  # rise this much (gripper open) before a re-plan looks at the scene
@@ -186,8 +186,17 @@ class DualManip:
         attempts = 0
         while True:
             if result is None:
-                self._fail("semantic path produced no feasible grasp")
-                return
+                attempts += 1
+                self._stats.replans += 1
+                if attempts > self.config.max_replans:
+                    self._fail("semantic path produced no feasible grasp")
+                    return
+                assert obs.proprio is not None
+                obs = yield from self._back_off(obs, None)
+                assert obs.proprio is not None
+                self._request_semantic(obs, obs.proprio.q_rad)
+                result, obs = yield from self._wait_semantic(obs, RobotCommand(obs.proprio.q_rad.copy(), 0.14))
+                continue
             # Interaction module: re-check the initial grasp on the latest scene and anchor the geometric path.
             snap = result.snapshot
             src = result.verdict.T_world_grasp
