@@ -297,26 +297,27 @@ class DualManip:
             return
         self._event(obs.time_s, "placed")
 
-    def _back_off(
-        self, obs: Observation, q_cmd: FloatArray | None
-    ) -> Generator[RobotCommand | None, Observation, Observation]:
-        """Open the gripper and rise ``backoff_m`` so the cameras see the object again before re-planning
-        (near the object the wrist camera is inside its minimum range and the arm hides it from the other)."""
-        from dualmanip.robot.motion import CartesianServo
+    def _back_off(self, obs: Observation, q_cmd: FloatArray | None) -> Generator[RobotCommand | None, Observation, Observation]:
+        """Open the gripper, rise, and return to the ready posture the first plan was made from, so both
+        cameras see the object again before re-planning (near the object the wrist camera is inside its
+        minimum range and the arm hides the object from the fixed camera)."""
+        from dualmanip.robot.motion import CartesianServo, JointTrajectory
 
         assert obs.proprio is not None
         q = (q_cmd if q_cmd is not None else obs.proprio.q_rad).copy()
         T = self.kin.fk(q)
         T[2, 3] = min(T[2, 3] + self.config.backoff_m, 0.45)
         servo = CartesianServo(self.kin)
-        t_end = obs.time_s + 3.0
-        while obs.time_s < t_end:
+        t_end = obs.time_s + 2.0
+        while obs.time_s < t_end:  # straight up first: never drag the open fingers across the object
             q, pe, _ = servo.step(q, T, self.ctx.rates.control_dt_s)
             obs = yield RobotCommand(q.copy(), 0.14)
             if pe < 0.01:
                 break
-        for _ in range(int(0.3 / self.ctx.rates.control_dt_s)):  # a fresh frame from the new viewpoint
-            obs = yield RobotCommand(q.copy(), 0.14)
+        traj = JointTrajectory.plan(q, self.kin.q_rest, self.kin.dq_limit, speed_scale=0.6)
+        t0 = obs.time_s
+        while obs.time_s - t0 < traj.duration_s + 0.3:  # then home, and a fresh frame from there
+            obs = yield RobotCommand(traj.at(obs.time_s - t0), 0.14)
         return obs
 
     def _finger_speed(self, obs: Observation) -> float:
