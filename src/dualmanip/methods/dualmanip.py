@@ -297,7 +297,9 @@ class DualManip:
             return
         self._event(obs.time_s, "placed")
 
-    def _back_off(self, obs: Observation, q_cmd: FloatArray | None) -> Generator[RobotCommand | None, Observation, Observation]:
+    def _back_off(
+        self, obs: Observation, q_cmd: FloatArray | None
+    ) -> Generator[RobotCommand | None, Observation, Observation]:
         """Open the gripper, rise, and return to the ready posture the first plan was made from, so both
         cameras see the object again before re-planning (near the object the wrist camera is inside its
         minimum range and the arm hides the object from the fixed camera)."""

@@ -80,6 +80,10 @@ def initial_grasp(
             f"the object or its grasp region is not visible ({len(v.points_m)} points, {int(v.in_region.sum())} in the region)"
         )
     cands = AntipodalSampler().sample(v.points_m, v.in_region, rng=rng, n_candidates=n_candidates)
+    if not cands:
+        # Thin or single-sided views (a lying snake seen from above and one side) show no antipodal pair:
+        # fall back to top-down grasps across the region's long axis, sized by its visible extent.
+        cands = extent_grasps(v.points_m, v.in_region)
     reasons: list[str] = []
     for i, c in enumerate(sorted(cands, key=lambda c: -c.score)):
         verdict = checker.check(
@@ -95,3 +99,36 @@ def initial_grasp(
         reasons.append(verdict.reasons[0] if verdict.reasons else "infeasible")
     common = max(set(reasons), key=reasons.count) if reasons else "no candidates in the region"
     raise SemanticFailure(f"no feasible grasp among {len(cands)} candidates (most common: {common})")
+
+
+def extent_grasps(
+    points_m: FloatArray, in_region: np.ndarray, *, min_tcp_z_m: float = 0.022, clearance_m: float = 0.015
+) -> list[GraspCandidate]:
+    """Top-down grasps at the region's centre, closing across its principal horizontal axis (and at a few
+    offsets along it), contacts at the region's extreme points across that axis."""
+    R = points_m[in_region]
+    c = R.mean(axis=0)
+    xy = R[:, :2] - c[:2]
+    evals, evecs = np.linalg.eigh(xy.T @ xy / max(len(xy), 1))
+    axis = np.array([*evecs[:, 1], 0.0])  # long axis in the table plane
+    across = np.array([-axis[1], axis[0], 0.0])
+    out = []
+    spread = float(np.sqrt(max(evals[1], 1e-8)))
+    for k, off in enumerate((0.0, -0.5, 0.5)):
+        centre = c + off * spread * axis
+        slab = np.abs((points_m - centre) @ axis) < 0.01
+        if slab.sum() < 4:
+            continue
+        s = (points_m[slab] - centre) @ across
+        lo, hi = points_m[slab][np.argmin(s)], points_m[slab][np.argmax(s)]
+        width = float(s.max() - s.min())
+        if width > 0.13 or width < 0.004:
+            continue
+        z = np.array([0.0, 0.0, -1.0])
+        y = across
+        T = np.eye(4)
+        T[:3, :3] = np.stack([np.cross(y, z), y, z], axis=1)
+        mid = (lo + hi) / 2
+        T[:3, 3] = [mid[0], mid[1], max(float(mid[2]), min_tcp_z_m)]
+        out.append(GraspCandidate(T, np.stack([lo, hi]), min(width + 2 * clearance_m, 0.14), 0.5 - 0.1 * k))
+    return out
