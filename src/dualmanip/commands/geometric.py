@@ -83,6 +83,7 @@ def register(app: typer.Typer) -> None:
         seeds: int = typer.Option(5, min=1, help="Episodes (seeds 1000 … 1000+N-1, disjoint from training)."),
         checkpoint: Path | None = typer.Option(None),
         no_baselines: bool = typer.Option(False, "--no-baselines", help="Skip ICP and CPD."),
+        sinkhorn: str = typer.Option("dustbin", help="dustbin (default) | balanced: the measured comparison."),
         json_out: bool = typer.Option(False, "--json"),
     ) -> None:
         """Contact-transfer error vs exact ground truth: the network, rigid ICP and non-rigid CPD."""
@@ -96,7 +97,13 @@ def register(app: typer.Typer) -> None:
         obj = object_of_task(task)
         ck = load_checkpoint(checkpoint or default_path(obj), expect_object=obj)
         with console.status(f"evaluating {obj} / {setting} …"):
-            report = evaluate(ck, task, setting, range(1000, 1000 + seeds), baselines=not no_baselines)
+            if sinkhorn not in ("dustbin", "balanced"):
+                from dualmanip.errors import UnknownNameError
+
+                raise UnknownNameError("sinkhorn form", sinkhorn, ("dustbin", "balanced"))
+            report = evaluate(
+                ck, task, setting, range(1000, 1000 + seeds), baselines=not no_baselines, sinkhorn=sinkhorn
+            )
         if json_out:
             print(json.dumps(report, indent=2))
         else:

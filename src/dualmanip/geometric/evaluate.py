@@ -139,11 +139,15 @@ def _cpd(src: np.ndarray, dst: np.ndarray, contacts: np.ndarray, n: int = 400) -
     return TY[-len(contacts) :]
 
 
-def evaluate(ck: Checkpoint, task: str, setting: str, seeds: range, *, baselines: bool = True) -> dict[str, object]:
+def evaluate(
+    ck: Checkpoint, task: str, setting: str, seeds: range, *, baselines: bool = True, sinkhorn: str = "dustbin"
+) -> dict[str, object]:
+    from dualmanip.geometric.tracker import TrackerConfig
+
     seqs = make_sequences(task, setting, seeds)
     errors: dict[str, list[float]] = {"network": [], "icp": [], "cpd": []}
     times: dict[str, list[float]] = {k: [] for k in errors}
-    path = GeometricPath(ck)
+    path = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn))  # type: ignore[arg-type]
     for seq in seqs:
         path.reset()
         path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m)
@@ -197,5 +201,6 @@ def evaluate(ck: Checkpoint, task: str, setting: str, seeds: range, *, baselines
         "setting": setting,
         "seeds": list(seeds),
         "sequences": len(seqs),
+        "sinkhorn": sinkhorn,
         "methods": {k: stats(errors[k], times[k]) for k in errors if errors[k]},
     }

@@ -47,7 +47,8 @@ class TrackerConfig:
     transfer: Literal["canonical", "affinity"] = "canonical"
     canonical_tol_m: float = 0.01  # canonical-coordinate mismatch at which confidence halves
     threads: int = 2
-    iterations: int | None = 10  # Sinkhorn iterations at run time (None: the checkpoint's own setting)
+    iterations: int | None = None  # Sinkhorn iterations at run time (None: the checkpoint's own, 15)
+    sinkhorn: Literal["dustbin", "balanced"] = "dustbin"  # balanced: no dustbin (for the measured comparison)
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,8 @@ class GeometricPath:
                 F_obs,
                 self.F_ref[0].expand(k, -1, -1),
                 log_domain=self.cfg.log_domain,
-                iterations=self.net.cfg.infer_iterations,
+                iterations=self.cfg.iterations or self.net.cfg.infer_iterations,
+                balanced=self.cfg.sinkhorn == "balanced",
             )
             t3 = time.perf_counter()
             mass = A.sum(2)
