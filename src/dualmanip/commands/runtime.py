@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -19,6 +20,7 @@ def run_one(
     from dualmanip.methods.registry import get_method
     from dualmanip.runtime.episode import run_episode
     from dualmanip.sim.env import EnvConfig, TaskEnv
+    from dualmanip.sim.geometry import transform_points
     from dualmanip.sim.tasks.registry import check_setting, get_task
 
     t = get_task(task)
@@ -46,13 +48,13 @@ def run_one(
     with Progress(*cols, console=console, disable=not show_progress, transient=True) as prog:
         bar = prog.add_task(f"{method_name} · {task} · {setting} · seed {seed}", total=limit + 1.5)
         seen = [0]
+        norm_inv: dict[int, np.ndarray] = {}
 
         def on_tick(e: TaskEnv, m: object) -> None:
             prog.update(bar, completed=min(e.sim.time_s, limit + 1.5) if e.sim else 0)
             if rec is None or e.sim is None:
                 return
             t_now = e.sim.time_s
-            phase = ""
             rec.frames(t_now, e.frames, caption=f"{method_name}{' | perturbing' if e.perturber.active else ''}")
             ev = getattr(m, "events", [])
             for tt, text in ev[seen[0] :]:
@@ -63,18 +65,15 @@ def run_one(
                 rec.grasp(t_now, v[0], v[1], v[2], v[3])
                 path = getattr(m, "path", None)
                 if path is not None and getattr(path, "last", None) is not None:
-                    import numpy as np
-
-                    from dualmanip.geometric.samples import normalizer
-                    from dualmanip.sim.geometry import transform_points
-
                     corr = path.last
-                    T = corr.T_world_norm @ np.linalg.inv(normalizer(path.template))
+                    # The template's normalised frame is fixed per object: invert its scale/centre once.
+                    if id(path) not in norm_inv:
+                        norm_inv[id(path)] = np.linalg.inv(path.T_tmpl_norm)
+                    T = corr.T_world_norm @ norm_inv[id(path)]
                     rec.cloud(t_now, "object_cloud", corr.points_m)
                     rec.correspondences(
                         t_now, transform_points(T, path.template.points_m), corr.points_m, corr.A.argmax(axis=1)
                     )
-            del phase
 
         result = run_episode(env, method, seed, on_tick=on_tick)
     env.close()

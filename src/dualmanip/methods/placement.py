@@ -24,10 +24,6 @@ from dualmanip.types import FloatArray, Observation
 MIN_CLEARANCE_M = 0.12
 
 
-class ReleaseError(RuntimeError):
-    pass
-
-
 @dataclass(frozen=True)
 class ReleasePlan:
     T_world_tcp: FloatArray

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 from dualmanip.errors import InvalidInputError, require_finite
@@ -78,7 +77,3 @@ class SimRobotIO:
         p = self.proprio()
         width = self.last_command.gripper_opening_m if self.last_command else ROBOTIQ_2F140.stroke_m
         return RobotCommand(np.clip(p.q_rad, self.q_lower, self.q_upper), width)
-
-
-def tcp_site_id(model: mujoco.MjModel) -> int:
-    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, robot_mjcf.TCP_SITE)

@@ -16,7 +16,7 @@ import numpy as np
 
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.runtime.method import LatencyPolicy, Method, MethodContext
-from dualmanip.sim.env import EnvConfig, TaskEnv
+from dualmanip.sim.env import TaskEnv
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,3 @@ def run_episode(
         perturbation_events=[f"{t:.2f}s {e}" for t, e in env.perturber.events],
         notes=list(st.notes),
     )
-
-
-def default_env(task: str, setting: str) -> TaskEnv:
-    return TaskEnv(task, setting, EnvConfig())

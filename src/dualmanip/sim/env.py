@@ -162,4 +162,4 @@ class TaskEnv:
         self.close()
 
 
-__all__ = ["EnvConfig", "RobotCommand", "TaskEnv", "np"]
+__all__ = ["EnvConfig", "RobotCommand", "TaskEnv"]
