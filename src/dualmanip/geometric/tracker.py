@@ -23,6 +23,7 @@ from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
 from dualmanip.geometric.samples import normalizer
 from dualmanip.geometric.transfer import (
     SourceGrasp,
+    contact_canonical,
     contact_rows,
     make_source_grasp,
     reconstruct_grasp,
@@ -86,6 +87,8 @@ class GeometricPath:
         self.T_world_norm: FloatArray | None = None
         self.source: SourceGrasp | None = None
         self.rows_s: FloatArray | None = None
+        self.z_s: FloatArray | None = None  # the contacts' canonical coordinates (once per grasp)
+        self.last_canonical: FloatArray | None = None  # the latest frame's Â_t P_ref (computed once per frame)
         self.last: Correspondence | None = None  # the latest frame's correspondence (for recordings)
 
     # -- correspondence --------------------------------------------------------------------------------
@@ -180,6 +183,7 @@ class GeometricPath:
     def reset(self) -> None:
         """Forget the warm start and the grasp (a new object or a new episode)."""
         self.T_world_norm, self.source, self.rows_s, self.last = None, None, None, None
+        self.z_s, self.last_canonical = None, None
 
     # -- grasp -------------------------------------------------------------------------------------------
     def set_grasp(
@@ -190,6 +194,7 @@ class GeometricPath:
         self.T_world_norm = corr.T_world_norm
         self.source = make_source_grasp(T_world_grasp, contacts_world_m)
         self.rows_s = contact_rows(corr.A, corr.points_m, contacts_world_m)
+        self.z_s = contact_canonical(self.rows_s, self.template.points_m)
         return corr
 
     def update(self, cloud_world_m: FloatArray) -> TransferResult:
@@ -206,10 +211,12 @@ class GeometricPath:
             )
         self.last = corr
         t1 = time.perf_counter()
+        self.last_canonical = canonical_coords(corr, self.template.points_m)
         if self.cfg.transfer == "affinity":
             j, cos = transfer_contacts(self.rows_s, corr.A)
         else:
-            j, d = transfer_contacts_canonical(self.rows_s, corr.A, self.template.points_m)
+            assert self.z_s is not None
+            j, d = transfer_contacts_canonical(self.z_s, self.last_canonical)
             cos = 0.5 ** (d / self.cfg.canonical_tol_m)
         contacts = corr.points_m[j]
         t2 = time.perf_counter()

@@ -99,16 +99,18 @@ def transfer_contacts(rows_s: FloatArray, A_t: FloatArray) -> tuple[np.ndarray, 
     return j, np.clip(cos, 0.0, 1.0)
 
 
-def transfer_contacts_canonical(
-    rows_s: FloatArray, A_t: FloatArray, P_ref: FloatArray
-) -> tuple[np.ndarray, FloatArray]:
+def contact_canonical(rows_s: FloatArray, P_ref: FloatArray) -> FloatArray:
+    """(2, 3) canonical (template-frame) coordinates of the source contacts, ``Â_s(i,:) P_ref`` with
+    row-normalised rows. Constant for a grasp: computed once, in ``set_grasp``."""
+    return (rows_s / np.maximum(rows_s.sum(axis=1, keepdims=True), 1e-12)) @ P_ref
+
+
+def transfer_contacts_canonical(z_c: FloatArray, Z_t: FloatArray) -> tuple[np.ndarray, FloatArray]:
     """Alternative read-out of the same shared-template correspondence: each contact's canonical
-    coordinate ``z = Â_s(i,:) P_ref`` (row-normalised) is matched to the target point whose canonical
-    coordinate ``Z_t = Â_t P_ref`` is nearest. The argmax of ``C = A_s A_tᵀ`` picks any point inside a
-    blurry assignment's support; the canonical read-out uses the assignment's mean, which is sharper.
-    Returns indices (2,) and a confidence exp(-d / 5 mm-equivalent) per contact, d in template units."""
-    z_c = (rows_s / np.maximum(rows_s.sum(axis=1, keepdims=True), 1e-12)) @ P_ref
-    Z_t = (A_t / np.maximum(A_t.sum(axis=1, keepdims=True), 1e-12)) @ P_ref
+    coordinate ``z_c`` (:func:`contact_canonical`) is matched to the target point whose canonical
+    coordinate ``Z_t = Â_t P_ref`` (N, 3) is nearest. The argmax of ``C = A_s A_tᵀ`` picks any point inside
+    a blurry assignment's support; the canonical read-out uses the assignment's mean, which is sharper.
+    Returns the indices (2,) and the canonical distances (2,) in the template's units (metres)."""
     d = np.linalg.norm(Z_t[None, :, :] - z_c[:, None, :], axis=2)
     j = np.argmin(d, axis=1)
     return j, d[np.arange(len(j)), j]

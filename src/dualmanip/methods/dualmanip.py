@@ -339,10 +339,15 @@ class DualManip:
         res = self.path.update(view.points_m)
         self._stats.geometric_updates += 1
         approved = None
-        if res.ok and res.T_world_grasp is not None and self.path.last is not None:
+        if (
+            res.ok
+            and res.T_world_grasp is not None
+            and self.path.last is not None
+            and self.path.last_canonical is not None
+        ):
             T_new = res.T_world_grasp.copy()
             T_new[2, 3] = max(T_new[2, 3], self.config.min_tcp_z_m)
-            Z = canonical_coords(self.path.last, self.path.template.points_m)
+            Z = self.path.last_canonical  # computed once this frame by the transfer
             d, _ = region_tree.query(Z)
             # The grounded region, carried through the template: no re-segmentation of the region.
             in_region = np.zeros(len(view.points_m), bool)
