@@ -51,9 +51,11 @@ class EpisodeRecorder:
             self.rec.log(path, rr.Transform3D(translation=f.T_world_cam[:3, 3], quaternion=q))
             K = f.intrinsics
             self.rec.log(f"{path}/image", rr.Pinhole(image_from_camera=K.K, resolution=[K.width_px, K.height_px]))
+            # JPEG colour and millimetre depth: raw float frames made a 40 s episode's .rrd ~280 MB.
             if f.rgb is not None:
-                self.rec.log(f"{path}/image/rgb", rr.Image(f.rgb))
-            self.rec.log(f"{path}/image/depth", rr.DepthImage(f.depth_m, meter=1.0))
+                self.rec.log(f"{path}/image/rgb", rr.Image(f.rgb).compress(jpeg_quality=85))
+            depth_mm = np.clip(np.round(f.depth_m * 1000.0), 0, 65535).astype(np.uint16)
+            self.rec.log(f"{path}/image/depth", rr.DepthImage(depth_mm, meter=1000.0))
 
     def cloud(self, t: float, name: str, points: FloatArray, color: tuple[int, int, int] = (120, 200, 255)) -> None:
         if self.rec is None or len(points) == 0:
