@@ -43,7 +43,8 @@ def test_method_runs_an_episode_and_pursues_only_approved_grasps(name, monkeypat
     lat = np.asarray(st.adaptation_latency_s, float)
     assert np.all(np.isfinite(lat)) and np.all(lat >= 0)
     if name.startswith("clea"):
-        assert np.all(lat >= 2 * CALL_S - 1e-9)  # a verification and a re-plan call, each charged
+        # a verification and a re-plan call, half the declared cycle each: at least one cycle per adaptation
+        assert np.all(lat >= CALL_S - 1e-9), method.events
     gate = method.gate  # type: ignore[attr-defined]
     approved = [r.T_world_grasp for r in gate.log if r.approved]
     assert approved, f"{name}: the gate approved nothing in a static scene ({[r.reasons for r in gate.log][:3]})"
