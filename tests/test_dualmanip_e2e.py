@@ -1,7 +1,9 @@
 """DualManip end to end on the embedded defaults (slow: a full episode with rendering)."""
 
+import numpy as np
 import pytest
 
+from conftest import down_grasp
 from dualmanip.methods.registry import get_method
 from dualmanip.runtime.episode import run_episode
 from dualmanip.sim.env import EnvConfig, TaskEnv
@@ -15,3 +17,19 @@ def test_dualmanip_completes_block_placement_static():
     assert result.success, result.reason
     assert result.geometric_updates > 0
     assert result.adaptation_latency_median_ms is not None
+
+
+def test_deadband_treats_small_moves_and_the_180_degree_twin_as_the_same_grasp(rng):
+    from dualmanip.interaction.feasibility import symmetric_twin
+    from dualmanip.methods.dualmanip import within_deadband
+
+    T = down_grasp(0.5, 0.1, 0.05, 0.3)
+    near = T.copy()
+    near[:3, 3] += [0.005, -0.004, 0.0]
+    far = T.copy()
+    far[:3, 3] += [0.02, 0.0, 0.0]
+    turned = down_grasp(0.5, 0.1, 0.05, 0.3 + np.deg2rad(20))
+    assert within_deadband(near, T, 0.012, np.deg2rad(12))
+    assert within_deadband(symmetric_twin(T), T, 0.012, np.deg2rad(12))
+    assert not within_deadband(far, T, 0.012, np.deg2rad(12))
+    assert not within_deadband(turned, T, 0.012, np.deg2rad(12))

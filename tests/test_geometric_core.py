@@ -175,3 +175,21 @@ def test_prepare_cloud_removes_outliers_and_returns_n_points():
     prep = prepare_cloud(pts, rng)
     assert prep.points_m.shape == (1024, 3)
     assert np.all(np.linalg.norm(prep.points_m, axis=1) < 0.2)
+
+
+def test_reconstruction_across_a_thin_part_takes_the_closing_axis_from_the_rigid_estimate(rng):
+    # A board seen 8 mm thick: contacts 8 mm apart, each transferred with a few mm of error, would turn
+    # the closing axis arbitrarily; below min_separation_m the source axis is rotated by R_world_rel.
+    T_s = np.eye(4)
+    T_s[:3, :3] = np.diag([-1.0, 1.0, -1.0])
+    T_s[:3, 3] = [0.5, 0.0, 0.05]
+    contacts = np.array([[0.5, -0.004, 0.045], [0.5, 0.004, 0.045]])
+    src = make_source_grasp(T_s, contacts)
+    R = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    noisy = contacts @ R.T + rng.normal(scale=0.004, size=(2, 3))
+    T_t = reconstruct_grasp(src, noisy, R_world_rel=R, min_separation_m=0.02)
+    assert T_t[:3, 1] @ (R @ T_s[:3, 1]) > 1 - 1e-9
+    np.testing.assert_allclose(T_t[:3, :3].T @ T_t[:3, :3], np.eye(3), atol=1e-9)
+    wide = np.array([[0.5, -0.03, 0.045], [0.5, 0.03, 0.045]])  # well separated: the contacts decide
+    T_w = reconstruct_grasp(make_source_grasp(T_s, wide), wide @ R.T, R_world_rel=np.eye(3), min_separation_m=0.02)
+    np.testing.assert_allclose(T_w[:3, :3], R @ T_s[:3, :3], atol=1e-9)

@@ -581,3 +581,19 @@ def test_verdicts_are_immutable_records(checker, box_scene):
         down_grasp(*BOX_C[:2], 0.005), 0.02, scene_points=scene, object_points=obj, region_mask=mask, confidence=0.1
     )
     assert tuple(full.checks) == CHECKS and len(full.reasons) >= 3  # all checks ran, several failed
+
+
+def test_grasps_on_a_thin_top_edge_keep_the_pads_on_the_region():
+    # An upright board (1.3 mm, seen ~8 mm thick) whose grounded region is its top 9 mm: the pads must not
+    # reach far below it (they would close on the rest of the face: an unintended grasp).
+    from dualmanip.methods.semantic_job import extent_grasps
+
+    r = np.random.default_rng(0)
+    n = 3000
+    board = np.column_stack([r.uniform(0.45, 0.58, n), r.normal(0.1, 0.002, n), r.uniform(0.02, 0.05, n)])
+    region = board[:, 2] > 0.041
+    fingertip = lambda T: (T[:3, 3] + ROBOTIQ_2F140.pad_length_m / 2 * T[:3, 2])[2]  # noqa: E731
+    for c in AntipodalSampler().sample(board, region, rng=np.random.default_rng(1), n_candidates=8):
+        assert fingertip(c.T_world_grasp) > 0.041 - 0.006
+    ext = extent_grasps(board, region)
+    assert ext and all(fingertip(c.T_world_grasp) > 0.041 - 0.004 for c in ext)

@@ -199,8 +199,9 @@ def view(
 
 
 def _register_commands() -> None:
-    from dualmanip.commands import geometric, runtime, semantic
+    from dualmanip.commands import bench, geometric, runtime, semantic
 
+    bench.register(app)
     geometric.register(app)
     runtime.register(app)
     semantic.register(app)

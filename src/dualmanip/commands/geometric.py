@@ -112,16 +112,46 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def latency(
         object: str = typer.Option("soft_snake", "--object", "-o"),
-        setting: str = typer.Option("continuous", "--setting", "-s"),
+        setting: str | None = typer.Option(
+            None, "--setting", "-s", help="Default: continuous (per stage), single-change (with --methods)."
+        ),
         updates: int = typer.Option(20, min=1, help="Timed updates (the paper averages 20)."),
         threads: int = typer.Option(2, min=1),
         checkpoint: Path | None = typer.Option(None),
+        methods: str | None = typer.Option(
+            None,
+            "--methods",
+            help="Time these methods side by side in one episode each (comma list, or 'all'): ratios to DualManip.",
+        ),
+        task: str = typer.Option("block-placement", "--task", help="With --methods: the episode's task."),
+        seed: int = typer.Option(0, "--seed", help="With --methods: the episode's seed."),
         json_out: bool = typer.Option(False, "--json"),
     ) -> None:
-        """Adaptation latency of the geometric path (segmented cloud → grasp), median/p95 per stage."""
+        """Adaptation latency: the geometric path per stage (default), or every method side by side (--methods)."""
         from dualmanip.geometric.checkpoint import default_path, load_checkpoint
         from dualmanip.geometric.dataset import object_of_task
         from dualmanip.geometric.latency import measure
+
+        if methods is not None:
+            from dualmanip.bench.latency import SIDE_BY_SIDE, render, side_by_side
+            from dualmanip.errors import UnknownNameError
+            from dualmanip.methods.registry import METHODS
+            from dualmanip.sim.tasks.registry import check_setting, get_task
+
+            names = SIDE_BY_SIDE if methods == "all" else tuple(m.strip() for m in methods.split(",") if m.strip())
+            for m in names:
+                if m not in METHODS:
+                    raise UnknownNameError("method", m, METHODS)
+            get_task(task)
+            sett = check_setting(setting or "single-change")
+            with console.status("running one episode per method …") as st:
+                rep = side_by_side(names, task, sett, seed, updates, on_method=lambda m: st.update(f"timing {m} …"))
+            if json_out:
+                print(json.dumps(rep, indent=2))
+            else:
+                console.print(render(rep), highlight=False)
+            return
+        setting = setting or "continuous"
 
         task = _task_for_object(object)
         obj = object_of_task(task)

@@ -47,6 +47,9 @@ class TrackerConfig:
     # Chosen by `dualmanip corr-eval` measurements (see the closing notes / README).
     transfer: Literal["canonical", "affinity"] = "canonical"
     canonical_tol_m: float = 0.01  # canonical-coordinate mismatch at which confidence halves
+    # Contacts closer than this (a thin part's two faces) give no closing direction: the source's closing
+    # axis is rotated by the network's rigid estimate instead (see reconstruct_grasp).
+    min_contact_separation_m: float = 0.02
     threads: int = 2
     iterations: int | None = None  # Sinkhorn iterations at run time (None: the checkpoint's own, 15)
     sinkhorn: Literal["dustbin", "balanced"] = "dustbin"  # balanced: no dustbin (for the measured comparison)
@@ -192,6 +195,7 @@ class GeometricPath:
         """Anchor a grasp at time s: computes A_s once and keeps the contacts' assignment rows."""
         corr, _, _ = self.correspond(cloud_world_m)
         self.T_world_norm = corr.T_world_norm
+        self._R_world_norm_s = _rotation_of(corr.T_world_norm)
         self.source = make_source_grasp(T_world_grasp, contacts_world_m)
         self.rows_s = contact_rows(corr.A, corr.points_m, contacts_world_m)
         self.z_s = contact_canonical(self.rows_s, self.template.points_m)
@@ -221,7 +225,10 @@ class GeometricPath:
         contacts = corr.points_m[j]
         t2 = time.perf_counter()
         try:
-            T = reconstruct_grasp(self.source, contacts)
+            R_rel = _rotation_of(corr.T_world_norm) @ self._R_world_norm_s.T
+            T = reconstruct_grasp(
+                self.source, contacts, R_world_rel=R_rel, min_separation_m=self.cfg.min_contact_separation_m
+            )
         except InvalidInputError as exc:
             return TransferResult(False, str(exc), None, contacts, 0.0, corr.residual_m, n_vis, timing)
         timing.update(
@@ -255,6 +262,12 @@ class GeometricPath:
                 timing,
             )
         return TransferResult(True, "ok", T, contacts, confidence, corr.residual_m, n_vis, timing)
+
+
+def _rotation_of(T_similarity: FloatArray) -> FloatArray:
+    """The rotation (3, 3) of a similarity transform (4, 4): its linear part with the scale divided out."""
+    M = T_similarity[:3, :3]
+    return M / np.cbrt(np.linalg.det(M))
 
 
 def canonical_coords(corr: Correspondence, template_points_m: FloatArray) -> FloatArray:

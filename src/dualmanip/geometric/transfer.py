@@ -52,14 +52,31 @@ def make_source_grasp(T_world_grasp: FloatArray, contacts_world_m: FloatArray) -
     return SourceGrasp(T_world_grasp.copy(), np.asarray(contacts_world_m, float).copy(), offset)
 
 
-def reconstruct_grasp(source: SourceGrasp, contacts_t_world_m: FloatArray) -> FloatArray:
-    """``T_t^g`` from the transferred contacts (2, 3), aligned with the source grasp's other axes."""
+def reconstruct_grasp(
+    source: SourceGrasp,
+    contacts_t_world_m: FloatArray,
+    *,
+    R_world_rel: FloatArray | None = None,
+    min_separation_m: float = 0.0,
+) -> FloatArray:
+    """``T_t^g`` from the transferred contacts (2, 3), aligned with the source grasp's other axes.
+
+    Across a thin part (a RAM module's 1.3 mm board, seen as ~1 cm by a stereo camera) the two contacts are
+    closer together than their transfer error, so the line between them says nothing about the closing
+    direction: when they are less than ``min_separation_m`` apart and the object's rotation since the
+    source frame ``R_world_rel`` (3, 3; the network's rigid estimate) is given, the closing axis is the
+    source's rotated by it instead. The centre is the contacts' midpoint either way."""
     c1, c2 = contacts_t_world_m
     d = c2 - c1
     n = float(np.linalg.norm(d))
-    if not np.isfinite(n) or n < 1e-6:
+    if not np.isfinite(n) or (n < 1e-6 and R_world_rel is None):
         raise InvalidInputError("transferred contacts coincide: cannot rebuild a closing axis")
-    y = d / n
+    src_sep = float(np.linalg.norm(source.contacts_world_m[1] - source.contacts_world_m[0]))
+    if R_world_rel is not None and min(n, src_sep) < min_separation_m:
+        y = R_world_rel @ source.T_world_grasp[:3, 1]
+        y /= np.linalg.norm(y)
+    else:
+        y = d / n
     R_s = source.T_world_grasp[:3, :3]
     if y @ R_s[:, 1] < 0:  # the same jaw stays on the same side
         y = -y

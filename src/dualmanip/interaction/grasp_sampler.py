@@ -80,6 +80,7 @@ class AntipodalConfig:
     max_tilt_rad: float = np.deg2rad(30.0)
     pad_edge_margin_m: float = 0.004  # contacts stay this far inside the pad along the approach
     fingertip_clearance_m: float = 0.005  # fingertips stop this far short of the object's far side
+    region_depth_slack_m: float = 0.002  # ... and at most this far past the grounded region's deepest point
     table_z_m: float | None = 0.0  # the support surface the gripper must stay above (None: unknown)
     table_clearance_m: float = 0.004
     dedupe_distance_m: float = 0.008  # candidates closer than this (and < dedupe_angle apart) are one
@@ -97,8 +98,8 @@ class AntipodalSampler:
     between them lies inside both friction cones (half-angle atan μ) and its width fits the stroke. The
     approach is perpendicular to the closing axis: the most top-down one (world -z projected) and a few
     random tilts about the closing axis. The TCP sits at the contact midpoint, moved along the approach
-    as deep as the pads allow while both contacts stay on the pads and the fingertips stay short of the
-    object's far side. Candidates whose swept gripper would run into the object itself are dropped.
+    as deep as the pads allow while both contacts stay on the pads, the fingertips stay short of the
+    object's far side and do not reach past the grounded region. Candidates whose swept gripper would run into the object itself are dropped.
     Score (0-1) = mean of antipodality, verticality of the approach and closeness to the region centroid.
     """
 
@@ -161,7 +162,7 @@ class AntipodalSampler:
             p1, p2 = P[ii[k]], P[jj[k]]
             for tilt in (0.0, *tilts[k]):
                 opening = min(g.stroke_m, float(width[ii[k], jj[k]]) + 2 * c.pre_close_clearance_m)
-                T = self._pose(pts, p1, p2, float(tilt), opening)
+                T = self._pose(pts, p1, p2, float(tilt), opening, pts[mask])
                 if T is None or self._hits_object(T, pts, opening):
                     continue
                 verticality = max(0.0, -float(T[2, 2]))
@@ -172,7 +173,13 @@ class AntipodalSampler:
         return _dedupe(sorted(out, key=lambda g_: -g_.score), n_candidates, c.dedupe_distance_m, c.dedupe_angle_rad)
 
     def _pose(
-        self, pts: FloatArray, p1: FloatArray, p2: FloatArray, tilt_rad: float, opening_m: float
+        self,
+        pts: FloatArray,
+        p1: FloatArray,
+        p2: FloatArray,
+        tilt_rad: float,
+        opening_m: float,
+        region_pts: FloatArray | None = None,
     ) -> FloatArray | None:
         c, g = self.config, self.spec
         y = (p2 - p1) / np.linalg.norm(p2 - p1)
@@ -199,7 +206,16 @@ class AntipodalSampler:
         limit = hz - c.pad_edge_margin_m
         if limit <= 0:
             return None
-        depth = float(np.clip(far - hz - c.fingertip_clearance_m, -limit, limit))
+        deepest = far - hz - c.fingertip_clearance_m
+        if region_pts is not None and len(region_pts):
+            # ... and no deeper than the grounded region reaches: the pads close on the region, not on what
+            # lies beyond it (a RAM module's top edge, not its whole face)
+            loc_r = to_tcp(T, region_pts)
+            win_r = (np.abs(loc_r[:, 0]) <= g.pad_width_m / 2) & (np.abs(loc_r[:, 1]) <= half_width + 0.01)
+            if win_r.any():
+                reach = float(np.percentile(loc_r[win_r, 2], 90))  # depth noise scatters a few points deeper
+                deepest = min(deepest, reach - hz + c.region_depth_slack_m)
+        depth = float(np.clip(deepest, -limit, limit))
         T[:3, 3] = mid + depth * z
         if c.table_z_m is not None:  # raise the TCP (contacts permitting) until the whole gripper clears the table
             lowest = float((self._corners(opening_m) @ T[:3, :3].T + T[:3, 3])[:, 2].min())

@@ -44,6 +44,20 @@ from dualmanip.types import FloatArray, Observation
 Gen = Generator[RobotCommand | None, Observation, None]
 
 
+_BLIND = object()  # a geometric update on a frame that hardly shows the object
+
+
+def within_deadband(T_a: FloatArray, T_b: FloatArray, dist_m: float, angle_rad: float) -> bool:
+    """True when the two grasp poses (4, 4) are closer than ``dist_m`` and ``angle_rad`` apart, the 180°
+    twin about the approach axis counting as the same grasp (a parallel gripper is symmetric)."""
+    if np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]) >= dist_m:
+        return False
+    R = T_a[:3, :3].T @ T_b[:3, :3]
+    flip = np.diag([-1.0, -1.0, 1.0])  # 180° about the TCP's z (approach)
+    ang = [np.arccos(np.clip((np.trace(M) - 1) / 2, -1.0, 1.0)) for M in (R, flip @ R)]
+    return bool(min(ang) < angle_rad)
+
+
 @dataclass(frozen=True)
 class DualManipConfig:
     planner: str = "embedded"
@@ -52,6 +66,16 @@ class DualManipConfig:
     region_radius_m: float = 0.015  # canonical distance that keeps a point in the transferred grasp region
     min_tcp_z_m: float = 0.022  # height correction floor: pads (38 mm long) 3 mm above the table top
     backoff_m: float = 0.15  # rise this much (gripper open) before a re-plan looks at the scene
+    # A rebuilt grasp this close to the one being pursued (TCP distance, rotation) is the transfer's noise,
+    # not a change of the scene: the pursued grasp is kept (and re-checked on this frame). Perturbations are
+    # 5-20 cm; per-frame transfer noise is ~1 cm, which would otherwise make a thin part's tight grasp jitter
+    # into collisions.
+    deadband_m: float = 0.012
+    deadband_deg: float = 12.0
+    # Fewer object points than this on a frame (the arm hides the object from the fixed camera, the wrist
+    # camera is inside its minimum range): the frame says nothing, so the arm keeps to the last approved
+    # grasp and the frame does not count towards a re-plan. It is logged as an update without approval.
+    min_visible_points: int = 64
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     feasibility: FeasibilityConfig = field(
         # A real depth cloud has a few stray points anywhere; ~10k-point scene clouds get a little more slack.
@@ -224,7 +248,7 @@ class DualManip:
             assert obs.proprio is not None
             pick.reset(approved.T_world_grasp if approved else src, obs.proprio)
             holding = approved is None  # nothing approved yet: hold until the geometric path approves one
-            pending: LatencyScheduler[ApprovedGrasp | None] = LatencyScheduler()
+            pending: LatencyScheduler[ApprovedGrasp | object | None] = LatencyScheduler()
             failures = 0
             last_frame = max((f.time_s for f in obs.frames.values()), default=-1.0)
             hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), 0.14)
@@ -235,10 +259,12 @@ class DualManip:
                 frame_t = max((f.time_s for f in obs.frames.values()), default=-1.0)
                 if frame_t > last_frame and pick.phase in (PickPhase.PREGRASP, PickPhase.APPROACH):
                     last_frame = frame_t
-                    update = self._geometric_update(obs, opening, region_tree)
+                    update = self._geometric_update(obs, opening, region_tree, None if holding else pick.T_world_grasp)
                     pending.submit(update[0], frame_t, Latency.measured(update[1], "geometric"))
                 for d in pending.poll(obs.time_s):
-                    if d.payload is not None:
+                    if d.payload is _BLIND:
+                        continue  # no information: keep going to the last approved grasp
+                    if isinstance(d.payload, ApprovedGrasp):
                         failures = 0
                         if holding:
                             pick.reset(d.payload.T_world_grasp, obs.proprio)
@@ -330,12 +356,19 @@ class DualManip:
         return abs(w - prev) / self.ctx.rates.control_dt_s
 
     def _geometric_update(
-        self, obs: Observation, opening: float, region_tree: cKDTree
-    ) -> tuple[ApprovedGrasp | None, float]:
-        """One frame of the geometric path + feasibility + gate; returns the approval (or None) and the
-        wall-clock seconds it took (the latency charged before it may act)."""
+        self, obs: Observation, opening: float, region_tree: cKDTree, T_pursued: FloatArray | None = None
+    ) -> tuple[ApprovedGrasp | object | None, float]:
+        """One frame of the geometric path + feasibility + gate; returns the approval (None: refused;
+        ``_BLIND``: too few object points to say anything while a grasp is pursued, see
+        ``min_visible_points``) and the
+        wall-clock seconds it took (the latency charged before it may act). A rebuilt grasp within the
+        deadband of ``T_pursued`` (see :class:`DualManipConfig`) is replaced by ``T_pursued`` itself."""
         t0 = time.perf_counter()
         view = object_view(obs.frames, self.ctx.segmenter, prompt_for(self.grasp_stage.active, region=False), None)
+        if len(view.points_m) < self.config.min_visible_points and T_pursued is not None:
+            self._stats.geometric_updates += 1
+            self.last_verdict = (np.eye(4), None, False, f"object hardly visible ({len(view.points_m)} points)")
+            return _BLIND, time.perf_counter() - t0
         res = self.path.update(view.points_m)
         self._stats.geometric_updates += 1
         approved = None
@@ -347,6 +380,10 @@ class DualManip:
         ):
             T_new = res.T_world_grasp.copy()
             T_new[2, 3] = max(T_new[2, 3], self.config.min_tcp_z_m)
+            if T_pursued is not None and within_deadband(
+                T_new, T_pursued, self.config.deadband_m, np.deg2rad(self.config.deadband_deg)
+            ):
+                T_new = np.array(T_pursued, float)
             Z = self.path.last_canonical  # computed once this frame by the transfer
             d, _ = region_tree.query(Z)
             # The grounded region, carried through the template: no re-segmentation of the region.

@@ -102,10 +102,20 @@ def initial_grasp(
 
 
 def extent_grasps(
-    points_m: FloatArray, in_region: np.ndarray, *, min_tcp_z_m: float = 0.022, clearance_m: float = 0.015
+    points_m: FloatArray,
+    in_region: np.ndarray,
+    *,
+    min_tcp_z_m: float = 0.022,
+    clearance_m: float = 0.015,
+    depth_slack_m: float = 0.002,
 ) -> list[GraspCandidate]:
     """Top-down grasps at the region's centre, closing across its principal horizontal axis (and at a few
-    offsets along it), contacts at the region's extreme points across that axis."""
+    offsets along it), contacts at the region's extreme points across that axis. The pads reach no deeper
+    than the region's low end there (its 10th height percentile: depth noise scatters a few points lower;
+    + ``depth_slack_m``): they close on the region (a RAM module's top
+    edge), not on what lies below it."""
+    from dualmanip.robot.spec import ROBOTIQ_2F140
+
     R = points_m[in_region]
     c = R.mean(axis=0)
     xy = R[:, :2] - c[:2]
@@ -114,13 +124,15 @@ def extent_grasps(
     across = np.array([-axis[1], axis[0], 0.0])
     out = []
     spread = float(np.sqrt(max(evals[1], 1e-8)))
+    half_pad = ROBOTIQ_2F140.pad_length_m / 2  # the TCP is the pads' centre
     for k, off in enumerate((0.0, -0.5, 0.5)):
         centre = c + off * spread * axis
-        slab = np.abs((points_m - centre) @ axis) < 0.01
+        slab = np.abs((R - centre) @ axis) < 0.01
         if slab.sum() < 4:
             continue
-        s = (points_m[slab] - centre) @ across
-        lo, hi = points_m[slab][np.argmin(s)], points_m[slab][np.argmax(s)]
+        S = R[slab]
+        s = (S - centre) @ across
+        lo, hi = S[np.argmin(s)], S[np.argmax(s)]
         width = float(s.max() - s.min())
         if width > 0.13 or width < 0.004:
             continue
@@ -129,6 +141,7 @@ def extent_grasps(
         T = np.eye(4)
         T[:3, :3] = np.stack([np.cross(y, z), y, z], axis=1)
         mid = (lo + hi) / 2
-        T[:3, 3] = [mid[0], mid[1], max(float(mid[2]), min_tcp_z_m)]
+        tcp_z = max(float(np.percentile(S[:, 2], 10)) + half_pad - depth_slack_m, min_tcp_z_m)  # robust to depth noise
+        T[:3, 3] = [mid[0], mid[1], tcp_z]
         out.append(GraspCandidate(T, np.stack([lo, hi]), min(width + 2 * clearance_m, 0.14), 0.5 - 0.1 * k))
     return out

@@ -37,6 +37,7 @@ class EpisodeResult:
     adaptation_latency_p95_ms: float | None
     perturbation_events: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    adaptation_latency_s: list[float] = field(default_factory=list)  # every adaptation, seconds
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -103,4 +104,5 @@ def run_episode(
         adaptation_latency_p95_ms=round(float(np.percentile(lat, 95)), 2) if len(lat) else None,
         perturbation_events=[f"{t:.2f}s {e}" for t, e in env.perturber.events],
         notes=list(st.notes),
+        adaptation_latency_s=[round(float(x), 6) for x in st.adaptation_latency_s],
     )

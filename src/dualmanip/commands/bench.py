@@ -1,0 +1,116 @@
+"""`dualmanip bench`: the paper's evaluation grid, resumable, with Tables I–III and plots."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+console = Console()
+DEFAULT_DIR = Path("outputs/bench")
+
+
+def report(rows: list, out: Path) -> list[Path]:  # type: ignore[type-arg]
+    """Write Tables I–III (Markdown + CSV, and all three in tables.md) and the plots; return the paths."""
+    from dualmanip.bench.grid import tasks_by_category
+    from dualmanip.bench.plots import latency_plot, success_plot
+    from dualmanip.bench.tables import table_i, table_ii, table_iii
+
+    cats = tasks_by_category()
+    tables = {"table_i": table_i(rows, cats), "table_ii": table_ii(rows, cats["general"]), "table_iii": table_iii(rows)}
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for name, t in tables.items():
+        for ext, text in (("md", t.markdown()), ("csv", t.csv())):
+            p = out / f"{name}.{ext}"
+            p.write_text(text)
+            files.append(p)
+    n = len(rows)
+    crashed = sum(r.crashed for r in rows)
+    revs = sorted({r.git_rev for r in rows})
+    head = f"{n} episodes ({crashed} crashed), git {', '.join(revs) or '—'}\n\n"
+    combined = out / "tables.md"
+    combined.write_text(head + "\n".join(t.markdown() for t in tables.values()))
+    files.append(combined)
+    files.append(success_plot(rows, out / "success.png"))
+    files.append(latency_plot(rows, out / "latency.png"))
+    return files
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def bench(
+        trials: int = typer.Option(15, min=1, help="Trials per cell (seeds seed-offset … seed-offset+trials-1)."),
+        quick: bool = typer.Option(False, "--quick", help="A few cells, one trial, its own store: a smoke run."),
+        task: list[str] = typer.Option([], "--task", "-t", help="Only these tasks (repeatable)."),
+        setting: list[str] = typer.Option([], "--setting", "-s", help="Only these settings (repeatable)."),
+        method: list[str] = typer.Option([], "--method", "-m", help="Only these methods (repeatable)."),
+        workers: int = typer.Option(1, min=1, help="Local worker processes (mind the cores: each runs physics)."),
+        ray_address: str | None = typer.Option(None, help="Run on a Ray cluster: auto | HOST:PORT."),
+        store: Path | None = typer.Option(None, help="SQLite result store (default: OUT/results.sqlite)."),
+        out: Path = typer.Option(DEFAULT_DIR, help="Where the store, tables and plots go."),
+        seed_offset: int = typer.Option(0, help="First seed of every cell."),
+        max_episode_s: float | None = typer.Option(
+            None, help="Cap on simulated seconds per episode (default: each task's own limit)."
+        ),
+        report_only: bool = typer.Option(False, "--report-only", help="Rebuild tables and plots from the store."),
+    ) -> None:
+        """Run the benchmark grid (resuming a stopped run), then write Tables I–III and the plots."""
+        from dualmanip.bench.executor import run_local, run_ray
+        from dualmanip.bench.grid import QUICK_CELLS, episodes, paper_cells
+        from dualmanip.bench.store import ResultStore, check_writable
+        from dualmanip.runtime.method import LatencyPolicy
+
+        if quick:
+            cells, trials = QUICK_CELLS, 1
+            store = store or out / "quick.sqlite"
+        else:
+            cells = paper_cells(task or None, setting or None, method or None)
+        store = store or out / "results.sqlite"
+        check_writable(store)
+        specs = episodes(cells, trials, seed_offset=seed_offset, max_episode_s=max_episode_s)
+        run_config = {"max_episode_s": max_episode_s, "latency": asdict(LatencyPolicy()), "env": "EnvConfig()"}
+        db = ResultStore(store, run_config)
+        wanted = {s.key for s in specs}
+        done = db.keys() & wanted
+        pending = [s for s in specs if s.key not in done]
+        seeds = sorted({s.seed for s in specs})
+        console.print(
+            f"bench: {len(cells)} cells × {trials} trials = {len(specs)} episodes, seeds {seeds[0]}…{seeds[-1]}; "
+            f"{len(done)} already in {store}, {0 if report_only else len(pending)} to run"
+        )
+        if pending and not report_only:
+            runner = run_ray(pending, ray_address) if ray_address else run_local(pending, workers)
+            cols = (
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[last]}"),
+            )
+            t0, n_ok = time.perf_counter(), 0
+            try:
+                with Progress(*cols, console=console) as prog:
+                    bar = prog.add_task("episodes", total=len(pending), last="")
+                    for row in runner:
+                        db.add(row)
+                        n_ok += row.success
+                        mark = "crashed" if row.crashed else ("ok" if row.success else "fail")
+                        prog.update(bar, advance=1, last=f"{row.method} {row.task} {row.setting} s{row.seed}: {mark}")
+            except KeyboardInterrupt:
+                stored = len(db.keys() & wanted)
+                console.print(f"interrupted: {stored}/{len(specs)} episodes stored in {store}; rerun to resume")
+                raise typer.Exit(130) from None
+            console.print(f"ran {len(pending)} episodes in {time.perf_counter() - t0:.0f} s wall ({n_ok} successes)")
+        rows = [r for r in db.rows() if r.key in wanted]
+        db.close()
+        files = report(rows, out if not quick else out / "quick")
+        console.print((out if not quick else out / "quick").joinpath("tables.md").read_text())
+        for f in files:
+            console.print(f"  wrote {f}")
