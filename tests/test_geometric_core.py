@@ -193,3 +193,12 @@ def test_reconstruction_across_a_thin_part_takes_the_closing_axis_from_the_rigid
     wide = np.array([[0.5, -0.03, 0.045], [0.5, 0.03, 0.045]])  # well separated: the contacts decide
     T_w = reconstruct_grasp(make_source_grasp(T_s, wide), wide @ R.T, R_world_rel=np.eye(3), min_separation_m=0.02)
     np.testing.assert_allclose(T_w[:3, :3], R @ T_s[:3, :3], atol=1e-9)
+
+
+@pytest.mark.parametrize("m", [8, 20, 31, 32, 100])
+def test_farthest_point_sampling_works_on_small_clouds(m):
+    from dualmanip.geometric.template import farthest_point_indices
+
+    pts = np.random.default_rng(m).normal(size=(m, 3))
+    idx = farthest_point_indices(pts, 8)
+    assert len(set(idx.tolist())) == 8 and idx.max() < m

@@ -6,6 +6,7 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -142,7 +143,7 @@ def tasks(json_out: bool = typer.Option(False, "--json")) -> None:
     from dualmanip.sim.tasks.base import SETTINGS
     from dualmanip.sim.tasks.registry import all_task_names, get_task
 
-    rows = []
+    rows: list[dict[str, Any]] = []  # str fields, and lists of str for objects and settings
     for name in all_task_names():
         t = get_task(name)
         cat = t.catalogue()
@@ -211,7 +212,12 @@ _register_commands()
 
 
 def main() -> None:
-    """Entry point: one line on stderr and a non-zero exit for every error, never a traceback."""
+    """Entry point: one line on stderr and a non-zero exit for every error, never a traceback.
+    ``DUALMANIP_LOG=info`` shows the gate's per-update verdicts and other progress logs."""
+    import logging
+
+    level = os.environ.get("DUALMANIP_LOG", "WARNING").upper()
+    logging.basicConfig(level=getattr(logging, level, logging.WARNING), format="%(name)s: %(message)s")
     try:
         app()  # usage errors are reported by typer itself (exit 2)
     except DualManipError as exc:

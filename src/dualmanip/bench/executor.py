@@ -12,8 +12,9 @@ import logging
 import multiprocessing
 import os
 import socket
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import cast
 
 from dualmanip.bench.grid import EpisodeSpec
 from dualmanip.bench.store import EpisodeRow, git_revision, now_iso
@@ -166,7 +167,8 @@ def _ray_results(specs: Sequence[EpisodeSpec]) -> Iterator[EpisodeRow]:
     import ray
 
     rev = git_revision()
-    remote = ray.remote(num_cpus=1)(run_spec)
+    # Typed with both parameters: ray's overloads would take the defaulted git_rev as absent.
+    remote = ray.remote(num_cpus=1)(cast(Callable[[EpisodeSpec, str], EpisodeRow], run_spec))
     refs = {remote.remote(s, rev): s for s in specs}
     while refs:
         done, _ = ray.wait(list(refs), num_returns=1)

@@ -11,7 +11,7 @@ from dualmanip.bench.store import EpisodeRow
 from dualmanip.bench.tables import LABEL, LATENCY_METHODS, TASK_LABEL, latencies
 
 
-def _plt():  # type: ignore[no-untyped-def]
+def _plt():
     import matplotlib
 
     matplotlib.use("Agg")

@@ -132,7 +132,7 @@ class ResultStore:
         self.run_config = json.loads(config_json)
 
     def keys(self) -> set[tuple[str, str, str, int]]:
-        return {tuple(r) for r in self._db.execute("SELECT task, setting, method, seed FROM episodes")}  # type: ignore[misc]
+        return {tuple(r) for r in self._db.execute("SELECT task, setting, method, seed FROM episodes")}
 
     def add(self, row: EpisodeRow) -> bool:
         """Store one finished episode atomically; False (and nothing written) if its key is already stored."""

@@ -14,7 +14,7 @@ console = Console()
 DEFAULT_DIR = Path("outputs/bench")
 
 
-def report(rows: list, out: Path) -> list[Path]:  # type: ignore[type-arg]
+def report(rows: list, out: Path) -> list[Path]:
     """Write Tables I–III (Markdown + CSV, and all three in tables.md) and the plots; return the paths."""
     from dualmanip.bench.grid import tasks_by_category
     from dualmanip.bench.plots import latency_plot, success_plot

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any, cast
 
 import mujoco
 import numpy as np
@@ -55,6 +56,7 @@ def object_of_task(task: str) -> str:
 def _randomise(
     env: TaskEnv, mat: MaterialMap, rng: np.random.Generator, cfg: DatasetConfig, kin: ArmKinematics
 ) -> None:
+    assert env.sim is not None  # called after env.reset()
     m, d = env.sim.model, env.sim.data
     # Arm: a random top-down pose above the table (occludes sometimes, moves the wrist camera).
     for _ in range(10):
@@ -102,6 +104,7 @@ def generate(task: str, cfg: DatasetConfig = DatasetConfig(), progress: object |
     """Render the dataset for ``task``'s active object. ``progress(i, n)`` is called per frame."""
     env = TaskEnv(task, "static", EnvConfig(render=False))
     env.reset(cfg.seed)
+    assert env.sim is not None  # reset() built it
     obj = env.task.catalogue().get(env.task.active_object)
     mat = MaterialMap(env.sim.model, obj)
     template = template_from_material(mat, seed=cfg.seed)
@@ -184,7 +187,7 @@ def _project_visible(points_world: np.ndarray, f: object) -> np.ndarray:
 def save(arrays: dict[str, np.ndarray], path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
+    np.savez_compressed(tmp, **cast(dict[str, Any], arrays))  # the stub's allow_pickle: bool swallows **dict
     tmp.replace(path)
     return path
 

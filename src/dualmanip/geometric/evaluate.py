@@ -50,6 +50,7 @@ class Sequence:
 def _observe(
     rig: CameraRig, env: TaskEnv, mat: MaterialMap, noise: StereoDepthNoise, rng: np.random.Generator
 ) -> tuple[Frame, np.ndarray]:
+    assert env.sim is not None  # called after env.reset()
     noisy, clean, geoms = [], [], []
     for cam in CAMERAS:
         f = rig.render(env.sim.data, cam, rgb=False)
@@ -71,6 +72,7 @@ def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 
     for seed in seeds:
         env = TaskEnv(task, setting, EnvConfig(render=False))
         env.reset(seed)
+        assert env.sim is not None  # reset() built it
         obj = env.task.catalogue().get(env.task.active_object)
         mat = MaterialMap(env.sim.model, obj)
         rng = np.random.default_rng([seed, 7])

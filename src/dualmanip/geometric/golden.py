@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -50,7 +51,7 @@ def main() -> None:
         dst = GOLDEN_DIR / f"{ck_path.stem}.npz"
         if args.write:
             GOLDEN_DIR.mkdir(parents=True, exist_ok=True)
-            np.savez(dst, **out)
+            np.savez(dst, **cast(dict[str, Any], out))  # the stub's allow_pickle: bool swallows **dict
             print(f"wrote {dst}")
         else:
             print(

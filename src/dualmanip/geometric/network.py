@@ -16,7 +16,7 @@ so the dustbin share does not shrink coordinates toward the origin.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
 import torch
@@ -127,8 +127,8 @@ class CorrespondenceNet(nn.Module):
         w = cfg.width
         self.deform = _mlp(cfg.feature_dim + 2 * w + 3, 2 * w, w, 3, last_act=False)
         self.dustbin = nn.Parameter(torch.tensor(1.0))
-        nn.init.zeros_(self.deform[-1].weight)
-        nn.init.zeros_(self.deform[-1].bias)
+        nn.init.zeros_(cast(nn.Linear, self.deform[-1]).weight)  # last_act=False: the last layer is the Linear
+        nn.init.zeros_(cast(nn.Linear, self.deform[-1]).bias)
 
     def encode(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.encoder(points)

@@ -8,7 +8,9 @@ tracker's previous-frame estimate would be wrong (a few degrees of yaw, a few ce
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -150,12 +152,11 @@ class ViewSampler:
 
 
 def stack_views(views: list[View]) -> View:
-    return View(
-        *(
-            torch.cat([getattr(v, f) for v in views]) if f not in ("image_width", "kp_idx") else getattr(views[0], f)
-            for f in View._fields
-        )
+    fields: Iterator[Any] = (  # tensors, and image_width (a float) and kp_idx taken from the first view
+        torch.cat([getattr(v, f) for v in views]) if f not in ("image_width", "kp_idx") else getattr(views[0], f)
+        for f in View._fields
     )
+    return View(*fields)
 
 
 def template_edges(P_ref: torch.Tensor, k: int = 8) -> torch.Tensor:

@@ -51,8 +51,9 @@ def farthest_point_indices(points: FloatArray, n: int, *, start: int = 0) -> np.
 
     if len(points) < n:
         raise InvalidInputError(f"need at least {n} points for farthest-point sampling, got {len(points)}")
+    h = int(min(5, max(1, np.floor(np.log2(max(len(points), 2))))))  # the KD-line height needs 2**h <= points
     return np.asarray(
-        fpsample.bucket_fps_kdline_sampling(np.ascontiguousarray(points, np.float32), n, h=5, start_idx=start)
+        fpsample.bucket_fps_kdline_sampling(np.ascontiguousarray(points, np.float32), n, h=h, start_idx=start)
     )
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import torch
@@ -64,7 +65,8 @@ def train(
     arrays = (
         ds.load(dpath) if dpath.exists() else ds.save(ds.generate(task, cfg.dataset, on_data), dpath) and ds.load(dpath)
     )
-    sampler = ViewSampler(arrays, cfg.samples)
+    # save() returns its path (truthy), so either branch gives load()'s dict.
+    sampler = ViewSampler(cast(dict[str, np.ndarray], arrays), cfg.samples)
     P_ref = sampler.P_ref.unsqueeze(0)
     edges = template_edges(sampler.P_ref)
     torch.manual_seed(cfg.seed)

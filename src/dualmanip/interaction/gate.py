@@ -82,7 +82,7 @@ class GraspGate:
         o_log = opening if opening is not None else float("nan")
         self._log.append(GateRecord(t_log, T, o_log, approved is not None, tuple(reasons)))
         if approved is None:
-            log.warning("grasp rejected at t=%.3f s: %s", t_log, "; ".join(reasons))
+            log.info("grasp rejected at t=%.3f s: %s", t_log, "; ".join(reasons))  # routine: every refused update
         else:
             log.info("grasp approved at t=%.3f s: TCP %s", t_log, np.round(approved.T_world_grasp[:3, 3], 3).tolist())
         return approved

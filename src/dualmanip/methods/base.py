@@ -43,7 +43,7 @@ from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityCon
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
 from dualmanip.methods.perception import ObjectView, object_view, robot_geom_lut, scene_cloud
 from dualmanip.methods.placement import plan_release
-from dualmanip.methods.semantic_job import SemanticResult, Snapshot, initial_grasp, make_plan, snapshot
+from dualmanip.methods.semantic_job import SemanticResult, Snapshot, failed_job, initial_grasp, make_plan, snapshot
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.pick import PickPhase, PickPrimitive
@@ -201,7 +201,14 @@ class BaselineMethod(ABC):
         self.robot_lut = robot_geom_lut(self.kin.model)
         self.planner = get_planner(self.config.planner)
         self.rng = np.random.default_rng([ctx.seed, 11])  # the same stream as DualManip: the same initial grasp
-        self.plan, self.grasp_stage, self.move_stage = make_plan(self.planner, ctx.instruction, ctx.catalogue)
+        try:
+            self.plan, self.grasp_stage, self.move_stage = make_plan(self.planner, ctx.instruction, ctx.catalogue)
+        except DualManipError as exc:  # a planner that timed out, refused or answered nonsense: end, with why
+            self._fail(f"planner failed: {exc}")
+            self._done = True
+            self.finish()
+            self.worker.close()
+            return
         self.entry = ctx.catalogue.get(self.grasp_stage.active.name)
         self.object_prompt = prompt_for(self.grasp_stage.active, region=False)
         self._prev_width: float | None = None
@@ -242,9 +249,12 @@ class BaselineMethod(ABC):
     def semantic_job(self, obs: Observation, checker: FeasibilityChecker) -> Callable[[], SemanticResult]:
         """Snapshot now (segmenter on the current frames) and return the job that plans on it off the loop."""
         assert obs.proprio is not None
-        snap = snapshot(obs, self.ctx.segmenter, self.grasp_stage, self.move_stage, self.robot_lut)
-        self.pending_snapshot = snap
         rng = np.random.default_rng(self.rng.integers(2**31))
+        try:
+            snap = snapshot(obs, self.ctx.segmenter, self.grasp_stage, self.move_stage, self.robot_lut)
+        except DualManipError as exc:  # a passive object out of view: the semantic path fails, routed as such
+            return failed_job(exc)
+        self.pending_snapshot = snap
         q_seed = obs.proprio.q_rad.copy()
 
         def job() -> SemanticResult:

@@ -23,13 +23,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dualmanip.errors import DualManipError
 from dualmanip.geometric.checkpoint import default_path, load_checkpoint
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig, canonical_coords
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityConfig
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
 from dualmanip.methods.perception import object_view, robot_geom_lut, scene_cloud
 from dualmanip.methods.placement import plan_release
-from dualmanip.methods.semantic_job import SemanticResult, initial_grasp, make_plan, snapshot
+from dualmanip.methods.semantic_job import SemanticResult, failed_job, initial_grasp, make_plan, snapshot
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.pick import PickPhase, PickPrimitive
@@ -119,7 +120,12 @@ class DualManip:
         self.robot_lut = robot_geom_lut(self.kin.model)
         self.planner = get_planner(self.config.planner)
         self.rng = np.random.default_rng([ctx.seed, 11])
-        self.plan, self.grasp_stage, self.move_stage = make_plan(self.planner, ctx.instruction, ctx.catalogue)
+        try:
+            self.plan, self.grasp_stage, self.move_stage = make_plan(self.planner, ctx.instruction, ctx.catalogue)
+        except DualManipError as exc:  # a planner that timed out, refused or answered nonsense: end, with why
+            self._fail(f"planner failed: {exc}")
+            self._done = True
+            return
         entry = ctx.catalogue.get(self.grasp_stage.active.name)
         self.entry = entry
         self.path = GeometricPath(
@@ -150,9 +156,15 @@ class DualManip:
 
     def _request_semantic(self, obs: Observation, q_seed: FloatArray) -> None:
         """Snapshot now (segmenter on the current frames), plan and initialise the grasp in the worker."""
-        snap = snapshot(obs, self.ctx.segmenter, self.grasp_stage, self.move_stage, self.robot_lut)
         rng = np.random.default_rng(self.rng.integers(2**31))
         checker = self.worker_checker
+        try:
+            snap = snapshot(obs, self.ctx.segmenter, self.grasp_stage, self.move_stage, self.robot_lut)
+        except DualManipError as exc:  # a passive object out of view: the semantic path fails, routed as such
+            self.worker.submit(
+                failed_job(exc), input_time_s=obs.time_s, declared_latency_s=self._declared_s(), label="semantic"
+            )
+            return
 
         def job() -> SemanticResult:
             g, v, tried, rej = initial_grasp(snap, checker, q_seed, rng)
@@ -254,7 +266,7 @@ class DualManip:
             hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), 0.14)
             replan = False
             while not pick.finished:
-                obs = yield (hold_cmd if holding else pick.step(obs.proprio, self._finger_speed(obs), dt))  # type: ignore[arg-type]
+                obs = yield (hold_cmd if holding else pick.step(obs.proprio, self._finger_speed(obs), dt))
                 assert obs.proprio is not None
                 frame_t = max((f.time_s for f in obs.frames.values()), default=-1.0)
                 if frame_t > last_frame and pick.phase in (PickPhase.PREGRASP, PickPhase.APPROACH):
@@ -317,7 +329,7 @@ class DualManip:
         place = PlacePrimitive(self.kin, PlaceConfig(clearance_m=release.clearance_m))
         place.reset(release.T_world_tcp, obs.proprio, q_cmd=q_cmd)
         while not place.finished:
-            obs = yield place.step(obs.proprio, dt)  # type: ignore[arg-type]
+            obs = yield place.step(obs.proprio, dt)
         if place.phase is not PlacePhase.DONE:
             self._fail(f"place failed: {place.failure_reason}")
             return

@@ -8,6 +8,7 @@ by the caller (:class:`~dualmanip.runtime.async_worker.AsyncWorker`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,7 @@ from dualmanip.methods.perception import ObjectView, object_view, scene_cloud
 from dualmanip.semantic.grounding import Grounding, ground
 from dualmanip.semantic.plan import Plan, Stage
 from dualmanip.semantic.planner import Planner
-from dualmanip.semantic.segmentation import prompt_for
+from dualmanip.semantic.segmentation import Segmenter, prompt_for
 from dualmanip.sim.tasks.base import Catalogue
 from dualmanip.types import FloatArray, Observation
 
@@ -49,6 +50,16 @@ class SemanticResult:
     rejections: tuple[str, ...]
 
 
+def failed_job(exc: BaseException) -> Callable[[], SemanticResult]:
+    """A semantic job that fails with ``exc`` when run: a failure found while snapshotting (a passive object
+    out of view) reaches the method the way any semantic failure does, after the call's latency."""
+
+    def job() -> SemanticResult:
+        raise exc
+
+    return job
+
+
 def make_plan(planner: Planner, instruction: str, catalogue: Catalogue) -> tuple[Plan, Stage, Stage]:
     plan = planner.plan(instruction, catalogue)
     grasp = next((s for s in plan.stages if s.action == "grasp"), None)
@@ -59,14 +70,14 @@ def make_plan(planner: Planner, instruction: str, catalogue: Catalogue) -> tuple
 
 
 def snapshot(
-    obs: Observation, segmenter: object, grasp_stage: Stage, move_stage: Stage, robot_lut: np.ndarray
+    obs: Observation, segmenter: Segmenter, grasp_stage: Stage, move_stage: Stage, robot_lut: np.ndarray
 ) -> Snapshot:
     view = object_view(
         obs.frames, segmenter, prompt_for(grasp_stage.active, region=False), prompt_for(grasp_stage.active)
     )
     passive = tuple(
         ground(obs.frames, segmenter, prompt_for(ref), description=ref.description) for ref in move_stage.passive
-    )  # type: ignore[arg-type]
+    )
     return Snapshot(obs.time_s, obs, view, scene_cloud(obs.frames, robot_lut), passive, grasp_stage, move_stage)
 
 

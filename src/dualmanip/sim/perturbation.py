@@ -91,9 +91,9 @@ class PerturbationPlan:
         return cls(
             setting,
             body,
-            amplitudes_m=tuple(rng.uniform(*continuous_amplitude_m, size=2)),  # type: ignore[arg-type]
-            periods_s=tuple(rng.uniform(7.0, 11.0, size=2)),  # type: ignore[arg-type]
-            phases_rad=tuple(rng.uniform(0, 2 * np.pi, size=2)),  # type: ignore[arg-type]
+            amplitudes_m=tuple(rng.uniform(*continuous_amplitude_m, size=2)),
+            periods_s=tuple(rng.uniform(7.0, 11.0, size=2)),
+            phases_rad=tuple(rng.uniform(0, 2 * np.pi, size=2)),
             yaw_amplitude_rad=float(rng.uniform(0.3, 0.7)),
             yaw_period_s=float(rng.uniform(8.0, 12.0)),
             joint_amplitudes={j: float(rng.uniform(0.3, joint_range_rad)) for j in joints},

@@ -48,7 +48,7 @@ class EpisodeRecorder:
         for name, f in frames.items():
             path = f"world/cameras/{name}"
             q = _quat_xyzw(f.T_world_cam[:3, :3])
-            self.rec.log(path, rr.Transform3D(translation=f.T_world_cam[:3, 3], quaternion=q))
+            self.rec.log(path, rr.Transform3D(translation=f.T_world_cam[:3, 3], quaternion=q))  # type: ignore[arg-type]  # rerun: QuaternionLike omits lists
             K = f.intrinsics
             self.rec.log(f"{path}/image", rr.Pinhole(image_from_camera=K.K, resolution=[K.width_px, K.height_px]))
             # JPEG colour and millimetre depth: raw float frames made a 40 s episode's .rrd ~280 MB.

@@ -14,6 +14,8 @@ Success conditions
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from dualmanip.sim.perturbation import perturber_xml
@@ -91,8 +93,8 @@ class BlockPlacement(Task):
         return Layout(
             seed,
             {
-                "fish": pose_xyz_yaw(*fish_xy, FISH_HALF[2] + 0.001, rng.uniform(-np.pi, np.pi)),
-                "bucket": pose_xyz_yaw(*bucket_xy, 0.0, 0.0),
+                "fish": pose_xyz_yaw(fish_xy[0], fish_xy[1], FISH_HALF[2] + 0.001, rng.uniform(-np.pi, np.pi)),
+                "bucket": pose_xyz_yaw(bucket_xy[0], bucket_xy[1], 0.0, 0.0),
             },
         )
 
@@ -124,7 +126,7 @@ class BlockPlacement(Task):
 
     def perturbation_valid(self, layout: Layout, new_pos_world_m: FloatArray) -> bool:
         far = np.linalg.norm(new_pos_world_m[:2] - layout.poses["bucket"][:2, 3]) > BUCKET_RADIUS_M + 0.1
-        return far and in_reach(new_pos_world_m[:2])
+        return cast(bool, far and in_reach(new_pos_world_m[:2]))
 
     def check_success(self, state: TaskState) -> SuccessResult:
         p = state.pos("fish")

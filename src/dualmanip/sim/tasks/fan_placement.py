@@ -101,7 +101,7 @@ class FanPlacement(Task):
     def sample_layout(self, rng: np.random.Generator, seed: int) -> Layout:
         T_chassis = sample_chassis_pose(rng)
         xy = sample_clear_xy(rng, T_chassis, FAN_RADIUS_M)
-        T_fan = pose_xyz_yaw(*xy, FAN_HALF_H_M + 0.0005, rng.uniform(-np.pi, np.pi))
+        T_fan = pose_xyz_yaw(xy[0], xy[1], FAN_HALF_H_M + 0.0005, rng.uniform(-np.pi, np.pi))
         return Layout(seed, {"pc_chassis": T_chassis, "fan": T_fan})
 
     def scene(self, layout: Layout) -> SceneExtras:

@@ -16,6 +16,7 @@ that arrives within about a millimetre of the axis is guided in, as on a real co
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,7 +97,13 @@ CHASSIS_YAW_JITTER_RAD = np.deg2rad(15.0)
 MAX_GRASP_RADIUS_M = 0.68
 
 
-def _box(name: str, centre: FloatArray, half: FloatArray, attrs: str, R: FloatArray | None = None) -> str:
+def _box(
+    name: str,
+    centre: FloatArray | Sequence[float],
+    half: FloatArray | Sequence[float],
+    attrs: str,
+    R: FloatArray | None = None,
+) -> str:
     T = make_T(np.eye(3) if R is None else R, np.asarray(centre, float))
     q = "" if R is None else f' quat="{quat_attr(T)}"'
     size = " ".join(f"{abs(v):.6g}" for v in half)

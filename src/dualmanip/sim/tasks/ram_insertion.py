@@ -69,7 +69,7 @@ def ram_in_stand(T_world_stand: FloatArray) -> FloatArray:
     return T_world_stand @ make_T(np.eye(3), np.array([0.0, 0.0, lift]))
 
 
-def _part(name: str, description: str, centre: tuple[float, ...], half: tuple[float, ...]) -> Region:
+def _part(name: str, description: str, centre: tuple[float, float, float], half: tuple[float, float, float]) -> Region:
     return Region(name, description, ("ram",), (centre, half))
 
 
@@ -131,7 +131,7 @@ class RamInsertion(Task):
         T_chassis = sample_chassis_pose(rng)
         xy = sample_clear_xy(rng, T_chassis, STAND_RADIUS_M)
         slot_yaw = float(np.arctan2(T_chassis[1, 0], T_chassis[0, 0])) + np.pi / 2
-        T_stand = pose_xyz_yaw(*xy, 0.0005, slot_yaw + rng.uniform(-np.pi / 6, np.pi / 6))
+        T_stand = pose_xyz_yaw(xy[0], xy[1], 0.0005, slot_yaw + rng.uniform(-np.pi / 6, np.pi / 6))
         return Layout(seed, {"pc_chassis": T_chassis, "ram_stand": T_stand, "ram": ram_in_stand(T_stand)})
 
     def scene(self, layout: Layout) -> SceneExtras:

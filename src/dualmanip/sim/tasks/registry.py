@@ -46,4 +46,4 @@ def get_task(name: str) -> Task:
 def check_setting(setting: str) -> Setting:
     if setting not in SETTINGS:
         raise UnknownNameError("setting", setting, SETTINGS)
-    return setting  # type: ignore[return-value]
+    return setting

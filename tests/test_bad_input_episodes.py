@@ -1,0 +1,49 @@
+"""Bad input at the episode level, for every registered method: the object out of view (the segmenter finds
+nothing), and a planner that times out. Each ends the episode with a clear reason; nothing raises."""
+
+import numpy as np
+import pytest
+
+from dualmanip.errors import VLMTimeoutError
+from dualmanip.methods.registry import METHODS, get_method
+from dualmanip.runtime.clock import Rates
+from dualmanip.runtime.episode import run_episode
+from dualmanip.runtime.method import LatencyPolicy
+from dualmanip.semantic.segmentation import Mask, OracleSegmenter
+from dualmanip.sim.env import EnvConfig, TaskEnv
+
+FAST_ENV = EnvConfig(rates=Rates(camera_hz=4.0), max_episode_s=3.0)
+FAST_LATENCY = LatencyPolicy(vlm_call_s=0.5, local_vlm_call_s=0.5)
+
+
+class _TimingOut:
+    name = "timing-out"
+
+    def plan(self, instruction, catalogue):
+        raise VLMTimeoutError("the model endpoint did not answer within 30 s")
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_a_planner_that_times_out_ends_the_episode_with_the_reason(name, monkeypatch):
+    import dualmanip.methods.base as base
+    import dualmanip.methods.dualmanip as dm
+
+    for mod in (base, dm):
+        monkeypatch.setattr(mod, "get_planner", lambda _name: _TimingOut())
+    method = get_method(name)
+    r = run_episode(TaskEnv("block-placement", "static", FAST_ENV), method, 0, latency=FAST_LATENCY, settle_s=0.1)
+    assert not r.success and "planner failed" in r.reason and "did not answer" in r.reason
+    assert method.done
+
+
+@pytest.mark.parametrize("name", ["dualmanip", "omnimanip"])
+def test_an_object_out_of_view_ends_the_episode_with_the_reason_and_commands_nothing_unchecked(name, monkeypatch):
+    def blind(self, frame, prompt):  # every mask empty: the object is nowhere in view
+        return Mask(frame.camera, np.zeros(frame.depth_m.shape, bool), 0.0, prompt)
+
+    monkeypatch.setattr(OracleSegmenter, "segment", blind)
+    method = get_method(name)
+    r = run_episode(TaskEnv("block-placement", "static", FAST_ENV), method, 0, latency=FAST_LATENCY, settle_s=0.1)
+    assert not r.success
+    assert "not visible" in r.reason or "no feasible grasp" in r.reason or "semantic path failed" in " ".join(r.notes)
+    assert not method.gate.log or not any(rec.approved for rec in method.gate.log)  # type: ignore[attr-defined]
