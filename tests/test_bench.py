@@ -208,3 +208,38 @@ def test_bench_quick_runs_the_smoke_grid(tmp_path):
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "quick" / "tables.md").exists() and (tmp_path / "quick" / "success.png").stat().st_size > 0
     assert len(_stored(tmp_path / "quick.sqlite")) == 4
+
+
+def test_latency_methods_rejects_an_unknown_method_in_one_line():
+    p = subprocess.run(
+        [sys.executable, "-m", "dualmanip.cli", "latency", "--methods", "dualmanip,rekap"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert p.returncode == 2 and "unknown method 'rekap'" in p.stderr and "Did you mean" in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+@pytest.mark.slow
+def test_latency_side_by_side_times_each_method_and_gives_ratios_to_dualmanip():
+    from dualmanip.bench.latency import render, side_by_side
+
+    rep = side_by_side(("dualmanip", "omnimanip", "clea"), "block-placement", "single-change", 0, 20)
+    m = rep["methods"]
+    assert m["dualmanip"]["ratio_to_dualmanip"] == 1.0 and 1 <= m["dualmanip"]["adaptations"] <= 20
+    assert m["omnimanip"]["adaptations"] >= 1 and m["omnimanip"]["mean_ms"] > 0
+    assert m["clea"]["kind"] == "declared model latency"
+    assert "× DualManip" in render(rep)
+
+
+@pytest.mark.parametrize("args", [["-m", "dualmanp"], ["-t", "snake"], ["--trials", "0"]])
+def test_bench_rejects_bad_names_and_numbers_in_one_line(tmp_path, args):
+    p = subprocess.run(
+        [sys.executable, "-m", "dualmanip.cli", "bench", "--out", str(tmp_path), *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert p.returncode == 2 and "Traceback" not in p.stderr and p.stderr.strip()
+    assert not (tmp_path / "results.sqlite").exists()  # nothing is created for a run that cannot start
