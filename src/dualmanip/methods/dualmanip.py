@@ -392,16 +392,24 @@ class DualManip:
         ):
             T_new = res.T_world_grasp.copy()
             T_new[2, 3] = max(T_new[2, 3], self.config.min_tcp_z_m)
+            confidence = res.confidence
             if T_pursued is not None and within_deadband(
                 T_new, T_pursued, self.config.deadband_m, np.deg2rad(self.config.deadband_deg)
             ):
+                # The scene has not changed beyond the transfer's noise: re-check the pursued grasp itself on
+                # this frame (collision, reachability, object between the pads). Its region verdict and its
+                # confidence are those it was approved with — they came from the correspondence, and
+                # re-deriving them from a noisier one would only add that noise.
                 T_new = np.array(T_pursued, float)
-            Z = self.path.last_canonical  # computed once this frame by the transfer
-            d, _ = region_tree.query(Z)
-            # The grounded region, carried through the template: no re-segmentation of the region.
-            in_region = np.zeros(len(view.points_m), bool)
-            src_idx = cKDTree(view.points_m).query(self.path.last.points_m)[1]
-            in_region[src_idx[d < self.config.region_radius_m]] = True
+                in_region = np.ones(len(view.points_m), bool)
+                confidence = 1.0
+            else:
+                Z = self.path.last_canonical  # computed once this frame by the transfer
+                d, _ = region_tree.query(Z)
+                # The grounded region, carried through the template: no re-segmentation of the region.
+                in_region = np.zeros(len(view.points_m), bool)
+                src_idx = cKDTree(view.points_m).query(self.path.last.points_m)[1]
+                in_region[src_idx[d < self.config.region_radius_m]] = True
             approved, why = self._approve(
                 T_new,
                 opening,
@@ -409,7 +417,7 @@ class DualManip:
                 view.points_m,
                 in_region,
                 scene_cloud(obs.frames, self.robot_lut),
-                res.confidence,
+                confidence,
             )
         else:
             self.last_verdict = (
