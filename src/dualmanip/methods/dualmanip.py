@@ -29,7 +29,7 @@ from dualmanip.geometric.tracker import GeometricPath, TrackerConfig, canonical_
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityConfig
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
 from dualmanip.methods.perception import object_view, robot_geom_lut, scene_cloud
-from dualmanip.methods.placement import plan_release
+from dualmanip.methods.placement import inspection_steps, look_steps, plan_release
 from dualmanip.methods.semantic_job import SemanticResult, failed_job, initial_grasp, make_plan, snapshot
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
@@ -217,6 +217,18 @@ class DualManip:
         assert obs.proprio is not None
         self._request_semantic(obs, obs.proprio.q_rad)
         result, obs = yield from self._wait_semantic(obs, None)
+        # A precision stage: a close look at the target region first (kept for the placement; it does not move).
+        self.refined_passive = None
+        if result is not None:
+            self.refined_passive, obs = yield from look_steps(
+                obs,
+                self.ctx.segmenter,
+                self.move_stage,
+                result.snapshot.passive,
+                self.kin,
+                self.entry,
+                self.ctx.rates.control_dt_s,
+            )
         pick = PickPrimitive(self.kin)
         dt = self.ctx.rates.control_dt_s
         attempts = 0
@@ -313,11 +325,18 @@ class DualManip:
         hold = RobotCommand(q_cmd.copy(), 0.0) if q_cmd is not None else None
         for _ in range(int(0.3 / dt)):
             obs = yield hold
+        passive = self.refined_passive or result.snapshot.passive
+        # A precision stage: show the held part to the fixed camera at a few headings first (active perception).
+        views, q_cmd = yield from inspection_steps(
+            obs, self.ctx.segmenter, self.move_stage, passive, self.kin, self.entry, q_cmd, dt
+        )
+        if views is not None and q_cmd is not None:
+            hold = RobotCommand(q_cmd.copy(), 0.0)
+            for _ in range(int(0.3 / dt)):
+                obs = yield hold
         t0 = time.perf_counter()
         try:
-            release = plan_release(
-                obs, self.ctx.segmenter, self.move_stage, result.snapshot.passive, self.kin, self.entry
-            )
+            release = plan_release(obs, self.ctx.segmenter, self.move_stage, passive, self.kin, self.entry, views=views)
         except Exception as exc:  # a typed grounding/solver failure ends the episode with its reason
             self._fail(f"no release pose: {exc}")
             return

@@ -7,21 +7,91 @@ generated and solved for the release pose with the arm's IK (see :mod:`dualmanip
 
 from __future__ import annotations
 
+from collections.abc import Generator
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
+from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
-from dualmanip.semantic.anchors import build_anchors, capture_view, estimate_in_hand
+from dualmanip.semantic.active_perception import (
+    PerceptionConfig,
+    inspect_in_hand_steps,
+    look_closer_steps,
+    wants_inspection,
+)
+from dualmanip.semantic.anchors import InHandView, build_anchors, capture_view, estimate_in_hand
 from dualmanip.semantic.constraint_generation import EmbeddedConstraintGenerator
 from dualmanip.semantic.grounding import Grounding
 from dualmanip.semantic.plan import Stage
-from dualmanip.semantic.segmentation import prompt_for
+from dualmanip.semantic.segmentation import Segmenter, prompt_for
 from dualmanip.semantic.solver import SolveResult, solve_pose
 from dualmanip.sim.tasks.base import ObjectEntry
 from dualmanip.types import FloatArray, Observation
 
 MIN_CLEARANCE_M = 0.12
+T = TypeVar("T")
+
+
+def in_hand_prompts(stage: Stage) -> tuple[str | None, list[str]]:
+    """The held object's region prompt (None without a region) and the prompts an in-hand view segments."""
+    region_prompt = prompt_for(stage.active) if stage.active.region else None
+    return region_prompt, [stage.active.name] + ([region_prompt] if region_prompt else [])
+
+
+def with_last_observation(
+    gen: Generator[RobotCommand, Observation, T], obs: Observation
+) -> Generator[RobotCommand, Observation, tuple[T, Observation]]:
+    """Run a command generator and return its value together with the last observation it was sent."""
+    last = obs
+    try:
+        cmd = next(gen)
+        while True:
+            last = yield cmd
+            cmd = gen.send(last)
+    except StopIteration as stop:
+        return stop.value, last
+
+
+def look_steps(
+    obs: Observation,
+    segmenter: Segmenter,
+    stage: Stage,
+    passive: tuple[Grounding, ...],
+    kin: ArmKinematics,
+    entry: ObjectEntry,
+    dt_s: float,
+) -> Generator[RobotCommand, Observation, tuple[tuple[Grounding, ...] | None, Observation]]:
+    """For a precision stage, look at the target region from close above with the wrist camera before the
+    grasp and ground it again (the same look the oracle-pick check takes). Returns the refined groundings
+    (None: not a precision stage) and the latest observation."""
+    if not wants_inspection(stage, passive, entry.kind):
+        return None, obs
+    gen = look_closer_steps(obs, stage, passive, segmenter, kin, PerceptionConfig(), dt_s)
+    refined, last = yield from with_last_observation(gen, obs)
+    return refined, last
+
+
+def inspection_steps(
+    obs: Observation,
+    segmenter: Segmenter,
+    stage: Stage,
+    passive: tuple[Grounding, ...],
+    kin: ArmKinematics,
+    entry: ObjectEntry,
+    q_cmd: FloatArray | None,
+    dt_s: float,
+) -> Generator[RobotCommand, Observation, tuple[list[InHandView] | None, FloatArray | None]]:
+    """For a precision stage (:func:`~dualmanip.semantic.active_perception.wants_inspection`), show the held
+    object to the fixed camera at several headings before the release is planned (the same inspection the
+    oracle-pick check uses). Returns the views (None: not a precision stage) and the arm's joint command."""
+    if obs.proprio is None or not wants_inspection(stage, passive, entry.kind):
+        return None, q_cmd
+    _, prompts = in_hand_prompts(stage)
+    views = [capture_view(obs.frames, obs.proprio.T_world_tcp, segmenter, prompts)]
+    out = yield from inspect_in_hand_steps(obs, views, segmenter, prompts, q_cmd, kin, PerceptionConfig(), dt_s)
+    return out
 
 
 @dataclass(frozen=True)
@@ -40,13 +110,16 @@ def plan_release(
     entry: ObjectEntry,
     *,
     margin_m: float = 0.05,
+    views: list[InHandView] | None = None,
 ) -> ReleasePlan:
+    """The release pose for ``stage`` from the object held now. ``views``: in-hand views already gathered
+    (an inspection, see :func:`inspection_steps`); by default this observation's alone."""
     from dualmanip.errors import DualManipError
 
     assert obs.proprio is not None
-    region_prompt = prompt_for(stage.active) if stage.active.region else None
-    prompts = [stage.active.name] + ([region_prompt] if region_prompt else [])
-    views = [capture_view(obs.frames, obs.proprio.T_world_tcp, segmenter, prompts)]  # type: ignore[arg-type]
+    region_prompt, prompts = in_hand_prompts(stage)
+    if not views:
+        views = [capture_view(obs.frames, obs.proprio.T_world_tcp, segmenter, prompts)]  # type: ignore[arg-type]
     active = estimate_in_hand(
         views,
         stage.active.name,

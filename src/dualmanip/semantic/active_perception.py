@@ -14,7 +14,7 @@ Both are method side — they move the arm and read camera frames and propriocep
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Generator, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +41,17 @@ class PerceptionConfig:
     inspect_aim_world_m: tuple[float, float, float] = (0.5, 0.0, 0.3)  # look from the camera towards here …
     inspect_distances_m: tuple[float, float, float] = (0.55, 0.95, 0.05)  # … at the nearest reachable of these
     inspect_yaws_deg: tuple[float, ...] = (-35.0, 35.0, 145.0, -145.0)
+
+
+def wants_inspection(stage: Stage, passive: tuple[Grounding, ...], kind: str) -> bool:
+    """Precision stages (an insertion, a placement onto a shallow seat) of a rigid object get a close look
+    at the target before the grasp and an in-hand inspection before the release."""
+    from dualmanip.semantic.constraint_generation import CONTAINER_DEPTH_M
+
+    if kind == "deformable":
+        return False
+    shallow = bool(passive) and passive[0].top_z_m - passive[0].base_z_m < CONTAINER_DEPTH_M
+    return stage.action == "insert" or (stage.action == "place" and shallow)
 
 
 def ground_passives(
@@ -114,24 +125,125 @@ def look_pose(
     return make_T(np.stack([x, np.cross(z, x), z], axis=1), centre) @ invert_T(T_tcp_cam)
 
 
-def _servo_to(
-    env: TaskEnv,
-    q: FloatArray,
-    T: FloatArray,
-    kin: ArmKinematics,
-    timeout_s: float,
-    step: Callable[[object], bool],
-    width_m: float,
-) -> tuple[FloatArray, bool]:
+Steps = Generator[RobotCommand, Observation, object]  # yields commands, is sent each next observation
+
+
+def drive(env: TaskEnv, gen: Generator[RobotCommand, Observation, object], step: Callable[[object], bool]) -> object:
+    """Run a command generator on ``env`` (each command through ``step``); return the generator's value."""
+    try:
+        cmd = next(gen)
+        while True:
+            step(cmd)
+            cmd = gen.send(env.observation())
+    except StopIteration as stop:
+        return stop.value
+
+
+def servo_steps(
+    q: FloatArray, T: FloatArray, kin: ArmKinematics, timeout_s: float, width_m: float, dt_s: float, time_s: float
+) -> Generator[RobotCommand, Observation, tuple[FloatArray, bool, float]]:
+    """Cartesian servo towards ``T`` for at most ``timeout_s`` of simulated time from ``time_s``; returns the
+    joint command it ended at, whether it converged (2 mm, 1 deg) and the simulated time it ended at."""
     servo = CartesianServo(kin)
-    io, dt = env.io, env.sim.rates.control_dt_s  # type: ignore[union-attr]
-    t_end = io.proprio().time_s + timeout_s
-    while io.proprio().time_s < t_end:
-        q, pe, re = servo.step(q, T, dt)
-        step(RobotCommand(q.copy(), width_m))
+    t_end = time_s + timeout_s
+    t = time_s
+    while t < t_end:
+        q, pe, re = servo.step(q, T, dt_s)
+        obs = yield RobotCommand(q.copy(), width_m)
+        t = obs.time_s
         if pe < 0.002 and re < np.deg2rad(1.0):
-            return q, True
-    return q, False
+            return q, True, t
+    return q, False, t
+
+
+def _hold_steps(
+    q: FloatArray, width_m: float, hold_s: float, dt_s: float
+) -> Generator[RobotCommand, Observation, Observation | None]:
+    obs = None
+    for _ in range(max(1, int(hold_s / dt_s))):  # hold_s / dt_s ticks, as the env-driven version did
+        obs = yield RobotCommand(q.copy(), width_m)
+    return obs
+
+
+def look_closer_steps(
+    obs: Observation,
+    stage: Stage,
+    passive: tuple[Grounding, ...],
+    seg: Segmenter,
+    kin: ArmKinematics,
+    config: PerceptionConfig,
+    dt_s: float,
+) -> Generator[RobotCommand, Observation, tuple[Grounding, ...]]:
+    """Before a precision stage, look at the target region with the wrist camera from close above, ground it
+    again from that view, and come back (method side: the camera's mounting on the gripper is calibration).
+    Returns the passive groundings (unchanged when the look was not possible)."""
+    if WRIST_CAMERA not in obs.frames or obs.proprio is None or not passive:
+        return passive
+    T_tcp_cam = invert_T(obs.proprio.T_world_tcp) @ obs.frames[WRIST_CAMERA].T_world_cam
+    open_m = obs.proprio.gripper_width_m
+    q0 = obs.proprio.q_rad.copy()
+    T_back = obs.proprio.T_world_tcp
+    T = look_pose(
+        T_tcp_cam, passive[0], config.look_height_m, obs.frames[WRIST_CAMERA].T_world_cam, config.look_slant_deg
+    )
+    if not kin.solve(T, q0).reachable:
+        return passive
+    q, ok, t = yield from servo_steps(q0, T, kin, config.move_s, open_m, dt_s, obs.time_s)
+    out = passive
+    if ok:
+        seen = yield from _hold_steps(q, open_m, config.hold_s, dt_s)
+        assert seen is not None
+        t = seen.time_s
+        # The close view alone: the far one, which the arm now half hides, would only add bias.
+        with contextlib.suppress(GroundingError):
+            out = (ground_passives(stage, seen, seg, cameras=(WRIST_CAMERA,))[0], *passive[1:])
+    yield from servo_steps(q, T_back, kin, config.move_s, open_m, dt_s, t)  # back where the pick expects it
+    return out
+
+
+def inspect_in_hand_steps(
+    obs: Observation,
+    views: list[InHandView],
+    seg: Segmenter,
+    prompts: list[str],
+    q_cmd: FloatArray | None,
+    kin: ArmKinematics,
+    config: PerceptionConfig,
+    dt_s: float,
+) -> Generator[RobotCommand, Observation, tuple[list[InHandView], FloatArray | None]]:
+    """Show the held object to the fixed camera from several headings, then return to the first view's pose
+    (method side: cameras + proprio). Returns every view and the joint command the arm ends at."""
+    cams = [f for n, f in obs.frames.items() if n != WRIST_CAMERA]
+    if not cams or q_cmd is None:
+        return views, q_cmd
+    try:
+        coarse = estimate_in_hand(views, prompts[0])
+    except GroundingError:
+        return views, q_cmd
+    c_tcp = coarse.T_tcp_object[:3, 3]
+    out = list(views)
+    q = q_cmd.copy()
+    poses = inspection_poses(
+        cams[0].T_world_cam,
+        c_tcp,
+        kin,
+        q,
+        aim_world_m=np.asarray(config.inspect_aim_world_m),
+        distances_m=np.arange(*config.inspect_distances_m),
+        yaws_deg=config.inspect_yaws_deg,
+    )
+    t = obs.time_s
+    for T in poses:
+        q, converged, t = yield from servo_steps(q, T, kin, config.move_s, 0.0, dt_s, t)
+        if not converged:
+            continue
+        seen = yield from _hold_steps(q, 0.0, config.hold_s, dt_s)
+        assert seen is not None and seen.proprio is not None
+        t = seen.time_s
+        out.append(capture_view(seen.frames, seen.proprio.T_world_tcp, seg, prompts))
+    # Back to the lift pose: the placement then starts from the posture the pick left, not from a turned wrist.
+    q, _, _ = yield from servo_steps(q, views[0].T_world_tcp, kin, config.move_s, 0.0, dt_s, t)
+    return out, q
 
 
 def look_closer(
@@ -143,31 +255,10 @@ def look_closer(
     config: PerceptionConfig,
     step: Callable[[object], bool],
 ) -> tuple[Grounding, ...]:
-    """Before a precision stage, look at the target region with the wrist camera from close above, and
-    ground it again from that view (method side: the camera's mounting on the gripper is calibration)."""
-    obs = env.observation()
-    if WRIST_CAMERA not in obs.frames or obs.proprio is None:
-        return passive
-    T_tcp_cam = invert_T(obs.proprio.T_world_tcp) @ obs.frames[WRIST_CAMERA].T_world_cam
-    open_m = env.io.proprio().gripper_width_m
+    """:func:`look_closer_steps` driven on ``env`` (the oracle-pick check's use)."""
     dt = env.sim.rates.control_dt_s  # type: ignore[union-attr]
-    q0 = obs.proprio.q_rad.copy()
-    T_back = obs.proprio.T_world_tcp
-    T = look_pose(
-        T_tcp_cam, passive[0], config.look_height_m, obs.frames[WRIST_CAMERA].T_world_cam, config.look_slant_deg
-    )
-    if not kin.solve(T, q0).reachable:
-        return passive
-    q, ok = _servo_to(env, q0, T, kin, config.move_s, step, open_m)
-    out = passive
-    if ok:
-        for _ in range(int(config.hold_s / dt)):
-            step(RobotCommand(q.copy(), open_m))
-        # The close view alone: the far one, which the arm now half hides, would only add bias.
-        with contextlib.suppress(GroundingError):
-            out = (ground_passives(stage, env.observation(), seg, cameras=(WRIST_CAMERA,))[0], *passive[1:])
-    _servo_to(env, q, T_back, kin, config.move_s, step, open_m)  # back where the pick expects it
-    return out
+    gen = look_closer_steps(env.observation(), stage, passive, seg, kin, config, dt)
+    return drive(env, gen, step)  # type: ignore[return-value]
 
 
 def inspect_in_hand(
@@ -180,38 +271,7 @@ def inspect_in_hand(
     config: PerceptionConfig,
     step: Callable[[object], bool],
 ) -> tuple[list[InHandView], FloatArray | None]:
-    """Show the held object to the fixed camera from several headings, then return to the first view's pose
-    (method side: cameras + proprio). Returns every view and the joint command the arm ends at."""
-    obs = env.observation()
-    cams = [f for n, f in obs.frames.items() if n != WRIST_CAMERA]
-    if not cams or q_cmd is None:
-        return views, q_cmd
-    try:
-        coarse = estimate_in_hand(views, prompts[0])
-    except GroundingError:
-        return views, q_cmd
-    c_tcp = coarse.T_tcp_object[:3, 3]
+    """:func:`inspect_in_hand_steps` driven on ``env`` (the oracle-pick check's use)."""
     dt = env.sim.rates.control_dt_s  # type: ignore[union-attr]
-    out = list(views)
-    q = q_cmd.copy()
-    poses = inspection_poses(
-        cams[0].T_world_cam,
-        c_tcp,
-        kin,
-        q,
-        aim_world_m=np.asarray(config.inspect_aim_world_m),
-        distances_m=np.arange(*config.inspect_distances_m),
-        yaws_deg=config.inspect_yaws_deg,
-    )
-    for T in poses:
-        q, converged = _servo_to(env, q, T, kin, config.move_s, step, 0.0)
-        if not converged:
-            continue
-        for _ in range(int(config.hold_s / dt)):
-            step(RobotCommand(q.copy(), 0.0))
-        obs = env.observation()
-        assert obs.proprio is not None
-        out.append(capture_view(obs.frames, obs.proprio.T_world_tcp, seg, prompts))
-    # Back to the lift pose: the placement then starts from the posture the pick left, not from a turned wrist.
-    q, _ = _servo_to(env, q, views[0].T_world_tcp, kin, config.move_s, step, 0.0)
-    return out, q
+    gen = inspect_in_hand_steps(env.observation(), views, seg, prompts, q_cmd, kin, config, dt)
+    return drive(env, gen, step)  # type: ignore[return-value]

@@ -35,9 +35,15 @@ from dualmanip.robot.kinematics import ArmKinematics, IKConfig
 from dualmanip.robot.pick import PickPhase, PickPrimitive
 from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
 from dualmanip.runtime.clock import Rates
-from dualmanip.semantic.active_perception import PerceptionConfig, ground_passives, inspect_in_hand, look_closer
+from dualmanip.semantic.active_perception import (
+    PerceptionConfig,
+    ground_passives,
+    inspect_in_hand,
+    look_closer,
+    wants_inspection,
+)
 from dualmanip.semantic.anchors import build_anchors, capture_view, estimate_in_hand
-from dualmanip.semantic.constraint_generation import CONTAINER_DEPTH_M, EmbeddedConstraintGenerator
+from dualmanip.semantic.constraint_generation import EmbeddedConstraintGenerator
 from dualmanip.semantic.embedded_planner import EmbeddedPlanner
 from dualmanip.semantic.grounding import Grounding, GroundingError
 from dualmanip.semantic.plan import Plan, Stage
@@ -87,10 +93,7 @@ def _wants_inspection(stage: Stage, passive: tuple[Grounding, ...], kind: str, c
     """Precision stages (an insertion, a placement onto a shallow seat) of a rigid object get a close look."""
     if config.inspect != "auto":
         return config.inspect == "always"
-    if kind == "deformable":
-        return False
-    shallow = bool(passive) and passive[0].top_z_m - passive[0].base_z_m < CONTAINER_DEPTH_M
-    return stage.action == "insert" or (stage.action == "place" and shallow)
+    return wants_inspection(stage, passive, kind)
 
 
 def run_check(
