@@ -224,3 +224,33 @@ def test_plan_command_prints_the_stages_and_saves_the_annotated_image(tmp_path):
     assert (tmp_path / "plan_fan-placement_1.png").is_file()
     bad = CliRunner().invoke(app, ["plan", "--task", "fan-placement", "--planner", "gpt"])
     assert bad.exit_code != 0
+
+
+def _grounding(depth_m: float):
+    from dualmanip.semantic.grounding import Grounding
+
+    e = np.eye(3)
+    return Grounding("x", None, "", np.zeros(3), e[2], 100, 2, e, np.ones(3) * 0.01, depth_m, 0.0, 0.0)
+
+
+@pytest.mark.parametrize(
+    "task, precise",
+    [
+        ("ram-insertion", True),
+        ("gpu-insertion", True),
+        ("fan-placement", True),
+        ("snake-placement", False),
+        ("block-placement", False),
+        ("toy-positioning", False),
+    ],
+)
+def test_precision_stages_get_active_perception_and_the_general_tasks_do_not(task, precise):
+    from dualmanip.semantic.active_perception import wants_inspection
+    from dualmanip.semantic.embedded_planner import EmbeddedPlanner
+    from dualmanip.sim.tasks.registry import get_task
+
+    t = get_task(task)
+    cat = t.catalogue()
+    stage = next(s for s in EmbeddedPlanner().plan(t.instruction, cat).stages if s.action != "grasp")
+    depth = 0.005 if task == "fan-placement" else 0.08  # a shallow seat; a deep bowl/bucket
+    assert wants_inspection(stage, (_grounding(depth),), cat.get(stage.active.name).kind) == precise
