@@ -101,8 +101,12 @@ def run_local(specs: Sequence[EpisodeSpec], workers: int = 1) -> Iterator[Episod
         return
     todo = list(specs)
     ctx = multiprocessing.get_context("spawn")  # no forked MuJoCo/GL/torch state in the children
+    # The cores shared out among the workers: N processes × 2 torch threads each on fewer cores made every
+    # geometric update ~20× slower (measured: DualManip 37 ms alone, ~800 ms with 2 workers × 2 threads on
+    # 2 cores), and that latency is charged in the loop.
+    threads = max(1, (os.cpu_count() or 1) // workers)
     while todo:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(threads,))
         running: dict[Future[EpisodeRow], EpisodeSpec] = {}
         broken = False
         try:
@@ -154,6 +158,11 @@ def connect_ray(address: str) -> None:
     except (ConnectionError, RuntimeError, ValueError) as exc:
         why = (str(exc).splitlines() or [type(exc).__name__])[0]
         raise ConfigError(f"cannot reach a Ray cluster at {address!r}: {why[:200]}") from exc
+
+
+def _init_worker(torch_threads: int) -> None:
+    os.environ["DUALMANIP_TORCH_THREADS"] = str(torch_threads)
+    os.environ.setdefault("OMP_NUM_THREADS", str(torch_threads))
 
 
 def run_ray(specs: Sequence[EpisodeSpec], address: str) -> Iterator[EpisodeRow]:

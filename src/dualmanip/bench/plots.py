@@ -20,6 +20,12 @@ def _plt():
     return plt
 
 
+def _colour(method: str) -> str:
+    """One colour per method in every panel (matplotlib's default cycle, in LABEL's order)."""
+    names = list(LABEL)
+    return f"C{names.index(method) if method in names else len(names)}"
+
+
 def success_plot(rows: Sequence[EpisodeRow], path: Path) -> Path:
     """One panel per setting: grouped bars (task × method), success rate with the trial count on top."""
     plt = _plt()
@@ -35,15 +41,15 @@ def success_plot(rows: Sequence[EpisodeRow], path: Path) -> Path:
             n = np.array([sum(1 for r in sub if r.task == t and r.method == m) for t in tasks], float)
             rate = np.divide(k, n, out=np.zeros_like(k), where=n > 0)
             x = np.arange(len(tasks)) + (j - (len(methods) - 1) / 2) * w
-            ax.bar(x, 100 * rate, w, label=LABEL[m])
+            ax.bar(x, 100 * rate, w, label=LABEL[m], color=_colour(m))
             for xi, ki, ni in zip(x, k, n, strict=True):
                 if ni:
                     ax.text(xi, 100 * ki / ni + 1, f"{int(ki)}/{int(ni)}", ha="center", va="bottom", fontsize=6)
         ax.set_xticks(np.arange(len(tasks)), [TASK_LABEL[t].replace(" ", "\n") for t in tasks], fontsize=8)
-        ax.set_ylim(0, 110)
+        ax.set_ylim(0, 125)
         ax.set_ylabel("success (%)")
         ax.set_title(s)
-        ax.legend(fontsize=7, loc="upper right")
+        ax.legend(fontsize=7, loc="upper center", ncol=3)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=130)
@@ -58,7 +64,9 @@ def latency_plot(rows: Sequence[EpisodeRow], path: Path) -> Path:
     methods = [m for m in LATENCY_METHODS if len(lat.get(m, ()))]
     fig, ax = plt.subplots(figsize=(6.5, 4.0))
     if methods:
-        ax.boxplot([lat[m] * 1e3 for m in methods], showfliers=True)
+        box = ax.boxplot([lat[m] * 1e3 for m in methods], showfliers=True, patch_artist=True)
+        for patch, m in zip(box["boxes"], methods, strict=True):
+            patch.set_facecolor(_colour(m))
         ax.set_xticks(range(1, len(methods) + 1), [LABEL[m] for m in methods], fontsize=8)
         ax.set_yscale("log")
     else:

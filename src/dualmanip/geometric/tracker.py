@@ -10,6 +10,7 @@ confident wrong grasp.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -50,7 +51,7 @@ class TrackerConfig:
     # Contacts closer than this (a thin part's two faces) give no closing direction: the source's closing
     # axis is rotated by the network's rigid estimate instead (see reconstruct_grasp).
     min_contact_separation_m: float = 0.02
-    threads: int = 2
+    threads: int | None = None  # torch intra-op threads; None: $DUALMANIP_TORCH_THREADS, else 2
     iterations: int | None = None  # Sinkhorn iterations at run time (None: the checkpoint's own, 15)
     sinkhorn: Literal["dustbin", "balanced"] = "dustbin"  # balanced: no dustbin (for the measured comparison)
 
@@ -78,7 +79,7 @@ class TransferResult:
 
 class GeometricPath:
     def __init__(self, checkpoint: Checkpoint, config: TrackerConfig = TrackerConfig(), *, seed: int = 0) -> None:
-        torch.set_num_threads(config.threads)
+        torch.set_num_threads(config.threads or int(os.environ.get("DUALMANIP_TORCH_THREADS", "2")))
         self.ck, self.cfg = checkpoint, config
         self.net = checkpoint.net.eval()
         self.template = checkpoint.template
