@@ -29,12 +29,11 @@ from dualmanip.geometric.tracker import GeometricPath, TrackerConfig, canonical_
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityConfig
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
 from dualmanip.methods.perception import object_view, robot_geom_lut, scene_cloud
-from dualmanip.methods.placement import inspection_steps, look_steps, plan_release
+from dualmanip.methods.placement import look_steps, place_steps
 from dualmanip.methods.semantic_job import SemanticResult, failed_job, initial_grasp, make_plan, snapshot
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.pick import PickPhase, PickPrimitive
-from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
 from dualmanip.runtime.async_worker import AsyncWorker
 from dualmanip.runtime.clock import Latency, LatencyScheduler
 from dualmanip.runtime.method import MethodContext, MethodStats
@@ -321,36 +320,12 @@ class DualManip:
             result, obs = yield from self._wait_semantic(obs, hold_now)
 
         # Placement (semantic path's constraint solver, local computation charged by its wall time).
-        q_cmd = pick.q_cmd
-        hold = RobotCommand(q_cmd.copy(), 0.0) if q_cmd is not None else None
-        for _ in range(int(0.3 / dt)):
-            obs = yield hold
         passive = self.refined_passive or result.snapshot.passive
-        # A precision stage: show the held part to the fixed camera at a few headings first (active perception).
-        views, q_cmd = yield from inspection_steps(
-            obs, self.ctx.segmenter, self.move_stage, passive, self.kin, self.entry, q_cmd, dt
+        failure, obs = yield from place_steps(
+            obs, self.ctx.segmenter, self.move_stage, passive, self.kin, self.entry, pick.q_cmd, dt
         )
-        if views is not None and q_cmd is not None:
-            hold = RobotCommand(q_cmd.copy(), 0.0)
-            for _ in range(int(0.3 / dt)):
-                obs = yield hold
-        t0 = time.perf_counter()
-        try:
-            release = plan_release(obs, self.ctx.segmenter, self.move_stage, passive, self.kin, self.entry, views=views)
-        except Exception as exc:  # a typed grounding/solver failure ends the episode with its reason
-            self._fail(f"no release pose: {exc}")
-            return
-        wall = time.perf_counter() - t0
-        t_ready = obs.time_s + wall
-        while obs.time_s < t_ready:
-            obs = yield hold
-        assert obs.proprio is not None
-        place = PlacePrimitive(self.kin, PlaceConfig(clearance_m=release.clearance_m))
-        place.reset(release.T_world_tcp, obs.proprio, q_cmd=q_cmd)
-        while not place.finished:
-            obs = yield place.step(obs.proprio, dt)
-        if place.phase is not PlacePhase.DONE:
-            self._fail(f"place failed: {place.failure_reason}")
+        if failure is not None:
+            self._fail(failure)
             return
         self._event(obs.time_s, "placed")
 

@@ -7,6 +7,7 @@ generated and solved for the release pose with the arm's IK (see :mod:`dualmanip
 
 from __future__ import annotations
 
+import time
 from collections.abc import Generator
 from dataclasses import dataclass
 from typing import TypeVar
@@ -15,6 +16,7 @@ import numpy as np
 
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
+from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
 from dualmanip.semantic.active_perception import (
     PerceptionConfig,
     inspect_in_hand_steps,
@@ -146,3 +148,44 @@ def plan_release(
     low = (res.T_world_object @ np.array([*anchors["active.bottom"], 1.0]))[2]
     top = max(g.top_z_m for g in passive) if passive else 0.0
     return ReleasePlan(res.T_world_tcp, max(MIN_CLEARANCE_M, top + margin_m - low), res)
+
+
+def place_steps(
+    obs: Observation,
+    segmenter: Segmenter,
+    stage: Stage,
+    passive: tuple[Grounding, ...],
+    kin: ArmKinematics,
+    entry: ObjectEntry,
+    q_cmd: FloatArray | None,
+    dt_s: float,
+) -> Generator[RobotCommand | None, Observation, tuple[str | None, Observation]]:
+    """The placement every method shares, after a successful pick: settle, inspect the held part for a
+    precision stage, plan the release (local computation charged by its wall time, the arm held meanwhile)
+    and run the place primitive. Returns the failure reason (None: placed) and the last observation."""
+    hold = RobotCommand(q_cmd.copy(), 0.0) if q_cmd is not None else None
+    for _ in range(int(0.3 / dt_s)):
+        obs = yield hold
+    # A precision stage: show the held part to the fixed camera at a few headings first (active perception).
+    views, q_cmd = yield from inspection_steps(obs, segmenter, stage, passive, kin, entry, q_cmd, dt_s)
+    if views is not None and q_cmd is not None:
+        hold = RobotCommand(q_cmd.copy(), 0.0)
+        for _ in range(int(0.3 / dt_s)):
+            obs = yield hold
+    t0 = time.perf_counter()
+    try:
+        release = plan_release(obs, segmenter, stage, passive, kin, entry, views=views)
+    except Exception as exc:  # a typed grounding/solver failure ends the episode with its reason
+        return f"no release pose: {exc}", obs
+    t_ready = obs.time_s + (time.perf_counter() - t0)
+    while obs.time_s < t_ready:
+        obs = yield hold
+    assert obs.proprio is not None
+    place = PlacePrimitive(kin, PlaceConfig(clearance_m=release.clearance_m))
+    place.reset(release.T_world_tcp, obs.proprio, q_cmd=q_cmd)
+    while not place.finished:
+        assert obs.proprio is not None
+        obs = yield place.step(obs.proprio, dt_s)
+    if place.phase is not PlacePhase.DONE:
+        return f"place failed: {place.failure_reason}", obs
+    return None, obs
