@@ -11,6 +11,8 @@ machine's load is the same for all of them as far as that can be arranged.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from dualmanip.bench.grid import EpisodeSpec
@@ -26,7 +28,7 @@ def side_by_side(
     setting: str = "single-change",
     seed: int = 0,
     updates: int = 20,
-    on_method: object = None,
+    on_method: Callable[[str], object] | None = None,
 ) -> dict[str, object]:
     from dualmanip.bench.executor import run_spec
 
@@ -34,7 +36,7 @@ def side_by_side(
         raise ConfigError("no methods to time")
     out: dict[str, dict[str, object]] = {}
     for m in methods:
-        if callable(on_method):
+        if on_method is not None:
             on_method(m)
         row = run_spec(EpisodeSpec(task, setting, m, seed))
         if row.crashed:

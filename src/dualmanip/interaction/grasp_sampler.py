@@ -142,8 +142,9 @@ class AntipodalSampler:
         ii, jj = np.nonzero(ok)
         if ii.size == 0:
             return []
-        centroid = pts[mask].mean(axis=0)
-        scale = max(float(np.sqrt(((pts[mask] - centroid) ** 2).sum(axis=1).mean())), 0.01)
+        region_pts = pts[mask]  # once: the centroid, the scale and every pose's depth limit use it
+        centroid = region_pts.mean(axis=0)
+        scale = max(float(np.sqrt(((region_pts - centroid) ** 2).sum(axis=1).mean())), 0.01)
         w = np.asarray(c.weights, float)
         # Draw pairs in proportion to a pre-score (the score of their most top-down approach), so the few
         # poses built are mostly the promising ones; a level closing axis allows a vertical approach.
@@ -162,7 +163,7 @@ class AntipodalSampler:
             p1, p2 = P[ii[k]], P[jj[k]]
             for tilt in (0.0, *tilts[k]):
                 opening = min(g.stroke_m, float(width[ii[k], jj[k]]) + 2 * c.pre_close_clearance_m)
-                T = self._pose(pts, p1, p2, float(tilt), opening, pts[mask])
+                T = self._pose(pts, p1, p2, float(tilt), opening, region_pts)
                 if T is None or self._hits_object(T, pts, opening):
                     continue
                 verticality = max(0.0, -float(T[2, 2]))
