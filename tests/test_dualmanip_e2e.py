@@ -33,3 +33,17 @@ def test_deadband_treats_small_moves_and_the_180_degree_twin_as_the_same_grasp(r
     assert within_deadband(symmetric_twin(T), T, 0.012, np.deg2rad(12))
     assert not within_deadband(far, T, 0.012, np.deg2rad(12))
     assert not within_deadband(turned, T, 0.012, np.deg2rad(12))
+
+
+def test_unchanged_scene_check_accepts_an_occluded_subset_and_rejects_a_moved_object(rng):
+    from scipy.spatial import cKDTree
+
+    from dualmanip.methods.dualmanip import unchanged_since
+
+    ref = rng.uniform(-0.04, 0.04, (2000, 3)) + [0.5, 0.1, 0.03]
+    tree = cKDTree(ref)
+    noisy_subset = ref[ref[:, 0] < 0.5] + rng.normal(0, 0.001, (int((ref[:, 0] < 0.5).sum()), 3))
+    assert unchanged_since(tree, noisy_subset, 0.008, 0.9)
+    assert not unchanged_since(tree, ref + [0.03, 0.0, 0.0], 0.008, 0.9)  # moved 3 cm
+    assert not unchanged_since(None, ref, 0.008, 0.9)  # no fresh approval yet
+    assert not unchanged_since(tree, np.empty((0, 3)), 0.008, 0.9)  # nothing seen is not "unchanged"

@@ -202,3 +202,27 @@ def test_farthest_point_sampling_works_on_small_clouds(m):
     pts = np.random.default_rng(m).normal(size=(m, 3))
     idx = farthest_point_indices(pts, 8)
     assert len(set(idx.tolist())) == 8 and idx.max() < m
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000))
+def test_local_rigid_transfer_follows_a_rigid_motion_exactly(seed):
+    from dualmanip.geometric.transfer import local_fit, transfer_contacts_local
+
+    rng = np.random.default_rng(seed)
+    Z = rng.uniform(-0.05, 0.05, (400, 3))  # canonical coordinates of the observed points (template frame)
+    R_s, R_t = Rotation.random(random_state=seed).as_matrix(), Rotation.random(random_state=seed + 1).as_matrix()
+    t_s, t_t = rng.uniform(-0.5, 0.5, 3), rng.uniform(-0.5, 0.5, 3)
+    P_s, P_t = Z @ R_s.T + t_s, Z @ R_t.T + t_t
+    mass = np.ones(len(Z))
+    z_c = Z[:2]
+    fits_s = [local_fit(Z, P_s, mass, z, 0.03) for z in z_c]
+    fits_t = [local_fit(Z, P_t, mass, z, 0.03) for z in z_c]
+    assert all(f is not None for f in fits_s)
+    moved, conf = transfer_contacts_local(fits_s, P_s[:2], fits_t)  # type: ignore[arg-type]
+    np.testing.assert_allclose(moved, P_t[:2], atol=1e-9)
+    np.testing.assert_allclose(conf, 1.0)
+    # A contact whose neighbourhood is unseen gets zero confidence and is not moved.
+    moved, conf = transfer_contacts_local(fits_s, P_s[:2], [fits_t[0], None])  # type: ignore[arg-type]
+    assert conf[1] == 0.0 and np.allclose(moved[1], P_s[1])
+    assert local_fit(Z, P_t, mass, np.array([1.0, 1.0, 1.0]), 0.03) is None  # nothing near: no fit

@@ -84,6 +84,11 @@ def register(app: typer.Typer) -> None:
         checkpoint: Path | None = typer.Option(None),
         no_baselines: bool = typer.Option(False, "--no-baselines", help="Skip ICP and CPD."),
         sinkhorn: str = typer.Option("dustbin", help="dustbin (default) | balanced: the measured comparison."),
+        transfer: list[str] = typer.Option(
+            [],
+            "--transfer",
+            help="Also score these contact read-outs on the same frames: canonical | affinity | local-rigid.",
+        ),
         json_out: bool = typer.Option(False, "--json"),
     ) -> None:
         """Contact-transfer error vs exact ground truth: the network, rigid ICP and non-rigid CPD."""
@@ -97,12 +102,22 @@ def register(app: typer.Typer) -> None:
         obj = object_of_task(task)
         ck = load_checkpoint(checkpoint or default_path(obj), expect_object=obj)
         with console.status(f"evaluating {obj} / {setting} …"):
-            if sinkhorn not in ("dustbin", "balanced"):
-                from dualmanip.errors import UnknownNameError
+            from dualmanip.errors import UnknownNameError
 
+            if sinkhorn not in ("dustbin", "balanced"):
                 raise UnknownNameError("sinkhorn form", sinkhorn, ("dustbin", "balanced"))
+            readouts = ("canonical", "affinity", "local-rigid")
+            for name in transfer:
+                if name not in readouts:
+                    raise UnknownNameError("contact read-out", name, readouts)
             report = evaluate(
-                ck, task, setting, range(1000, 1000 + seeds), baselines=not no_baselines, sinkhorn=sinkhorn
+                ck,
+                task,
+                setting,
+                range(1000, 1000 + seeds),
+                baselines=not no_baselines,
+                sinkhorn=sinkhorn,
+                transfers=tuple(transfer),
             )
         if json_out:
             print(json.dumps(report, indent=2))

@@ -142,34 +142,48 @@ def _cpd(src: np.ndarray, dst: np.ndarray, contacts: np.ndarray, n: int = 400) -
 
 
 def evaluate(
-    ck: Checkpoint, task: str, setting: str, seeds: range, *, baselines: bool = True, sinkhorn: str = "dustbin"
+    ck: Checkpoint,
+    task: str,
+    setting: str,
+    seeds: range,
+    *,
+    baselines: bool = True,
+    sinkhorn: str = "dustbin",
+    transfers: tuple[str, ...] = (),
 ) -> dict[str, object]:
+    """Errors of the network with the tracker's default read-out ("network") and, on the same frames, with
+    each read-out in ``transfers`` ("network[NAME]"), rigid ICP ("icp") and non-rigid CPD ("cpd")."""
     from dualmanip.geometric.tracker import TrackerConfig
 
     seqs = make_sequences(task, setting, seeds)
-    errors: dict[str, list[float]] = {"network": [], "icp": [], "cpd": []}
+    paths = {"network": GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn))}  # type: ignore[arg-type]
+    for mode in transfers:
+        paths[f"network[{mode}]"] = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn, transfer=mode))  # type: ignore[arg-type]
+    errors: dict[str, list[float]] = {**{k: [] for k in paths}, "icp": [], "cpd": []}
     times: dict[str, list[float]] = {k: [] for k in errors}
-    path = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn))  # type: ignore[arg-type]
     for seq in seqs:
-        path.reset()
-        path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m)
+        for path in paths.values():
+            path.reset()
+            path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m)
         icp_T = np.eye(4)
         icp_prev = seq.source.noisy_m
         for frame, truth, between in zip(seq.targets, seq.truth_m, seq.between, strict=True):
             for mid in between:  # the tracker sees every frame; only the target frames are scored
-                path.update(mid.noisy_m)
+                for path in paths.values():
+                    path.update(mid.noisy_m)
                 if baselines:
                     icp_T = _icp_step(icp_prev, mid.noisy_m, icp_T)
                     icp_prev = mid.noisy_m
-            t0 = time.perf_counter()
-            res = path.update(frame.noisy_m)
-            times["network"].append(time.perf_counter() - t0)
-            pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
-            errors["network"] += (
-                list(np.linalg.norm(_snap(frame, pred) - truth, axis=1))
-                if np.all(np.isfinite(pred))
-                else [np.inf, np.inf]
-            )
+            for name, path in paths.items():
+                t0 = time.perf_counter()
+                res = path.update(frame.noisy_m)
+                times[name].append(time.perf_counter() - t0)
+                pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
+                errors[name] += (
+                    list(np.linalg.norm(_snap(frame, pred) - truth, axis=1))
+                    if np.all(np.isfinite(pred))
+                    else [np.inf, np.inf]
+                )
             if baselines:
                 # ICP tracks frame to frame (warm-started, as a rigid tracker would run); CPD registers the
                 # source directly onto the target (seconds per pair: it could not run every frame).

@@ -23,13 +23,16 @@ from dualmanip.geometric.checkpoint import Checkpoint
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
 from dualmanip.geometric.samples import normalizer
 from dualmanip.geometric.transfer import (
+    LocalFit,
     SourceGrasp,
     contact_canonical,
     contact_rows,
+    local_fit,
     make_source_grasp,
     reconstruct_grasp,
     transfer_contacts,
     transfer_contacts_canonical,
+    transfer_contacts_local,
 )
 from dualmanip.sim.geometry import make_T
 from dualmanip.types import FloatArray
@@ -44,9 +47,11 @@ class TrackerConfig:
     max_residual_m: float = 0.02  # mean distance of the rigidly mapped canonical points to the cloud
     reinit_residual_m: float = 0.015  # above this, the warm start is abandoned for a heading search
     refine_passes: int = 1  # extra passes from the refined pose (each re-centres the observation)
-    # "canonical": nearest target in template coordinates; "affinity": the paper's argmax of A_s A_tᵀ.
+    # "canonical": nearest target in template coordinates; "affinity": the paper's argmax of A_s A_tᵀ;
+    # "local-rigid": each contact moved by the rigid motion of its neighbourhood's correspondences.
     # Chosen by `dualmanip corr-eval` measurements (see the closing notes / README).
-    transfer: Literal["canonical", "affinity"] = "canonical"
+    transfer: Literal["canonical", "affinity", "local-rigid"] = "canonical"
+    local_radius_m: float = 0.03  # "local-rigid": the neighbourhood (canonical distance) of each contact
     canonical_tol_m: float = 0.01  # canonical-coordinate mismatch at which confidence halves
     # Contacts closer than this (a thin part's two faces) give no closing direction: the source's closing
     # axis is rotated by the network's rigid estimate instead (see reconstruct_grasp).
@@ -92,6 +97,7 @@ class GeometricPath:
         self.source: SourceGrasp | None = None
         self.rows_s: FloatArray | None = None
         self.z_s: FloatArray | None = None  # the contacts' canonical coordinates (once per grasp)
+        self.fits_s: list[LocalFit] = []  # "local-rigid": the contacts' neighbourhood fits at the source
         self.last_canonical: FloatArray | None = None  # the latest frame's Â_t P_ref (computed once per frame)
         self.last: Correspondence | None = None  # the latest frame's correspondence (for recordings)
 
@@ -187,7 +193,7 @@ class GeometricPath:
     def reset(self) -> None:
         """Forget the warm start and the grasp (a new object or a new episode)."""
         self.T_world_norm, self.source, self.rows_s, self.last = None, None, None, None
-        self.z_s, self.last_canonical = None, None
+        self.z_s, self.last_canonical, self.fits_s = None, None, []
 
     # -- grasp -------------------------------------------------------------------------------------------
     def set_grasp(
@@ -200,7 +206,21 @@ class GeometricPath:
         self.source = make_source_grasp(T_world_grasp, contacts_world_m)
         self.rows_s = contact_rows(corr.A, corr.points_m, contacts_world_m)
         self.z_s = contact_canonical(self.rows_s, self.template.points_m)
+        if self.cfg.transfer == "local-rigid":
+            Z_s = canonical_coords(corr, self.template.points_m)
+            fits = [self._local_fit(corr, Z_s, z) for z in self.z_s]
+            if any(f is None for f in fits):
+                raise InvalidInputError("the grasp's contacts have no correspondence support in the source frame")
+            self.fits_s = [f for f in fits if f is not None]
         return corr
+
+    def _local_fit(self, corr: Correspondence, Z: FloatArray, z_c: FloatArray) -> LocalFit | None:
+        """The contact's neighbourhood fit (see :func:`local_fit`), widening the radius once when sparse."""
+        for r in (self.cfg.local_radius_m, 2 * self.cfg.local_radius_m):
+            fit = local_fit(Z, corr.points_m, corr.row_mass, z_c, r)
+            if fit is not None:
+                return fit
+        return None
 
     def update(self, cloud_world_m: FloatArray) -> TransferResult:
         """Transfer the anchored grasp to this frame's cloud. Never raises for bad clouds: the result's
@@ -217,13 +237,25 @@ class GeometricPath:
         self.last = corr
         t1 = time.perf_counter()
         self.last_canonical = canonical_coords(corr, self.template.points_m)
-        if self.cfg.transfer == "affinity":
-            j, cos = transfer_contacts(self.rows_s, corr.A)
+        assert self.z_s is not None
+        if self.cfg.transfer == "local-rigid":
+            fits_t = [self._local_fit(corr, self.last_canonical, z) for z in self.z_s]
+            contacts, seen = transfer_contacts_local(self.fits_s, self.source.contacts_world_m, fits_t)
+            # A neighbourhood that fits worse than it did at the source is deforming inside the radius, or
+            # its correspondences are wrong: confidence halves per `canonical_tol_m` of extra RMS residual.
+            worse = [
+                0.0 if ft is None else max(0.0, ft.rms_m - fs.rms_m) for fs, ft in zip(self.fits_s, fits_t, strict=True)
+            ]
+            cos = seen * 0.5 ** (np.asarray(worse) / self.cfg.canonical_tol_m)
+            mass = 1.0
         else:
-            assert self.z_s is not None
-            j, d = transfer_contacts_canonical(self.z_s, self.last_canonical)
-            cos = 0.5 ** (d / self.cfg.canonical_tol_m)
-        contacts = corr.points_m[j]
+            if self.cfg.transfer == "affinity":
+                j, cos = transfer_contacts(self.rows_s, corr.A)
+            else:
+                j, d = transfer_contacts_canonical(self.z_s, self.last_canonical)
+                cos = 0.5 ** (d / self.cfg.canonical_tol_m)
+            contacts = corr.points_m[j]
+            mass = float(np.clip(corr.row_mass[j].min(), 0, 1))
         t2 = time.perf_counter()
         try:
             R_rel = _rotation_of(corr.T_world_norm) @ self._R_world_norm_s.T
@@ -237,7 +269,7 @@ class GeometricPath:
             reconstruction=1e3 * (time.perf_counter() - t2),
             total=1e3 * (time.perf_counter() - t0),
         )
-        confidence = float(min(cos) * np.clip(corr.row_mass[j].min(), 0, 1))
+        confidence = float(min(cos) * mass)
         if corr.residual_m <= self.cfg.max_residual_m:
             self.T_world_norm = corr.T_world_norm  # the pose is trusted even when a contact is not
         if corr.residual_m > self.cfg.max_residual_m:

@@ -131,3 +131,62 @@ def transfer_contacts_canonical(z_c: FloatArray, Z_t: FloatArray) -> tuple[np.nd
     d = np.linalg.norm(Z_t[None, :, :] - z_c[:, None, :], axis=2)
     j = np.argmin(d, axis=1)
     return j, d[np.arange(len(j)), j]
+
+
+@dataclass(frozen=True)
+class LocalFit:
+    """A contact's neighbourhood in one frame: the rigid map template → world fitted to the observed points
+    whose canonical coordinates lie near the contact's (weighted Kabsch), and how much of it was seen."""
+
+    R: FloatArray  # (3, 3) template → world rotation
+    t: FloatArray  # (3,) template → world translation (m)
+    support: float  # total weight of the points that supported the fit
+    rms_m: float  # weighted RMS residual of the fit (m)
+
+
+def local_fit(
+    Z_tmpl_m: FloatArray, P_world_m: FloatArray, mass: FloatArray, z_c: FloatArray, radius_m: float
+) -> LocalFit | None:
+    """Weighted rigid fit of the canonical coordinates ``Z_tmpl_m`` (N, 3) onto the observed points
+    ``P_world_m`` (N, 3) over the points within ``radius_m`` (canonical distance) of ``z_c`` (3,), weighted by
+    their assignment mass and a Gaussian of that distance. None when fewer than 6 points support it.
+
+    Averaging the correspondence over a neighbourhood — rather than reading one point's argmax — removes
+    most of a blurry assignment's per-point noise, yet still follows deformation at scales above the radius
+    (a locally rigid model, as ARAP assumes)."""
+    d = np.linalg.norm(Z_tmpl_m - z_c, axis=1)
+    sel = d < radius_m
+    if sel.sum() < 6:
+        return None
+    w = mass[sel] * np.exp(-0.5 * (d[sel] / (0.5 * radius_m)) ** 2)
+    if w.sum() <= 1e-9:
+        return None
+    src, dst = Z_tmpl_m[sel], P_world_m[sel]
+    wn = w / w.sum()
+    mu_s, mu_d = wn @ src, wn @ dst
+    H = ((src - mu_s) * wn[:, None]).T @ (dst - mu_d)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    t = mu_d - R @ mu_s
+    rms = float(np.sqrt(wn @ np.sum((src @ R.T + t - dst) ** 2, axis=1)))
+    return LocalFit(R, t, float(w.sum()), rms)
+
+
+def transfer_contacts_local(
+    fits_s: list[LocalFit], contacts_s_world_m: FloatArray, fits_t: list[LocalFit | None]
+) -> tuple[FloatArray, FloatArray]:
+    """Contacts (2, 3) moved by their neighbourhoods' motion ``T_t T_s⁻¹`` (source fit → target fit), and a
+    confidence (2,) in [0, 1]: the share of the source's support seen again at the target. Going through the
+    *relative* motion cancels the canonical coordinates' systematic bias (a blurry assignment's mean lies
+    inside the surface), which is the same in both frames. A contact whose neighbourhood is not seen gets
+    confidence 0 and stays where the source had it."""
+    out = np.array(contacts_s_world_m, float).copy()
+    conf = np.zeros(len(out))
+    for k, (fs, ft) in enumerate(zip(fits_s, fits_t, strict=True)):
+        if ft is None:
+            continue
+        u = fs.R.T @ (out[k] - fs.t)  # the contact in template coordinates, through the source's own fit
+        out[k] = ft.R @ u + ft.t
+        conf[k] = min(1.0, ft.support / max(fs.support, 1e-9))
+    return out, conf

@@ -58,6 +58,16 @@ def within_deadband(T_a: FloatArray, T_b: FloatArray, dist_m: float, angle_rad: 
     return bool(min(ang) < angle_rad)
 
 
+def unchanged_since(ref_tree: cKDTree | None, points_m: FloatArray, tol_m: float, fraction: float) -> bool:
+    """True when at least ``fraction`` of this frame's object points (N, 3) lie within ``tol_m`` of the
+    reference frame's object cloud (``ref_tree``): the object has not moved since then. A view the arm now
+    partly occludes is a subset of the reference and still counts as unchanged; a moved object does not."""
+    if ref_tree is None or len(points_m) == 0:
+        return False
+    d, _ = ref_tree.query(points_m, distance_upper_bound=tol_m)
+    return bool(np.mean(np.isfinite(d)) >= fraction)
+
+
 @dataclass(frozen=True)
 class DualManipConfig:
     planner: str = "embedded"
@@ -76,6 +86,15 @@ class DualManipConfig:
     # camera is inside its minimum range): the frame says nothing, so the arm keeps to the last approved
     # grasp and the frame does not count towards a re-plan. It is logged as an update without approval.
     min_visible_points: int = 64
+    # The scene has not changed since the pursued grasp was last approved from a fresh transfer when at
+    # least `unchanged_fraction` of this frame's object points lie within `unchanged_tol_m` of that frame's
+    # object cloud (an occluded view is a subset of it; a moved object is not): the pursued grasp is then
+    # re-checked on this frame without a new correspondence (whose per-frame noise would only jitter it).
+    unchanged_tol_m: float = 0.008
+    unchanged_fraction: float = 0.9
+    # A rebuilt grasp's tilt from the source grasp below this is the transfer's noise (as for the baselines'
+    # trackers, `level_small_tilt`): only its turn about the vertical is kept.
+    min_tilt_deg: float = 5.0
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     feasibility: FeasibilityConfig = field(
         # A real depth cloud has a few stray points anywhere; ~10k-point scene clouds get a little more slack.
@@ -94,6 +113,7 @@ class DualManip:
         self._gen: Gen | None = None
         self.events: list[tuple[float, str]] = []
         self.last_verdict: tuple[FloatArray, FloatArray | None, bool, str] | None = None  # for recordings
+        self._ref_tree: cKDTree | None = None  # the object cloud of the last fresh approval (see _unchanged)
 
     # -- Method protocol ---------------------------------------------------------------------------------
     @property
@@ -268,6 +288,7 @@ class DualManip:
             )
             if approved is None:
                 self._event(obs.time_s, f"initial grasp rejected on the latest scene: {why}")
+            self._ref_tree = cKDTree(latest.points_m) if approved is not None else None
             assert obs.proprio is not None
             pick.reset(approved.T_world_grasp if approved else src, obs.proprio)
             holding = approved is None  # nothing approved yet: hold until the geometric path approves one
@@ -375,6 +396,22 @@ class DualManip:
             self._stats.geometric_updates += 1
             self.last_verdict = (np.eye(4), None, False, f"object hardly visible ({len(view.points_m)} points)")
             return _BLIND, time.perf_counter() - t0
+        if T_pursued is not None and unchanged_since(
+            self._ref_tree, view.points_m, self.config.unchanged_tol_m, self.config.unchanged_fraction
+        ):
+            self._stats.geometric_updates += 1
+            approved, _ = self._approve(
+                np.array(T_pursued, float),
+                opening,
+                obs,
+                view.points_m,
+                np.ones(len(view.points_m), bool),
+                scene_cloud(obs.frames, self.robot_lut),
+                1.0,
+            )
+            if approved is None:
+                self._stats.rejected_grasps += 1
+            return approved, time.perf_counter() - t0
         res = self.path.update(view.points_m)
         self._stats.geometric_updates += 1
         approved = None
@@ -384,7 +421,14 @@ class DualManip:
             and self.path.last is not None
             and self.path.last_canonical is not None
         ):
-            T_new = res.T_world_grasp.copy()
+            from dualmanip.methods.base import level_small_tilt  # base imports this module's config
+
+            assert self.path.source is not None
+            T_src = self.path.source.T_world_grasp
+            T_rel = level_small_tilt(
+                res.T_world_grasp @ np.linalg.inv(T_src), T_src[:3, 3], np.deg2rad(self.config.min_tilt_deg)
+            )
+            T_new = T_rel @ T_src
             T_new[2, 3] = max(T_new[2, 3], self.config.min_tcp_z_m)
             confidence = res.confidence
             if T_pursued is not None and within_deadband(
@@ -413,6 +457,8 @@ class DualManip:
                 scene_cloud(obs.frames, self.robot_lut),
                 confidence,
             )
+            if approved is not None and not np.array_equal(T_new, T_pursued):
+                self._ref_tree = cKDTree(view.points_m)  # a fresh transfer was approved on this frame
         else:
             self.last_verdict = (
                 res.T_world_grasp if res.T_world_grasp is not None else np.eye(4),
