@@ -59,6 +59,9 @@ class TrackerConfig:
     threads: int | None = None  # torch intra-op threads; None: $DUALMANIP_TORCH_THREADS, else 2
     iterations: int | None = None  # Sinkhorn iterations at run time (None: the checkpoint's own, 15)
     sinkhorn: Literal["dustbin", "balanced"] = "dustbin"  # balanced: no dustbin (for the measured comparison)
+    # Residual (reliability check, warm-start re-initialisation) of the deformation-adapted template X_t as
+    # well as of the rigid fit: the smaller counts. False: rigid only (the earlier behaviour).
+    deformed_residual: bool = True
 
 
 @dataclass(frozen=True)
@@ -111,7 +114,7 @@ class GeometricPath:
         k = len(T_world_norm)
         with torch.no_grad():
             t1 = time.perf_counter()
-            F_obs, _ = self.net.encode(x)
+            F_obs, g_obs = self.net.encode(x)
             t2 = time.perf_counter()
             A = self.net.assign(
                 F_obs,
@@ -127,6 +130,24 @@ class GeometricPath:
 
             R, t = weighted_procrustes(Z, x, mass)
             resid = ((Z @ R.transpose(1, 2) + t.unsqueeze(1) - x).norm(dim=2) * mass).sum(1) / mass.sum(1)
+            if self.cfg.deformed_residual:
+                # The paper's adapted template P̂_ref = (P_ref + ΔP_ref) Rᵀ + τ and X = Â P̂_ref: a bending or
+                # re-posed object is explained by the deformation head, not only by the rigid fit. The
+                # residual is the better of the two (the head may also predict a poor ΔP).
+                m = self.P_ref.shape[1]
+                delta = self.net.deform(
+                    torch.cat(
+                        [
+                            self.F_ref[0].expand(k, -1, -1),
+                            g_obs.unsqueeze(1).expand(-1, m, -1),
+                            self.P_ref.expand(k, -1, -1),
+                        ],
+                        dim=2,
+                    )
+                )
+                P_hat = (self.P_ref + delta) @ R.transpose(1, 2) + t.unsqueeze(1)
+                X = (A / (mass.unsqueeze(2) + 1e-9)) @ P_hat
+                resid = torch.minimum(resid, ((X - x).norm(dim=2) * mass).sum(1) / mass.sum(1))
         out = []
         for i in range(k):
             T_new = T_world_norm[i] @ make_T(R[i].numpy().astype(float), t[i].numpy().astype(float))
