@@ -49,3 +49,11 @@ def test_reach_moves_the_arm_to_the_target():
     r = run_cli("reach", "0.5", "0.1", "0.2", "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["tracking_error_mm"] < 1.0
+
+
+def test_corr_eval_rejects_an_unknown_contact_read_out_in_one_line():
+    r = run_cli("corr-eval", "--object", "block-placement", "--transfer", "nearest")
+    assert r.returncode != 0
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dualmanip: error:"), r.stderr
+    assert "unknown contact read-out 'nearest'" in lines[0]
