@@ -243,3 +243,15 @@ def test_bench_rejects_bad_names_and_numbers_in_one_line(tmp_path, args):
     )
     assert p.returncode == 2 and "Traceback" not in p.stderr and p.stderr.strip()
     assert not (tmp_path / "results.sqlite").exists()  # nothing is created for a run that cannot start
+
+
+@pytest.mark.slow
+def test_per_stage_latency_times_consecutive_warm_started_frames():
+    from dualmanip.geometric.checkpoint import default_path, load_checkpoint
+    from dualmanip.geometric.latency import measure
+
+    ck = load_checkpoint(default_path("block fish"), expect_object="block fish")
+    rep = measure(ck, "block-placement", "single-change", updates=3, threads=1)
+    assert rep["updates"] == 3
+    assert 0 <= rep["reinitialised"] <= 3
+    assert rep["stages"]["total"]["median_ms"] > 0

@@ -22,20 +22,31 @@ def measure(
     if not seqs:
         raise RuntimeError(f"no visible frames of {task}'s object to time")
     path = GeometricPath(ck, TrackerConfig(threads=threads))
-    frames = [f.noisy_m for s in seqs for f in s.targets]
-    path.set_grasp(seqs[0].source.noisy_m, seqs[0].T_world_grasp, seqs[0].contacts_m)
-    for f in frames[:3]:  # warm-up: allocator and thread pools
-        path.update(f)
     timings: dict[str, list[float]] = {k: [] for k in STAGES}
-    wall = []
-    for i in range(updates):
-        f = frames[i % len(frames)]
-        t0 = time.perf_counter()
-        res = path.update(f)
-        wall.append(1e3 * (time.perf_counter() - t0))
-        for k in STAGES:
-            if k in res.timings_ms:
-                timings[k].append(res.timings_ms[k])
+    wall: list[float] = []
+    reinitialised = 0
+    # Consecutive camera frames of one episode at a time, as the tracker sees them at run time (warm-started
+    # from the previous frame); each episode's grasp is anchored on its own source frame.
+    for seq in seqs:
+        if len(wall) >= updates:
+            break
+        path.reset()
+        path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m)
+        frames = [
+            f.noisy_m for between, target in zip(seq.between, seq.targets, strict=True) for f in [*between, target]
+        ]
+        for f in frames[:3]:  # warm-up: allocator, thread pools and the warm start
+            path.update(f)
+        for f in frames[3:]:
+            if len(wall) >= updates:
+                break
+            t0 = time.perf_counter()
+            res = path.update(f)
+            wall.append(1e3 * (time.perf_counter() - t0))
+            reinitialised += int("reinitialised" in res.timings_ms)
+            for k in STAGES:
+                if k in res.timings_ms:
+                    timings[k].append(res.timings_ms[k])
 
     def summary(v: list[float]) -> dict[str, float]:
         return (
@@ -46,7 +57,8 @@ def measure(
         "task": task,
         "object": ck.object,
         "setting": setting,
-        "updates": updates,
+        "updates": len(wall),
+        "reinitialised": reinitialised,  # updates that searched headings (no usable warm start)
         "points": path.cfg.preprocess.n_points,
         "template_points": len(ck.template.points_m),
         "torch_threads": threads,
