@@ -457,7 +457,7 @@ class DualManip:
                 scene_cloud(obs.frames, self.robot_lut),
                 confidence,
             )
-            if approved is not None and not np.array_equal(T_new, T_pursued):
+            if approved is not None and (T_pursued is None or not np.array_equal(T_new, T_pursued)):
                 self._ref_tree = cKDTree(view.points_m)  # a fresh transfer was approved on this frame
         else:
             self.last_verdict = (
