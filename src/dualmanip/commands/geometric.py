@@ -106,7 +106,11 @@ def register(app: typer.Typer) -> None:
 
             if sinkhorn not in ("dustbin", "balanced"):
                 raise UnknownNameError("sinkhorn form", sinkhorn, ("dustbin", "balanced"))
-            readouts = ("canonical", "affinity", "local-rigid")
+            from typing import get_args, get_type_hints
+
+            from dualmanip.geometric.tracker import TrackerConfig
+
+            readouts = get_args(get_type_hints(TrackerConfig)["transfer"])
             for name in transfer:
                 if name not in readouts:
                     raise UnknownNameError("contact read-out", name, readouts)

@@ -161,14 +161,16 @@ def local_fit(
     w = mass[sel] * np.exp(-0.5 * (d[sel] / (0.5 * radius_m)) ** 2)
     if w.sum() <= 1e-9:
         return None
+    import torch
+
+    from dualmanip.geometric.network import weighted_procrustes
+
     src, dst = Z_tmpl_m[sel], P_world_m[sel]
     wn = w / w.sum()
-    mu_s, mu_d = wn @ src, wn @ dst
-    H = ((src - mu_s) * wn[:, None]).T @ (dst - mu_d)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    t = mu_d - R @ mu_s
+    R_t, t_t = weighted_procrustes(
+        torch.as_tensor(src)[None], torch.as_tensor(dst)[None], torch.as_tensor(wn)[None]
+    )  # the project's weighted Kabsch, in float64
+    R, t = R_t[0].numpy(), t_t[0].numpy()
     rms = float(np.sqrt(wn @ np.sum((src @ R.T + t - dst) ** 2, axis=1)))
     return LocalFit(R, t, float(w.sum()), rms)
 
