@@ -13,10 +13,11 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 import torch
+from torch import nn
 
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import Checkpoint
@@ -95,6 +96,12 @@ class GeometricPath:
         self.P_ref = torch.as_tensor(self.template.normalized, dtype=torch.float32).unsqueeze(0)
         with torch.no_grad():
             self.F_ref = self.net.encode(self.P_ref)  # once per object: the template never changes
+            # The deformation head's first layer on [F_ref, g_obs, P_ref]: the template's share, once per object.
+            first = cast(nn.Linear, self.net.deform[0])
+            fd = self.F_ref[0].shape[2]
+            W = first.weight
+            self._deform_ref = self.F_ref[0] @ W[:, :fd].T + self.P_ref @ W[:, -3:].T + first.bias  # (1, M, 2w)
+            self._W_global = W[:, fd:-3]  # (2w, 2w): the observation's global feature
         self.rng = np.random.default_rng(seed)
         self.T_world_norm: FloatArray | None = None
         self.source: SourceGrasp | None = None
@@ -134,17 +141,7 @@ class GeometricPath:
                 # The paper's adapted template P̂_ref = (P_ref + ΔP_ref) Rᵀ + τ and X = Â P̂_ref: a bending or
                 # re-posed object is explained by the deformation head, not only by the rigid fit. The
                 # residual is the better of the two (the head may also predict a poor ΔP).
-                m = self.P_ref.shape[1]
-                delta = self.net.deform(
-                    torch.cat(
-                        [
-                            self.F_ref[0].expand(k, -1, -1),
-                            g_obs.unsqueeze(1).expand(-1, m, -1),
-                            self.P_ref.expand(k, -1, -1),
-                        ],
-                        dim=2,
-                    )
-                )
+                delta = self._deform(g_obs)
                 P_hat = (self.P_ref + delta) @ R.transpose(1, 2) + t.unsqueeze(1)
                 X = (A / (mass.unsqueeze(2) + 1e-9)) @ P_hat
                 resid = torch.minimum(resid, ((X - x).norm(dim=2) * mass).sum(1) / mass.sum(1))
@@ -161,6 +158,12 @@ class GeometricPath:
             "sinkhorn": 1e3 * (t3 - t2),
             "rigid": 1e3 * (t4 - t3),
         }
+
+    def _deform(self, g_obs: torch.Tensor) -> torch.Tensor:
+        """ΔP_ref (K, M, 3) for the observations' global features ``g_obs`` (K, 2w): the network's deformation
+        head, with its first layer's template share precomputed (see ``__init__``)."""
+        h = self._deform_ref + (g_obs @ self._W_global.T).unsqueeze(1)
+        return self.net.deform[1:](h)
 
     def _hypotheses(self, P_world: FloatArray) -> np.ndarray:
         c = P_world.mean(axis=0)
