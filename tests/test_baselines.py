@@ -8,8 +8,8 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from dualmanip.errors import ConfigError, InvalidInputError
-from dualmanip.methods.base import level_small_tilt
 from dualmanip.methods.clea import CLEA, EmbeddedVerifier, PlanCheck
+from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.omnimanip import PointToPlaneICP, estimate_normals, invert
 from dualmanip.methods.point_tracker import CoTracker3Tracker, LucasKanadeTracker, get_tracker
 from dualmanip.methods.rekep import fit_rigid, weighted_rigid_fit

@@ -36,7 +36,6 @@ from typing import ClassVar, NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from dualmanip.errors import DualManipError
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityConfig
@@ -99,26 +98,6 @@ _FAILED = "failed"  # payload of a delivered update that was lost or refused
 def _frame_time(obs: Observation) -> float:
     """Time (s) of the newest camera frame in ``obs`` (-1 without frames)."""
     return max((f.time_s for f in obs.frames.values()), default=-1.0)
-
-
-def level_small_tilt(T_now_ref: FloatArray, centre_ref_m: FloatArray, max_tilt_rad: float) -> FloatArray:
-    """``T_now_ref`` (4, 4) with its tilt (the rotation left after the turn about world z) removed when
-    below ``max_tilt_rad``, pivoting about the tracked object centre ``centre_ref_m`` (3,) so the centre
-    stays where it was tracked. Depth noise on a few-centimetre object makes a tracked roll/pitch jitter
-    by a few degrees, and a tilted grasp then fails the table check; a larger tilt is followed."""
-    q = Rotation.from_matrix(T_now_ref[:3, :3]).as_quat()  # x, y, z, w
-    twist_q = np.array([0.0, 0.0, q[2], q[3]])
-    if np.linalg.norm(twist_q) < 1e-9:
-        return T_now_ref
-    twist = Rotation.from_quat(twist_q / np.linalg.norm(twist_q))
-    tilt = (Rotation.from_matrix(T_now_ref[:3, :3]) * twist.inv()).magnitude()
-    if tilt >= max_tilt_rad:
-        return T_now_ref
-    centre_now = T_now_ref[:3, :3] @ centre_ref_m + T_now_ref[:3, 3]
-    T = np.eye(4)
-    T[:3, :3] = twist.as_matrix()
-    T[:3, 3] = centre_now - T[:3, :3] @ centre_ref_m
-    return T
 
 
 def carry_region(region_ref_m: FloatArray, T_now_ref: FloatArray, points_m: FloatArray, radius_m: float) -> np.ndarray:

@@ -28,6 +28,7 @@ from dualmanip.geometric.checkpoint import default_path, load_checkpoint
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig, canonical_coords
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityConfig
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
+from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.perception import object_view, robot_geom_lut, scene_cloud
 from dualmanip.methods.placement import look_steps, place_steps
 from dualmanip.methods.semantic_job import SemanticResult, failed_job, initial_grasp, make_plan, snapshot
@@ -421,8 +422,6 @@ class DualManip:
             and self.path.last is not None
             and self.path.last_canonical is not None
         ):
-            from dualmanip.methods.base import level_small_tilt  # base imports this module's config
-
             assert self.path.source is not None
             T_src = self.path.source.T_world_grasp
             T_rel = level_small_tilt(

@@ -11,7 +11,7 @@ observed points within ``inlier_m`` of the model) a second start from the centro
 the better kept; a fit still below ``min_fitness`` is a lost frame.
 
 The tracked pose ``T_now_ref`` moves the planned grasp rigidly (``T_now_ref @ T_world_grasp``; tilts below
-the shared threshold levelled, :func:`~dualmanip.methods.base.level_small_tilt`) and carries the grounded
+the shared threshold levelled, :func:`~dualmanip.methods.levelling.level_small_tilt`) and carries the grounded
 region; the proposal goes through feasibility and the gate, with the fitness as confidence.
 A deforming or articulated object is, by construction, tracked as one rigid body — that is the idea.
 """
@@ -31,8 +31,8 @@ from dualmanip.methods.base import (
     Lost,
     Proposal,
     carry_region,
-    level_small_tilt,
 )
+from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.semantic_job import SemanticResult, Snapshot
 from dualmanip.types import FloatArray, Observation
 

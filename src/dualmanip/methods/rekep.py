@@ -24,7 +24,7 @@ are not failures: with too few visible the last grasp is kept.
 Lifted keypoints are a few millimetres noisy, which over a few centimetres is degrees of rotation: the
 fit carries a MAP rotation prior (``rotation_sigma_rad`` around "not turned since the plan") that holds
 only the directions the keypoints barely span, and tilts below the shared threshold are levelled
-(:func:`~dualmanip.methods.base.level_small_tilt`). The proposal then goes through feasibility and the
+(:func:`~dualmanip.methods.levelling.level_small_tilt`). The proposal then goes through feasibility and the
 gate like every other method's.
 """
 
@@ -44,8 +44,8 @@ from dualmanip.methods.base import (
     Lost,
     Proposal,
     carry_region,
-    level_small_tilt,
 )
+from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.point_tracker import PointTracker, get_tracker
 from dualmanip.methods.semantic_job import SemanticResult
 from dualmanip.sim.world import FIXED_CAMERA
