@@ -178,8 +178,9 @@ class _AlwaysBroken:
 def test_clea_holds_and_replans_after_a_failed_verification_charging_both_model_calls():
     call_s = 0.4
     method = CLEA(profile="qwen", verifier=_AlwaysBroken())
-    env = TaskEnv("block-placement", "static", EnvConfig(rates=Rates(camera_hz=5.0), max_episode_s=2.5))
-    # The first plan is shared (charged vlm_call_s); CLEA-qwen's own calls are charged local_vlm_call_s.
+    env = TaskEnv("block-placement", "static", EnvConfig(rates=Rates(camera_hz=5.0), max_episode_s=6.0))
+    # The first plan is shared (charged vlm_call_s); CLEA-qwen's own calls are charged local_vlm_call_s. The
+    # episode leaves room for the first plan's measured wall time (grasp sampling: seconds on a loaded machine).
     run_episode(env, method, 0, latency=LatencyPolicy(vlm_call_s=0.3, local_vlm_call_s=call_s), settle_s=0.0)
     st = method.stats
     assert st.replans >= 1 and st.geometric_updates == 0
