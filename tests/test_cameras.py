@@ -253,3 +253,24 @@ def test_background_has_id_minus_one_and_no_depth():
     sky = f.segmentation == -1
     assert sky.mean() > 0.5
     assert np.all(f.depth_m[sky] == 0)
+
+
+@pytest.mark.parametrize("camera", ["fixed", "wrist"])
+def test_depth_read_from_the_segmentation_pass_equals_a_depth_pass(rig, scene, camera):
+    """The rig reads depth from its segmentation pass instead of rendering a depth pass: same pixels."""
+    from dualmanip.sim.cameras import segmentation_and_depth
+
+    model, data = scene
+    renderer = rig._open_renderer()
+    renderer.update_scene(data, camera=rig._ids[camera], scene_option=rig._option)
+    seg, depth = segmentation_and_depth(renderer, model)
+    renderer.enable_depth_rendering()
+    depth_pass = renderer.render()
+    renderer.disable_depth_rendering()
+    renderer.enable_segmentation_rendering()
+    seg_pass = renderer.render()
+    renderer.disable_segmentation_rendering()
+    assert depth.dtype == depth_pass.dtype == np.float32
+    assert (seg == seg_pass).all()
+    assert (seg[..., 0] >= 0).any() and (depth > 0).all()
+    np.testing.assert_array_equal(depth, depth_pass)

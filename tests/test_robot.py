@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from conftest import down_grasp
 from dualmanip.errors import InvalidInputError, WorkspaceError
@@ -171,3 +173,17 @@ def test_same_seed_same_trajectory_bit_for_bit():
     b, *_ = _pick_box()
     assert a.time_s == b.time_s
     assert np.array_equal(a.state(), b.state())
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.0, np.pi - 1e-6))
+def test_rotation_vector_matches_scipy(seed, angle_rad):
+    """The IK's rotation error (MuJoCo quaternion routines) is scipy's rotation vector, up to angle pi."""
+    from scipy.spatial.transform import Rotation
+
+    from dualmanip.robot.kinematics import rotation_vector
+
+    axis = np.random.default_rng(seed).normal(size=3)
+    axis /= np.linalg.norm(axis)
+    R = Rotation.from_rotvec(axis * angle_rad).as_matrix()
+    np.testing.assert_allclose(rotation_vector(R), Rotation.from_matrix(R).as_rotvec(), atol=1e-9)

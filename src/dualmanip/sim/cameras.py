@@ -114,6 +114,42 @@ def fuse(clouds: Sequence[PointCloud]) -> PointCloud:
     )
 
 
+def segmentation_and_depth(
+    renderer: mujoco.Renderer, model: mujoco.MjModel
+) -> tuple[NDArray[np.int32], NDArray[np.float32]]:
+    """The renderer's segmentation of its current scene, and its metric z-depth from the same pass.
+
+    ``mujoco.Renderer`` renders depth with the segmentation flags set (flat colours, for precision at
+    distance), so the depth buffer a segmentation pass leaves behind is the one a depth pass would draw:
+    reading it instead of rendering again saves a whole pass (a third of a frame's cost on software GL).
+    The conversion to metres is the Renderer's own (reversed-Z perspective or orthographic). Where the
+    Renderer's internals are not as expected (another mujoco version) it falls back to a depth pass.
+    """
+    import mujoco
+
+    renderer.enable_segmentation_rendering()
+    seg = renderer.render()
+    renderer.disable_segmentation_rendering()
+    context, rect = getattr(renderer, "_mjr_context", None), getattr(renderer, "_rect", None)
+    if context is None or rect is None or getattr(renderer, "_gl_context", None) is None:
+        renderer.enable_depth_rendering()
+        depth = renderer.render()
+        renderer.disable_depth_rendering()
+        return seg, depth
+    raw = np.empty((renderer.height, renderer.width), dtype=np.float32)
+    mujoco.mjr_readPixels(None, raw, rect, context)
+    z = np.flipud(raw).astype(np.float64)  # EGL/OSMesa images are bottom-up
+    extent = model.stat.extent
+    znear, zfar = np.float32(model.vis.map.znear * extent), np.float32(model.vis.map.zfar * extent)
+    if renderer.scene.camera[0].orthographic:
+        z = zfar - z * (zfar - znear)
+    else:  # undo the reversed-Z perspective projection, in the Renderer's float32 coefficients
+        c = np.float32(-0.5) * (-(zfar + znear) / (zfar - znear)) - np.float32(0.5)
+        d = np.float32(-0.5) * (-(np.float32(2) * zfar * znear) / (zfar - znear))
+        z = d / (z + c)
+    return seg, z.astype(np.float32)
+
+
 class CameraRig:
     """The named cameras of one model rendered at one resolution through a single reused renderer.
 
@@ -176,17 +212,13 @@ class CameraRig:
         renderer = self._open_renderer()
         cam_id = self._ids[camera]
         renderer.update_scene(data, camera=cam_id, scene_option=self._option)
-        # One scene, three passes: the renderer reads either colour, depth or ids per call.
+        # One scene, two passes: colour, then ids with the depth buffer of that same pass.
         colour = renderer.render() if rgb else None
-        renderer.enable_depth_rendering()
-        depth = renderer.render()
-        renderer.enable_segmentation_rendering()  # also switches depth off
-        seg = renderer.render()
-        renderer.disable_segmentation_rendering()
+        seg, depth_raw = segmentation_and_depth(renderer, self.model)
 
         geom_ids = np.where(seg[..., 1] == self._geom_type, seg[..., 0], -1).astype(np.int32)
-        depth = np.where((seg[..., 0] >= 0) & (depth < _FAR_FRACTION * self._far_m), depth, 0.0)
-        depth = depth.astype(np.float32)
+        hit = (seg[..., 0] >= 0) & (depth_raw < _FAR_FRACTION * self._far_m)
+        depth = np.where(hit, depth_raw, 0.0).astype(np.float32)
         intrinsics = self.intrinsics[camera]
         if noise is not None:
             depth = noise.apply(depth, intrinsics.fx, rng)  # type: ignore[arg-type]  # checked above

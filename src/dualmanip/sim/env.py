@@ -134,15 +134,16 @@ class TaskEnv:
     def object_grasped(self) -> bool:
         """Both pads touch the active object (referee's view; the robot's own detector is proprio-only)."""
         assert self.sim is not None
-        d, gb = self.sim.data, self.sim.model.geom_bodyid
-        touching = set()
-        for c in d.contact[: d.ncon]:
-            b1, b2 = int(gb[c.geom1]), int(gb[c.geom2])
-            if b1 in self._pad_bodies and b2 in self._active_bodies:
-                touching.add(b1)
-            elif b2 in self._pad_bodies and b1 in self._active_bodies:
-                touching.add(b2)
-        return len(touching) == 2
+        d = self.sim.data
+        if d.ncon == 0:
+            return False
+        bodies = self.sim.model.geom_bodyid[d.contact.geom[: d.ncon]]  # (ncon, 2), one array read per step
+        pads, active = list(self._pad_bodies), list(self._active_bodies)
+        on_pad, on_active = np.isin(bodies, pads), np.isin(bodies, active)
+        touching = np.concatenate(
+            [bodies[on_pad[:, 0] & on_active[:, 1], 0], bodies[on_pad[:, 1] & on_active[:, 0], 1]]
+        )
+        return len(np.unique(touching)) == 2
 
     def success(self) -> SuccessResult:
         return self.task.check_success(self._state)
