@@ -57,3 +57,14 @@ def test_corr_eval_rejects_an_unknown_contact_read_out_in_one_line():
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("dualmanip: error:"), r.stderr
     assert "unknown contact read-out 'nearest'" in lines[0]
+
+
+def test_corr_eval_without_any_ground_truth_contacts_fails_in_one_line(monkeypatch):
+    """When no seed's first frame shows the oracle grasp's footprint on both sides (the toy, here), the
+    benchmark says so instead of printing an empty report."""
+    from dualmanip.errors import InvalidInputError
+    from dualmanip.geometric import evaluate as ev
+
+    monkeypatch.setattr(ev, "make_sequences", lambda *a, **k: [])
+    with pytest.raises(InvalidInputError, match="gives ground-truth contacts"):
+        ev.evaluate(None, "toy-positioning", "single-change", range(1000, 1002))  # type: ignore[arg-type]

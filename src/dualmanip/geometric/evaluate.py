@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import Checkpoint
 from dualmanip.geometric.tracker import GeometricPath
 from dualmanip.geometric.transfer import contacts_from_grasp
@@ -81,8 +82,9 @@ def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 
             T_grasp = env.task.oracle_grasp(env.task_state())
             try:
                 contacts = contacts_from_grasp(T_grasp, src.noisy_m)
-            except Exception:
-                continue  # the oracle's grasp footprint is not visible in this view: skip the seed
+            except InvalidInputError:
+                env.close()
+                continue  # the oracle's grasp footprint is not visible on both sides in this view: skip the seed
             tree = cKDTree(src.noisy_m)
             idx = tree.query(contacts)[1]
             X = mat.material_coords(env.sim.data, src.clean_m[idx], src_geoms[idx])
@@ -156,6 +158,11 @@ def evaluate(
     from dualmanip.geometric.tracker import TrackerConfig
 
     seqs = make_sequences(task, setting, seeds)
+    if not seqs:
+        raise InvalidInputError(
+            f"no {task} {setting} seed in {seeds.start}..{seeds.stop - 1} gives ground-truth contacts: the oracle "
+            "grasp's pad footprint shows object points on one side only in the first frame of each"
+        )
     paths = {"network": GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn))}  # type: ignore[arg-type]
     for mode in transfers:
         paths[f"network[{mode}]"] = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn, transfer=mode))  # type: ignore[arg-type]
