@@ -75,8 +75,8 @@ class TaskEnv:
         self._active = self.task.catalogue().get(self.task.active_object)
         self.perturber = Perturber(self.sim.model, self.sim.data, self.plan, trigger_body=self._active.root_body)
         pads = self.sim.model.geom_bodyid[[self.sim.id("geom", g) for g in FINGER_PAD_GEOMS]]
-        self._pad_bodies = {int(b) for b in pads}
-        self._active_bodies = {self._state.body_id(b) for b in self._active.bodies}
+        self._pad_bodies = np.unique(pads)  # body ids as arrays, once: the grasp check runs every step
+        self._active_bodies = np.unique([self._state.body_id(b) for b in self._active.bodies])
         self._noise = StereoDepthNoise() if self.config.depth_noise else None
         self.frames = {}
         self._tick = 0
@@ -138,8 +138,7 @@ class TaskEnv:
         if d.ncon == 0:
             return False
         bodies = self.sim.model.geom_bodyid[d.contact.geom[: d.ncon]]  # (ncon, 2), one array read per step
-        pads, active = list(self._pad_bodies), list(self._active_bodies)
-        on_pad, on_active = np.isin(bodies, pads), np.isin(bodies, active)
+        on_pad, on_active = np.isin(bodies, self._pad_bodies), np.isin(bodies, self._active_bodies)
         touching = np.concatenate(
             [bodies[on_pad[:, 0] & on_active[:, 1], 0], bodies[on_pad[:, 1] & on_active[:, 0], 1]]
         )
