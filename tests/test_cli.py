@@ -60,8 +60,8 @@ def test_corr_eval_rejects_an_unknown_contact_read_out_in_one_line():
 
 
 def test_corr_eval_without_any_ground_truth_contacts_fails_in_one_line(monkeypatch):
-    """When no seed's first frame shows the oracle grasp's footprint on both sides (the toy, here), the
-    benchmark says so instead of printing an empty report."""
+    """When no seed gives ground-truth contacts (the oracle grasp closes on nothing), the benchmark says so
+    instead of printing an empty report."""
     from dualmanip.errors import InvalidInputError
     from dualmanip.geometric import evaluate as ev
 

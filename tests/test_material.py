@@ -67,3 +67,22 @@ def test_rest_surface_samples_are_on_the_outer_surface(task):
     pts, geoms = mat.sample_rest_surface(1024, np.random.default_rng(0))
     assert pts.shape == (1024, 3) and len(geoms) == 1024
     np.testing.assert_array_less(np.abs(mat.rest_sdf(pts)), 1e-3)
+
+
+@pytest.mark.parametrize("task", all_task_names())
+def test_oracle_grasp_contacts_on_the_whole_surface_lie_between_the_pads(task):
+    """corr-eval's ground truth: the oracle grasp's two contacts on the full geometry (both faces, seen or
+    not), on the rest surface, on opposite sides of the grasp centre along the closing axis."""
+    from dualmanip.geometric.evaluate import surface_contacts
+
+    env = TaskEnv(task, "static", EnvConfig(render=False))
+    env.reset(0)
+    mat = MaterialMap(env.sim.model, env.task.catalogue().get(env.task.active_object))
+    T = env.task.oracle_grasp(env.task_state())
+    world, rest, geoms = surface_contacts(env, mat, T, np.random.default_rng(0))
+    env.close()
+    assert world.shape == rest.shape == (2, 3) and mat.is_object(geoms).all()
+    np.testing.assert_array_less(np.abs(mat.rest_sdf(rest)), 1e-3)
+    y = (world - T[:3, 3]) @ T[:3, 1]  # along the closing axis
+    assert y[0] < 0 < y[1]
+    np.testing.assert_allclose(mat.rest_to_world(env.sim.data, rest, geoms), world, atol=1e-9)

@@ -2,7 +2,7 @@
 same frames — rigid ICP (trimesh) and non-rigid CPD (pycpd).
 
 Sequences come from the task world: a source frame at the start of an episode (where the oracle's grasp
-gives the two contacts, via :func:`~.transfer.contacts_from_grasp` on the observed cloud), then target
+gives the two contacts, on the object's whole surface: :func:`surface_contacts`), then target
 frames after the setting's perturbation has moved/deformed the object. Ground truth: the contacts'
 material coordinates at the source, mapped to where that material is at the target. The error is measured
 between *noise-free* positions of the chosen target point and the truth, so it scores correspondence, not
@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import Checkpoint
 from dualmanip.geometric.tracker import GeometricPath
-from dualmanip.geometric.transfer import contacts_from_grasp
+from dualmanip.geometric.transfer import contact_indices_from_grasp
 from dualmanip.sim.cameras import CameraRig
 from dualmanip.sim.depth_noise import StereoDepthNoise
 from dualmanip.sim.env import EnvConfig, TaskEnv
@@ -66,6 +66,20 @@ def _observe(
     return Frame(np.concatenate(noisy), np.concatenate(clean)), np.concatenate(geoms)
 
 
+def surface_contacts(
+    env: TaskEnv, mat: MaterialMap, T_world_grasp: np.ndarray, rng: np.random.Generator, *, n_surface: int = 20000
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the grasp's pads touch the object's *whole* surface (simulator truth, not the observed cloud):
+    world points (2, 3), their rest-shape material coordinates (2, 3) and geoms (2,). From the full geometry
+    because one side of a grasp is often unseen in a single frame (the toy's back), which would otherwise
+    leave that seed without ground truth."""
+    assert env.sim is not None
+    rest, geoms = mat.sample_rest_surface(n_surface, rng)
+    world = mat.rest_to_world(env.sim.data, rest, geoms)
+    lo, hi = contact_indices_from_grasp(T_world_grasp, world)
+    return world[[lo, hi]], rest[[lo, hi]], geoms[[lo, hi]]
+
+
 def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 10.0) -> list[Sequence]:
     """Episodes of the object alone (robot at home) with every camera frame a tracker would see."""
     out = []
@@ -78,16 +92,13 @@ def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 
         mat = MaterialMap(env.sim.model, obj)
         rng = np.random.default_rng([seed, 7])
         with CameraRig(env.sim.model, shadows=False) as rig:
-            src, src_geoms = _observe(rig, env, mat, noise, rng)
+            src, _ = _observe(rig, env, mat, noise, rng)
             T_grasp = env.task.oracle_grasp(env.task_state())
             try:
-                contacts = contacts_from_grasp(T_grasp, src.noisy_m)
+                contacts, X, contact_geoms = surface_contacts(env, mat, T_grasp, np.random.default_rng([seed, 11]))
             except InvalidInputError:
                 env.close()
-                continue  # the oracle's grasp footprint is not visible on both sides in this view: skip the seed
-            tree = cKDTree(src.noisy_m)
-            idx = tree.query(contacts)[1]
-            X = mat.material_coords(env.sim.data, src.clean_m[idx], src_geoms[idx])
+                continue  # the oracle's grasp closes on no part of the object: nothing to score
             targets, truths, between = [], [], []
             frames: list[Frame] = []
             period = 1.0 / camera_hz
@@ -104,7 +115,7 @@ def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 
                 if len(frame.noisy_m) < 64:
                     continue
                 targets.append(frame)
-                truths.append(mat.rest_to_world(env.sim.data, X, src_geoms[idx]))
+                truths.append(mat.rest_to_world(env.sim.data, X, contact_geoms))
                 between.append(frames)
                 frames = []
         env.close()
@@ -161,12 +172,13 @@ def evaluate(
     if not seqs:
         raise InvalidInputError(
             f"no {task} {setting} seed in {seeds.start}..{seeds.stop - 1} gives ground-truth contacts: the oracle "
-            "grasp's pad footprint shows object points on one side only in the first frame of each"
+            "grasp's pads close on no part of the object's surface in the first frame of each"
         )
     paths = {"network": GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn))}  # type: ignore[arg-type]
     for mode in transfers:
         paths[f"network[{mode}]"] = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn, transfer=mode))  # type: ignore[arg-type]
     errors: dict[str, list[float]] = {**{k: [] for k in paths}, "icp": [], "cpd": []}
+    floor: list[float] = []  # the truth's distance to the nearest observed point: no read-out can beat it
     times: dict[str, list[float]] = {k: [] for k in errors}
     for seq in seqs:
         for path in paths.values():
@@ -181,6 +193,7 @@ def evaluate(
                 if baselines:
                     icp_T = _icp_step(icp_prev, mid.noisy_m, icp_T)
                     icp_prev = mid.noisy_m
+            floor += list(np.linalg.norm(_snap(frame, truth) - truth, axis=1))
             for name, path in paths.items():
                 t0 = time.perf_counter()
                 res = path.update(frame.noisy_m)
@@ -225,5 +238,8 @@ def evaluate(
         "seeds": list(seeds),
         "sequences": len(seqs),
         "sinkhorn": sinkhorn,
+        # Scored errors are to the nearest *observed* point, so a contact on a face the cameras do not see at
+        # the target has this much error even when transferred perfectly.
+        "visibility_floor": {k: v for k, v in stats(floor, []).items() if k != "ms_per_frame"},
         "methods": {k: stats(errors[k], times[k]) for k in errors if errors[k]},
     }

@@ -95,9 +95,12 @@ def scaling_sinkhorn(
 ) -> torch.Tensor:
     """The same fixed point as :func:`log_sinkhorn` by alternating scalings of ``exp(scores - max)``."""
     b, n, m = scores.shape
+    inference = not torch.is_grad_enabled()  # then K is built and scaled in place: no 4 MB temporaries
     z = scores if balanced else _augment(scores, dustbin)
-    z = z - z.amax(dim=(1, 2), keepdim=True)
-    K = torch.exp(z)
+    if inference:
+        K = (z.clone() if balanced else z).sub_(z.amax(dim=(1, 2), keepdim=True)).exp_()
+    else:
+        K = torch.exp(z - z.amax(dim=(1, 2), keepdim=True))
     if balanced:
         a = torch.full((b, n), 1.0 / n, dtype=scores.dtype, device=scores.device)
         bb = torch.full((b, m), 1.0 / m, dtype=scores.dtype, device=scores.device)
@@ -116,7 +119,9 @@ def scaling_sinkhorn(
     for _ in range(k):
         u = a / (torch.bmm(K, v.unsqueeze(2)).squeeze(2) + tiny)
         v = bb / (torch.bmm(K.transpose(1, 2), u.unsqueeze(2)).squeeze(2) + tiny)
+    scale = n if balanced else n + m
+    if inference:
+        P = K.mul_((u * scale).unsqueeze(2)).mul_(v.unsqueeze(1))
+        return P if balanced else P[:, :n, :m]
     P = u.unsqueeze(2) * K * v.unsqueeze(1)
-    if balanced:
-        return P * n
-    return P[:, :n, :m] * (n + m)
+    return P * scale if balanced else P[:, :n, :m] * scale

@@ -72,6 +72,9 @@ class Correspondence:
     T_world_norm: FloatArray  # template normalised frame → world (incl. scale)
     row_mass: FloatArray  # (N,)
     residual_m: float
+    # (N, 3) template-frame coordinates of the observed points (row-normalised A times the template):
+    # computed once in the network pass; None for a correspondence built elsewhere.
+    canonical_m: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -132,7 +135,8 @@ class GeometricPath:
             )
             t3 = time.perf_counter()
             mass = A.sum(2)
-            Z = (A / (mass.unsqueeze(2) + 1e-9)) @ self.P_ref.expand(k, -1, -1)
+            A_n = A / mass.clamp_min(1e-12).unsqueeze(2)  # rows renormalised: the dustbin share dropped
+            Z = A_n @ self.P_ref.expand(k, -1, -1)
             from dualmanip.geometric.network import weighted_procrustes
 
             R, t = weighted_procrustes(Z, x, mass)
@@ -143,13 +147,20 @@ class GeometricPath:
                 # residual is the better of the two (the head may also predict a poor ΔP).
                 delta = self._deform(g_obs)
                 P_hat = (self.P_ref + delta) @ R.transpose(1, 2) + t.unsqueeze(1)
-                X = (A / (mass.unsqueeze(2) + 1e-9)) @ P_hat
+                X = A_n @ P_hat
                 resid = torch.minimum(resid, ((X - x).norm(dim=2) * mass).sum(1) / mass.sum(1))
         out = []
         for i in range(k):
             T_new = T_world_norm[i] @ make_T(R[i].numpy().astype(float), t[i].numpy().astype(float))
             out.append(
-                Correspondence(P_world, A[i].numpy(), T_new, mass[i].numpy(), float(resid[i]) * self.template.scale_m)
+                Correspondence(
+                    P_world,
+                    A[i].numpy(),
+                    T_new,
+                    mass[i].numpy(),
+                    float(resid[i]) * self.template.scale_m,
+                    Z[i].numpy().astype(float) * self.template.scale_m + self.template.center_m,
+                )
             )
         t4 = time.perf_counter()
         return out, {
@@ -329,4 +340,6 @@ def _rotation_of(T_similarity: FloatArray) -> FloatArray:
 
 def canonical_coords(corr: Correspondence, template_points_m: FloatArray) -> FloatArray:
     """(N, 3) template-frame coordinates of the observed points: row-normalised ``A`` times ``P_ref``."""
+    if corr.canonical_m is not None:
+        return corr.canonical_m
     return (corr.A / np.maximum(corr.A.sum(axis=1, keepdims=True), 1e-12)) @ template_points_m

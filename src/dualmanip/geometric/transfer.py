@@ -27,12 +27,12 @@ class SourceGrasp:
     offset_grasp_m: FloatArray  # (3,) TCP minus contact midpoint, in the grasp frame
 
 
-def contacts_from_grasp(
+def contact_indices_from_grasp(
     T_world_grasp: FloatArray, cloud_world_m: FloatArray, *, pad_half_m: tuple[float, float] | None = None
-) -> FloatArray:
-    """The two surface points a parallel-jaw grasp touches: the outermost cloud points along the closing
-    axis inside the pads' footprint (x within the pad width, z within the pad length). (2, 3), ordered
-    -y then +y. Raises :class:`InvalidInputError` when the footprint holds no points on either side."""
+) -> tuple[int, int]:
+    """Indices into ``cloud_world_m`` of the two points a parallel-jaw grasp touches: the outermost points
+    along the closing axis inside the pads' footprint (x within the pad width, z within the pad length),
+    -y side first. Raises :class:`InvalidInputError` when the footprint holds no points on either side."""
     hx, hz = pad_half_m or (ROBOTIQ_2F140.pad_width_m / 2, ROBOTIQ_2F140.pad_length_m / 2)
     R, p = T_world_grasp[:3, :3], T_world_grasp[:3, 3]
     local = (np.asarray(cloud_world_m) - p) @ R
@@ -42,7 +42,14 @@ def contacts_from_grasp(
     if inside.sum() < 2 or not (local[inside, 1] < 0).any() or not (local[inside, 1] > 0).any():
         raise InvalidInputError("the grasp's pad footprint holds no object points on both sides")
     sel = np.flatnonzero(inside)
-    lo, hi = sel[np.argmin(local[sel, 1])], sel[np.argmax(local[sel, 1])]
+    return int(sel[np.argmin(local[sel, 1])]), int(sel[np.argmax(local[sel, 1])])
+
+
+def contacts_from_grasp(
+    T_world_grasp: FloatArray, cloud_world_m: FloatArray, *, pad_half_m: tuple[float, float] | None = None
+) -> FloatArray:
+    """The two surface points (2, 3) a parallel-jaw grasp touches (see :func:`contact_indices_from_grasp`)."""
+    lo, hi = contact_indices_from_grasp(T_world_grasp, cloud_world_m, pad_half_m=pad_half_m)
     return np.stack([cloud_world_m[lo], cloud_world_m[hi]])
 
 
