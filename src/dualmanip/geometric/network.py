@@ -56,7 +56,7 @@ def knn_indices(points: torch.Tensor, k: int) -> torch.Tensor:
     from scipy.spatial import cKDTree
 
     pts = points.detach().cpu().numpy()
-    idx = np.stack([cKDTree(p).query(p, k=k)[1] for p in pts])
+    idx = np.stack([cKDTree(p).query(p, k=k, workers=-1)[1] for p in pts])
     return torch.as_tensor(idx, dtype=torch.long, device=points.device)
 
 
@@ -90,7 +90,15 @@ class PointEncoder(nn.Module):
         h2 = self.mix1(torch.cat([h1, _local_max(h1, idx)], dim=2))
         h3 = self.mix2(torch.cat([h2, _local_max(h2, idx)], dim=2))
         g = h3.amax(dim=1)
-        f = self.head(torch.cat([h3, g.unsqueeze(1).expand_as(h3), h1], dim=2))
+        if torch.is_grad_enabled():
+            f = self.head(torch.cat([h3, g.unsqueeze(1).expand_as(h3), h1], dim=2))
+        else:
+            # The same first head layer on [h3, g, h1] with its global-feature share computed once per cloud
+            # instead of once per point (a third fewer multiply-adds at inference; no (N, 5w) concatenation).
+            first = cast(nn.Linear, self.head[0])
+            W, c3 = first.weight, h3.shape[2]
+            pre = h3 @ W[:, :c3].T + h1 @ W[:, 2 * c3 :].T + (g @ W[:, c3 : 2 * c3].T + first.bias).unsqueeze(1)
+            f = self.head[1:](pre)
         return nn.functional.normalize(f, dim=2), g
 
 

@@ -53,7 +53,7 @@ def prepare_cloud(
     if len(idx) > cfg.max_input_points:
         idx = np.sort(rng.choice(idx, cfg.max_input_points, replace=False))
     sub = pts[idx]
-    d, _ = cKDTree(sub).query(sub, k=cfg.outlier_k + 1)
+    d, _ = cKDTree(sub).query(sub, k=cfg.outlier_k + 1, workers=-1)
     mean_d = d[:, 1:].mean(axis=1)
     keep = mean_d < np.median(mean_d) + cfg.outlier_std * (np.std(mean_d) + 1e-9)
     idx, sub = idx[keep], sub[keep]
