@@ -47,3 +47,31 @@ def test_an_object_out_of_view_ends_the_episode_with_the_reason_and_commands_not
     assert not r.success
     assert "not visible" in r.reason or "no feasible grasp" in r.reason or "semantic path failed" in " ".join(r.notes)
     assert not method.gate.log or not any(rec.approved for rec in method.gate.log)  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_a_semantic_path_that_finds_no_grasp_is_asked_again_by_every_method_that_may_replan(name, monkeypatch):
+    """The shared grasp initialisation gets the same retry everywhere: the first semantic result has no
+    feasible grasp, so the method backs off and asks again (Open-loop, which never re-plans, ends instead)."""
+    import dualmanip.methods.base as base
+    import dualmanip.methods.dualmanip as dm
+    from dualmanip.methods.semantic_job import SemanticFailure, initial_grasp
+
+    calls = []
+
+    def first_fails(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise SemanticFailure("no feasible grasp among 48 candidates (injected)")
+        return initial_grasp(*args, **kwargs)
+
+    for mod in (base, dm):
+        monkeypatch.setattr(mod, "initial_grasp", first_fails)
+    method = get_method(name)
+    env = EnvConfig(rates=Rates(camera_hz=4.0), max_episode_s=6.0)
+    r = run_episode(TaskEnv("block-placement", "static", env), method, 0, latency=FAST_LATENCY, settle_s=0.1)
+    if name == "open-loop":
+        assert len(calls) == 1 and "no feasible grasp" in r.reason
+    else:
+        assert len(calls) >= 2, r.notes  # CLEA may also re-plan after its own verification
+        assert method.stats.replans >= 1

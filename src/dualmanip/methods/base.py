@@ -12,7 +12,8 @@ Per episode (a generator driven one control tick at a time, as in :mod:`dualmani
    region it was built on), :class:`Lost` (tracking failed) or None (nothing to update). A proposal goes
    through feasibility → gate; the approval reaches the pick primitive after the update's measured
    wall-clock time. Consecutive failures trigger an asynchronous semantic re-plan while the arm holds
-   still, as in DualManip. Nothing the gate did not approve is ever pursued. Trackers see every frame
+   still. A semantic path that found no feasible grasp is asked again after backing off, as in DualManip
+   (both within ``max_replans``). Nothing the gate did not approve is ever pursued. Trackers see every frame
    from the moment a plan is requested (:meth:`BaselineMethod.observe_frame`), so they adapt on the
    very frame the plan arrives; adapted grasps get DualManip's height floor (``min_tcp_z_m``), and
    tracked tilts below ``min_tilt_deg`` are treated as sensor noise (:func:`level_small_tilt`).
@@ -40,6 +41,7 @@ from scipy.spatial import cKDTree
 from dualmanip.errors import DualManipError
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityConfig
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
+from dualmanip.methods.back_off import back_off_steps
 from dualmanip.methods.perception import ObjectView, object_view, robot_geom_lut, scene_cloud
 from dualmanip.methods.placement import look_steps, place_steps
 from dualmanip.methods.semantic_job import SemanticResult, Snapshot, failed_job, initial_grasp, make_plan, snapshot
@@ -72,6 +74,7 @@ class BaselineConfig:
     region_radius_m: float = 0.01  # an observed point this close to the carried region is in the region
     min_tcp_z_m: float = 0.022  # DualManip's floor for adapted grasps: pads (38 mm) stay 3 mm above the table
     min_tilt_deg: float = 5.0  # tracked tilts below this are sensor noise (see level_small_tilt)
+    backoff_m: float = 0.15  # DualManip's: rise this much (gripper open) before re-asking a failed semantic path
     feasibility: FeasibilityConfig = field(default_factory=shared_feasibility)
 
 
@@ -343,8 +346,19 @@ class BaselineMethod(ABC):
         attempts = 0
         while True:
             if result is None:
-                self._fail("semantic path produced no feasible grasp")
-                return
+                # The semantic path found no feasible grasp (or could not see a passive object): back off and
+                # ask again, as DualManip does — the shared grasp initialisation gets the same retries.
+                attempts += 1
+                if attempts > self.config.max_replans:
+                    self._fail("semantic path produced no feasible grasp")
+                    return
+                self._stats.replans += 1
+                self.event(obs.time_s, "replanning: the semantic path produced no feasible grasp")
+                obs = yield from back_off_steps(obs, None, self.kin, rise_m=self.config.backoff_m, dt_s=dt)
+                assert obs.proprio is not None
+                self._request_semantic(obs, replan=True)
+                result, obs = yield from self._wait_semantic(obs, RobotCommand(obs.proprio.q_rad.copy(), 0.14))
+                continue
             self.result = result
             self.begin_grasp(result, obs)
             approved, why = self.approve(self.planned_proposal(obs), obs)

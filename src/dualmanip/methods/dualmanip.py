@@ -28,6 +28,7 @@ from dualmanip.geometric.checkpoint import default_path, load_checkpoint
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig, canonical_coords
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityConfig
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
+from dualmanip.methods.back_off import back_off_steps
 from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.perception import object_view, robot_geom_lut, scene_cloud
 from dualmanip.methods.placement import look_steps, place_steps
@@ -354,27 +355,12 @@ class DualManip:
     def _back_off(
         self, obs: Observation, q_cmd: FloatArray | None
     ) -> Generator[RobotCommand | None, Observation, Observation]:
-        """Open the gripper, rise, and return to the ready posture the first plan was made from, so both
-        cameras see the object again before re-planning (near the object the wrist camera is inside its
-        minimum range and the arm hides the object from the fixed camera)."""
-        from dualmanip.robot.motion import CartesianServo, JointTrajectory
-
-        assert obs.proprio is not None
-        q = (q_cmd if q_cmd is not None else obs.proprio.q_rad).copy()
-        T = self.kin.fk(q)
-        T[2, 3] = min(T[2, 3] + self.config.backoff_m, 0.45)
-        servo = CartesianServo(self.kin)
-        t_end = obs.time_s + 2.0
-        while obs.time_s < t_end:  # straight up first: never drag the open fingers across the object
-            q, pe, _ = servo.step(q, T, self.ctx.rates.control_dt_s)
-            obs = yield RobotCommand(q.copy(), 0.14)
-            if pe < 0.01:
-                break
-        traj = JointTrajectory.plan(q, self.kin.q_rest, self.kin.dq_limit, speed_scale=0.6)
-        t0 = obs.time_s
-        while obs.time_s - t0 < traj.duration_s + 0.3:  # then home, and a fresh frame from there
-            obs = yield RobotCommand(traj.at(obs.time_s - t0), 0.14)
-        return obs
+        """Open, rise and go home before a re-plan (:func:`~dualmanip.methods.back_off.back_off_steps`)."""
+        return (
+            yield from back_off_steps(
+                obs, q_cmd, self.kin, rise_m=self.config.backoff_m, dt_s=self.ctx.rates.control_dt_s
+            )
+        )
 
     def _finger_speed(self, obs: Observation) -> float:
         # Proprioception: the finger speed follows from successive widths; the sim I/O exposes it directly.
