@@ -75,3 +75,25 @@ def test_a_semantic_path_that_finds_no_grasp_is_asked_again_by_every_method_that
     else:
         assert len(calls) >= 2, r.notes  # CLEA may also re-plan after its own verification
         assert method.stats.replans >= 1
+
+
+@pytest.mark.parametrize("name", ["rekep", "omnimanip"])
+def test_a_baseline_backs_off_before_it_replans_after_lost_updates(name, monkeypatch):
+    """Lost tracking on every frame: the re-plan looks at the scene from the ready posture, as DualManip's."""
+    import dualmanip.methods.base as base
+    from dualmanip.methods.base import Lost
+
+    backed_off = []
+    real = base.back_off_steps
+
+    def recording(*args, **kwargs):
+        backed_off.append(args[1])
+        return (yield from real(*args, **kwargs))
+
+    monkeypatch.setattr(base, "back_off_steps", recording)
+    method = get_method(name)
+    monkeypatch.setattr(type(method), "adapt", lambda self, obs: Lost("injected"))
+    env = EnvConfig(rates=Rates(camera_hz=4.0), max_episode_s=6.0)
+    run_episode(TaskEnv("block-placement", "static", env), method, 0, latency=FAST_LATENCY, settle_s=0.1)
+    assert method.stats.replans >= 1 and len(backed_off) >= 1, method.stats.notes
+    assert any("replanning: lost or infeasible updates" in n for n in method.stats.notes)

@@ -11,9 +11,9 @@ Per episode (a generator driven one control tick at a time, as in :mod:`dualmani
    :meth:`BaselineMethod.adapt` returns a :class:`Proposal` (a grasp with the object cloud and grounded
    region it was built on), :class:`Lost` (tracking failed) or None (nothing to update). A proposal goes
    through feasibility → gate; the approval reaches the pick primitive after the update's measured
-   wall-clock time. Consecutive failures trigger an asynchronous semantic re-plan while the arm holds
-   still. A semantic path that found no feasible grasp is asked again after backing off, as in DualManip
-   (both within ``max_replans``). Nothing the gate did not approve is ever pursued. Trackers see every frame
+   wall-clock time. Consecutive failures (or a failed pick) trigger a semantic re-plan after backing off
+   (open, rise, home: :func:`~dualmanip.methods.back_off.back_off_steps`), and a semantic path that found
+   no feasible grasp is asked again the same way — both exactly as in DualManip, within ``max_replans``. Nothing the gate did not approve is ever pursued. Trackers see every frame
    from the moment a plan is requested (:meth:`BaselineMethod.observe_frame`), so they adapt on the
    very frame the plan arrives; adapted grasps get DualManip's height floor (``min_tcp_z_m``), and
    tracked tilts below ``min_tilt_deg`` are treated as sensor noise (:func:`level_small_tilt`).
@@ -74,7 +74,7 @@ class BaselineConfig:
     region_radius_m: float = 0.01  # an observed point this close to the carried region is in the region
     min_tcp_z_m: float = 0.022  # DualManip's floor for adapted grasps: pads (38 mm) stay 3 mm above the table
     min_tilt_deg: float = 5.0  # tracked tilts below this are sensor noise (see level_small_tilt)
-    backoff_m: float = 0.15  # DualManip's: rise this much (gripper open) before re-asking a failed semantic path
+    backoff_m: float = 0.15  # DualManip's: rise this much (gripper open) before a re-plan looks at the scene
     feasibility: FeasibilityConfig = field(default_factory=shared_feasibility)
 
 
@@ -410,6 +410,8 @@ class BaselineMethod(ABC):
             self._stats.replans += 1
             why = "lost or infeasible updates" if replan else f"pick failed: {pick.failure_reason}"
             self.event(obs.time_s, f"replanning: {why}")
+            # As DualManip: back off first, so the re-plan sees the object from where the first plan did.
+            obs = yield from back_off_steps(obs, pick.q_cmd, self.kin, rise_m=self.config.backoff_m, dt_s=dt)
             assert obs.proprio is not None
             self._request_semantic(obs, replan=True)
             result, obs = yield from self._wait_semantic(obs, RobotCommand(obs.proprio.q_rad.copy(), 0.14))
