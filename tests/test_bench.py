@@ -157,8 +157,11 @@ def test_killing_a_bench_run_and_restarting_it_gives_the_uninterrupted_store(tmp
     cut = _bench(tmp_path / "cut", "--workers", "2")
     deadline = time.time() + 300
     while time.time() < deadline:  # kill -9 as soon as some (not all) episodes are stored
-        if store.exists() and 1 <= len(_stored(store)) < len(STATIC_METHODS):
-            break
+        try:
+            if store.exists() and 1 <= len(_stored(store)) < len(STATIC_METHODS):
+                break
+        except sqlite3.OperationalError:  # the file exists, its table not yet (the run is still starting)
+            pass
         time.sleep(0.05)
     os.killpg(cut.pid, signal.SIGKILL)
     cut.wait()
