@@ -66,6 +66,13 @@ def shared_feasibility() -> FeasibilityConfig:
     return getattr(DualManipConfig(), "feasibility", FeasibilityConfig())
 
 
+def shared_backoff_m() -> float:
+    """DualManip's back-off height before a re-plan: every method looks at the scene from the same place."""
+    from dualmanip.methods.dualmanip import DualManipConfig
+
+    return DualManipConfig().backoff_m
+
+
 @dataclass(frozen=True)
 class BaselineConfig:
     planner: str = "embedded"
@@ -74,7 +81,7 @@ class BaselineConfig:
     region_radius_m: float = 0.01  # an observed point this close to the carried region is in the region
     min_tcp_z_m: float = 0.022  # DualManip's floor for adapted grasps: pads (38 mm) stay 3 mm above the table
     min_tilt_deg: float = 5.0  # tracked tilts below this are sensor noise (see level_small_tilt)
-    backoff_m: float = 0.15  # DualManip's: rise this much (gripper open) before a re-plan looks at the scene
+    backoff_m: float = field(default_factory=shared_backoff_m)  # DualManip's rise before a re-plan
     feasibility: FeasibilityConfig = field(default_factory=shared_feasibility)
 
 
@@ -253,6 +260,17 @@ class BaselineMethod(ABC):
         declared = self.replan_call_s() if replan else self.ctx.latency.vlm_call_s  # the first plan: shared
         self.worker.submit(job, input_time_s=obs.time_s, declared_latency_s=declared, label="semantic")
 
+    def _back_off_and_replan(
+        self, obs: Observation, q_cmd: FloatArray | None
+    ) -> Generator[RobotCommand | None, Observation, tuple[SemanticResult | None, Observation]]:
+        """Back off from ``q_cmd`` (None: the measured joints), then re-plan from there, holding still."""
+        obs = yield from back_off_steps(
+            obs, q_cmd, self.kin, rise_m=self.config.backoff_m, dt_s=self.ctx.rates.control_dt_s
+        )
+        assert obs.proprio is not None
+        self._request_semantic(obs, replan=True)
+        return (yield from self._wait_semantic(obs, RobotCommand(obs.proprio.q_rad.copy(), 0.14)))
+
     def _wait_semantic(
         self, obs: Observation, hold: RobotCommand | None
     ) -> Generator[RobotCommand | None, Observation, tuple[SemanticResult | None, Observation]]:
@@ -354,10 +372,7 @@ class BaselineMethod(ABC):
                     return
                 self._stats.replans += 1
                 self.event(obs.time_s, "replanning: the semantic path produced no feasible grasp")
-                obs = yield from back_off_steps(obs, None, self.kin, rise_m=self.config.backoff_m, dt_s=dt)
-                assert obs.proprio is not None
-                self._request_semantic(obs, replan=True)
-                result, obs = yield from self._wait_semantic(obs, RobotCommand(obs.proprio.q_rad.copy(), 0.14))
+                result, obs = yield from self._back_off_and_replan(obs, None)
                 continue
             self.result = result
             self.begin_grasp(result, obs)
@@ -411,10 +426,7 @@ class BaselineMethod(ABC):
             why = "lost or infeasible updates" if replan else f"pick failed: {pick.failure_reason}"
             self.event(obs.time_s, f"replanning: {why}")
             # As DualManip: back off first, so the re-plan sees the object from where the first plan did.
-            obs = yield from back_off_steps(obs, pick.q_cmd, self.kin, rise_m=self.config.backoff_m, dt_s=dt)
-            assert obs.proprio is not None
-            self._request_semantic(obs, replan=True)
-            result, obs = yield from self._wait_semantic(obs, RobotCommand(obs.proprio.q_rad.copy(), 0.14))
+            result, obs = yield from self._back_off_and_replan(obs, pick.q_cmd)
 
         yield from self._place(obs, pick)
 
