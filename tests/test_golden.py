@@ -9,7 +9,9 @@ import pytest
 
 from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from dualmanip.geometric.golden import GOLDEN_DIR, T_KNOWN, run_golden
-from dualmanip.sim.geometry import rotation_angle_rad
+from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+from dualmanip.sim.geometry import make_T, rotation_angle_rad, transform_points
+from dualmanip.sim.tasks.common import yaw_matrix
 
 SHIPPED = sorted(CHECKPOINT_DIR.glob("*.pt"))
 
@@ -51,3 +53,27 @@ def test_shipped_checkpoint_recovers_a_known_rigid_motion_of_its_template(path):
     T = run_golden(load_checkpoint(path))["T_world_tmpl"]
     assert np.rad2deg(rotation_angle_rad(T[:3, :3], T_KNOWN[:3, :3])) < 8.0
     assert np.linalg.norm(T[:3, 3] - T_KNOWN[:3, 3]) < 0.003
+
+
+@pytest.mark.parametrize("hidden_contact_m", [0.0, None])
+def test_unseen_contacts_are_read_from_the_adapted_template(hidden_contact_m):
+    """A contact with no observed point within ``hidden_contact_m`` (canonical distance) is placed where the
+    adapted template P̂_ref puts its template point; None keeps every contact on an observed point."""
+    from dualmanip.geometric.transfer import contacts_from_grasp
+
+    ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
+    pts, c = ck.template.points_m, ck.template.center_m
+    T_grasp = T_KNOWN @ make_T(np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]]), c)  # closing along the width
+    source = transform_points(T_KNOWN, pts)
+    path = GeometricPath(ck, TrackerConfig(hidden_contact_m=hidden_contact_m), seed=0)
+    path.set_grasp(source, T_grasp, contacts_from_grasp(T_grasp, source))
+    res = path.update(transform_points(make_T(yaw_matrix(0.2), np.array([0.01, 0.02, 0.0])), source))
+    assert res.from_template is not None and res.contacts_world_m is not None and path.last is not None
+    adapted = path.last.adapted_m
+    assert adapted is not None and adapted.shape == pts.shape
+    if hidden_contact_m is None:
+        assert not res.from_template.any()
+        assert all(np.min(np.linalg.norm(path.last.points_m - p, axis=1)) < 1e-9 for p in res.contacts_world_m)
+    else:
+        assert res.from_template.all()
+        np.testing.assert_allclose(res.contacts_world_m, adapted[path.m_s])

@@ -4,9 +4,10 @@ same frames — rigid ICP (trimesh) and non-rigid CPD (pycpd).
 Sequences come from the task world: a source frame at the start of an episode (where the oracle's grasp
 gives the two contacts, on the object's whole surface: :func:`surface_contacts`), then target
 frames after the setting's perturbation has moved/deformed the object. Ground truth: the contacts'
-material coordinates at the source, mapped to where that material is at the target. The error is measured
-between *noise-free* positions of the chosen target point and the truth, so it scores correspondence, not
-the depth sensor's noise (which every method shares).
+material coordinates at the source, mapped to where that material is at the target. A predicted contact
+on or near the observed cloud is scored at the *noise-free* position of its nearest observed point, so the
+error measures correspondence, not the depth sensor's noise (which every method shares); one far from the
+cloud (on a face the cameras do not see) is scored where it was predicted (:func:`_scored`).
 """
 
 from __future__ import annotations
@@ -128,6 +129,18 @@ def _snap(frame: Frame, pts: np.ndarray) -> np.ndarray:
     return frame.clean_m[cKDTree(frame.noisy_m).query(pts)[1]]
 
 
+SNAP_RADIUS_M = 0.015  # the tracker's default `hidden_contact_m`
+
+
+def _scored(frame: Frame, pts: np.ndarray) -> np.ndarray:
+    """Where a prediction (K, 3) is scored, the same rule for every method: a point within
+    ``SNAP_RADIUS_M`` of the observed cloud at the noise-free position of its nearest observed point (so the
+    score measures correspondence, not the depth sensor's noise); a point farther away — a contact on a
+    face the cameras do not see, placed by a model of the whole object — where it was predicted."""
+    d, i = cKDTree(frame.noisy_m).query(pts)
+    return np.where((d <= SNAP_RADIUS_M)[:, None], frame.clean_m[i], pts)
+
+
 def _icp_step(prev: np.ndarray, cur: np.ndarray, T_acc: np.ndarray) -> np.ndarray:
     """Accumulated rigid motion source → ``cur``: ICP of the previous frame onto this one (trimesh),
     initialised by the centroid shift, composed onto ``T_acc``."""
@@ -175,10 +188,13 @@ def evaluate(
             "grasp's pads close on no part of the object's surface in the first frame of each"
         )
     paths = {"network": GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn))}  # type: ignore[arg-type]
+    # The same network reading every contact from its nearest observed point (no adapted-template read-out
+    # of unseen contacts): what the tracker did before `hidden_contact_m`.
+    paths["network[observed-only]"] = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn, hidden_contact_m=None))  # type: ignore[arg-type]
     for mode in transfers:
         paths[f"network[{mode}]"] = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn, transfer=mode))  # type: ignore[arg-type]
     errors: dict[str, list[float]] = {**{k: [] for k in paths}, "icp": [], "cpd": []}
-    floor: list[float] = []  # the truth's distance to the nearest observed point: no read-out can beat it
+    floor: list[float] = []  # the truth's distance to the nearest observed point (see the report's key)
     times: dict[str, list[float]] = {k: [] for k in errors}
     for seq in seqs:
         for path in paths.values():
@@ -200,7 +216,7 @@ def evaluate(
                 times[name].append(time.perf_counter() - t0)
                 pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
                 errors[name] += (
-                    list(np.linalg.norm(_snap(frame, pred) - truth, axis=1))
+                    list(np.linalg.norm(_scored(frame, pred) - truth, axis=1))
                     if np.all(np.isfinite(pred))
                     else [np.inf, np.inf]
                 )
@@ -212,12 +228,12 @@ def evaluate(
                 icp_prev = frame.noisy_m
                 times["icp"].append(time.perf_counter() - t0)
                 errors["icp"] += list(
-                    np.linalg.norm(_snap(frame, transform_points(icp_T, seq.contacts_m)) - truth, axis=1)
+                    np.linalg.norm(_scored(frame, transform_points(icp_T, seq.contacts_m)) - truth, axis=1)
                 )
                 t0 = time.perf_counter()
                 moved = _cpd(seq.source.noisy_m, frame.noisy_m, seq.contacts_m)
                 times["cpd"].append(time.perf_counter() - t0)
-                errors["cpd"] += list(np.linalg.norm(_snap(frame, moved) - truth, axis=1))
+                errors["cpd"] += list(np.linalg.norm(_scored(frame, moved) - truth, axis=1))
 
     def stats(e: list[float], t: list[float]) -> dict[str, float]:
         a = np.asarray(e)
@@ -238,8 +254,8 @@ def evaluate(
         "seeds": list(seeds),
         "sequences": len(seqs),
         "sinkhorn": sinkhorn,
-        # Scored errors are to the nearest *observed* point, so a contact on a face the cameras do not see at
-        # the target has this much error even when transferred perfectly.
+        # The truth's distance to the nearest *observed* point: a read-out limited to observed points (ICP and
+        # CPD snapped onto the cloud, the network's observed-only read-out) has at least this much error.
         "visibility_floor": {k: v for k, v in stats(floor, []).items() if k != "ms_per_frame"},
         "methods": {k: stats(errors[k], times[k]) for k in errors if errors[k]},
     }

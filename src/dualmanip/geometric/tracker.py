@@ -63,6 +63,11 @@ class TrackerConfig:
     # Residual (reliability check, warm-start re-initialisation) of the deformation-adapted template X_t as
     # well as of the rigid fit: the smaller counts. False: rigid only (the earlier behaviour).
     deformed_residual: bool = True
+    # A contact whose canonical coordinate has no observed point nearer than this (a face the cameras do not
+    # see on this frame) is read from the adapted template P̂_ref instead — the network's estimate of the
+    # whole object, unseen parts included — with a confidence from the fit's residual. None: never (the
+    # contact's nearest observed point is used, and its canonical mismatch lowers confidence).
+    hidden_contact_m: float | None = 0.015
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,9 @@ class Correspondence:
     # (N, 3) template-frame coordinates of the observed points (row-normalised A times the template):
     # computed once in the network pass; None for a correspondence built elsewhere.
     canonical_m: FloatArray | None = None
+    # (M, 3) the adapted template P̂_ref in the world (deformation head + rigid estimate): where the network
+    # puts every template point, seen or not. None for a correspondence built elsewhere.
+    adapted_m: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -87,6 +95,8 @@ class TransferResult:
     residual_m: float
     n_visible: int
     timings_ms: dict[str, float]
+    # (2,) True for a contact read from the adapted template (unseen on this frame), not from an observed point
+    from_template: np.ndarray | None = None
 
 
 class GeometricPath:
@@ -109,6 +119,7 @@ class GeometricPath:
         self.T_world_norm: FloatArray | None = None
         self.source: SourceGrasp | None = None
         self.rows_s: FloatArray | None = None
+        self.m_s = np.zeros(0, int)  # the template points of the contacts (once per grasp)
         self.z_s: FloatArray | None = None  # the contacts' canonical coordinates (once per grasp)
         self.fits_s: list[LocalFit] = []  # "local-rigid": the contacts' neighbourhood fits at the source
         self.last_canonical: FloatArray | None = None  # the latest frame's Â_t P_ref (computed once per frame)
@@ -141,12 +152,12 @@ class GeometricPath:
 
             R, t = weighted_procrustes(Z, x, mass)
             resid = ((Z @ R.transpose(1, 2) + t.unsqueeze(1) - x).norm(dim=2) * mass).sum(1) / mass.sum(1)
+            # The paper's adapted template P̂_ref = (P_ref + ΔP_ref) Rᵀ + τ and X = Â P̂_ref: a bending or
+            # re-posed object is explained by the deformation head, not only by the rigid fit.
+            delta = self._deform(g_obs)
+            P_hat = (self.P_ref + delta) @ R.transpose(1, 2) + t.unsqueeze(1)
             if self.cfg.deformed_residual:
-                # The paper's adapted template P̂_ref = (P_ref + ΔP_ref) Rᵀ + τ and X = Â P̂_ref: a bending or
-                # re-posed object is explained by the deformation head, not only by the rigid fit. The
-                # residual is the better of the two (the head may also predict a poor ΔP).
-                delta = self._deform(g_obs)
-                P_hat = (self.P_ref + delta) @ R.transpose(1, 2) + t.unsqueeze(1)
+                # The residual is the better of the two (the head may also predict a poor ΔP).
                 X = A_n @ P_hat
                 resid = torch.minimum(resid, ((X - x).norm(dim=2) * mass).sum(1) / mass.sum(1))
         out = []
@@ -160,6 +171,7 @@ class GeometricPath:
                     mass[i].numpy(),
                     float(resid[i]) * self.template.scale_m,
                     Z[i].numpy().astype(float) * self.template.scale_m + self.template.center_m,
+                    _apply(T_world_norm[i], P_hat[i].numpy().astype(float)),
                 )
             )
         t4 = time.perf_counter()
@@ -241,6 +253,8 @@ class GeometricPath:
         self.source = make_source_grasp(T_world_grasp, contacts_world_m)
         self.rows_s = contact_rows(corr.A, corr.points_m, contacts_world_m)
         self.z_s = contact_canonical(self.rows_s, self.template.points_m)
+        # The template points the contacts correspond to (read from P̂_ref when a contact is unseen).
+        self.m_s = np.linalg.norm(self.template.points_m[None] - self.z_s[:, None], axis=2).argmin(axis=1)
         if self.cfg.transfer == "local-rigid":
             Z_s = canonical_coords(corr, self.template.points_m)
             fits = [self._local_fit(corr, Z_s, z) for z in self.z_s]
@@ -283,14 +297,26 @@ class GeometricPath:
             ]
             cos = seen * 0.5 ** (np.asarray(worse) / self.cfg.canonical_tol_m)
             mass = 1.0
+            from_template = np.zeros(len(contacts), bool)
         else:
             if self.cfg.transfer == "affinity":
                 j, cos = transfer_contacts(self.rows_s, corr.A)
             else:
                 j, d = transfer_contacts_canonical(self.z_s, self.last_canonical)
                 cos = 0.5 ** (d / self.cfg.canonical_tol_m)
-            contacts = corr.points_m[j]
-            mass = float(np.clip(corr.row_mass[j].min(), 0, 1))
+            contacts = corr.points_m[j].copy()
+            observed = np.ones(len(j), bool)
+            if (
+                self.cfg.transfer == "canonical"
+                and self.cfg.hidden_contact_m is not None
+                and corr.adapted_m is not None
+            ):
+                observed = d <= self.cfg.hidden_contact_m
+                # An unseen contact: where the adapted template puts it, trusted as far as the fit is.
+                contacts[~observed] = corr.adapted_m[self.m_s[~observed]]
+                cos = np.where(observed, cos, 0.5 ** (corr.residual_m / self.cfg.canonical_tol_m))
+            mass = float(np.clip(corr.row_mass[j[observed]].min(), 0, 1)) if observed.any() else 1.0
+            from_template = ~observed
         t2 = time.perf_counter()
         try:
             R_rel = _rotation_of(corr.T_world_norm) @ self._R_world_norm_s.T
@@ -298,7 +324,7 @@ class GeometricPath:
                 self.source, contacts, R_world_rel=R_rel, min_separation_m=self.cfg.min_contact_separation_m
             )
         except InvalidInputError as exc:
-            return TransferResult(False, str(exc), None, contacts, 0.0, corr.residual_m, n_vis, timing)
+            return TransferResult(False, str(exc), None, contacts, 0.0, corr.residual_m, n_vis, timing, from_template)
         timing.update(
             transfer=1e3 * (t2 - t1),
             reconstruction=1e3 * (time.perf_counter() - t2),
@@ -317,6 +343,7 @@ class GeometricPath:
                 corr.residual_m,
                 n_vis,
                 timing,
+                from_template,
             )
         if confidence < self.cfg.min_confidence:
             return TransferResult(
@@ -328,8 +355,14 @@ class GeometricPath:
                 corr.residual_m,
                 n_vis,
                 timing,
+                from_template,
             )
-        return TransferResult(True, "ok", T, contacts, confidence, corr.residual_m, n_vis, timing)
+        return TransferResult(True, "ok", T, contacts, confidence, corr.residual_m, n_vis, timing, from_template)
+
+
+def _apply(T: FloatArray, points: FloatArray) -> FloatArray:
+    """``points`` (N, 3) under the similarity transform ``T`` (4, 4)."""
+    return points @ T[:3, :3].T + T[:3, 3]
 
 
 def _rotation_of(T_similarity: FloatArray) -> FloatArray:
