@@ -8,6 +8,7 @@ import pytest
 from dualmanip.interaction.feasibility import symmetric_twin
 from dualmanip.methods.registry import METHODS, get_method
 from dualmanip.robot.pick import PickPrimitive
+from dualmanip.runtime.async_worker import AsyncWorker
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.episode import run_episode
 from dualmanip.runtime.method import LatencyPolicy
@@ -33,6 +34,18 @@ def test_method_runs_an_episode_and_pursues_only_approved_grasps(name, monkeypat
         return step(self, *args, **kwargs)
 
     monkeypatch.setattr(PickPrimitive, "step", recording_step)
+    # The semantic path's thread races the 2-s episode for the CPU: on a loaded machine it finished after the
+    # episode and nothing reached the gate (seen in a fresh-clone run beside a benchmark). Each poll waits for
+    # the running jobs here, so the contract is tested and not the machine's load; their ready time in
+    # simulated time is unchanged.
+    poll = AsyncWorker.poll
+
+    def waiting_poll(self, now_s):
+        for job in self._jobs:
+            job.future.result()
+        return poll(self, now_s)
+
+    monkeypatch.setattr(AsyncWorker, "poll", waiting_poll)
     method = get_method(name)
     assert method.name == name
     result = run_episode(TaskEnv("block-placement", "static", FAST_ENV), method, 0, latency=FAST_LATENCY, settle_s=0.2)
