@@ -124,12 +124,15 @@ def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 
     return out
 
 
-def _snap(frame: Frame, pts: np.ndarray) -> np.ndarray:
-    """Noise-free position of the observed points nearest to ``pts``."""
-    return frame.clean_m[cKDTree(frame.noisy_m).query(pts)[1]]
-
-
 SNAP_RADIUS_M = 0.015  # the tracker's default `hidden_contact_m`
+
+
+def _snap(frame: Frame, pts: np.ndarray, radius_m: float = np.inf) -> np.ndarray:
+    """Noise-free position of the observed point nearest to each of ``pts`` (K, 3) that has one within
+    ``radius_m``; the others stay where they are. Scoring uses ``SNAP_RADIUS_M`` for every method (see
+    :func:`_scored`)."""
+    d, i = cKDTree(frame.noisy_m).query(pts)
+    return np.where((d <= radius_m)[:, None], frame.clean_m[i], pts)
 
 
 def _scored(frame: Frame, pts: np.ndarray) -> np.ndarray:
@@ -137,8 +140,7 @@ def _scored(frame: Frame, pts: np.ndarray) -> np.ndarray:
     ``SNAP_RADIUS_M`` of the observed cloud at the noise-free position of its nearest observed point (so the
     score measures correspondence, not the depth sensor's noise); a point farther away — a contact on a
     face the cameras do not see, placed by a model of the whole object — where it was predicted."""
-    d, i = cKDTree(frame.noisy_m).query(pts)
-    return np.where((d <= SNAP_RADIUS_M)[:, None], frame.clean_m[i], pts)
+    return _snap(frame, pts, SNAP_RADIUS_M)
 
 
 def _icp_step(prev: np.ndarray, cur: np.ndarray, T_acc: np.ndarray) -> np.ndarray:

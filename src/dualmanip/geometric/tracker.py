@@ -35,7 +35,7 @@ from dualmanip.geometric.transfer import (
     transfer_contacts_canonical,
     transfer_contacts_local,
 )
-from dualmanip.sim.geometry import make_T
+from dualmanip.sim.geometry import make_T, transform_points
 from dualmanip.types import FloatArray
 
 
@@ -80,9 +80,15 @@ class Correspondence:
     # (N, 3) template-frame coordinates of the observed points (row-normalised A times the template):
     # computed once in the network pass; None for a correspondence built elsewhere.
     canonical_m: FloatArray | None = None
-    # (M, 3) the adapted template P̂_ref in the world (deformation head + rigid estimate): where the network
-    # puts every template point, seen or not. None for a correspondence built elsewhere.
-    adapted_m: FloatArray | None = None
+    # (M, 3) P_ref + ΔP_ref in the template's normalised frame (the deformation head's output, float32): see
+    # `adapted_m`. None for a correspondence built elsewhere.
+    deformed_norm: FloatArray | None = None
+
+    @property
+    def adapted_m(self) -> FloatArray | None:
+        """(M, 3) the adapted template P̂_ref in the world (deformation head + rigid estimate): where the
+        network puts every template point, seen or not. Computed on demand: most frames read no row of it."""
+        return None if self.deformed_norm is None else transform_points(self.T_world_norm, self.deformed_norm)
 
 
 @dataclass(frozen=True)
@@ -153,12 +159,14 @@ class GeometricPath:
             R, t = weighted_procrustes(Z, x, mass)
             resid = ((Z @ R.transpose(1, 2) + t.unsqueeze(1) - x).norm(dim=2) * mass).sum(1) / mass.sum(1)
             # The paper's adapted template P̂_ref = (P_ref + ΔP_ref) Rᵀ + τ and X = Â P̂_ref: a bending or
-            # re-posed object is explained by the deformation head, not only by the rigid fit.
-            delta = self._deform(g_obs)
-            P_hat = (self.P_ref + delta) @ R.transpose(1, 2) + t.unsqueeze(1)
-            if self.cfg.deformed_residual:
+            # re-posed object is explained by the deformation head, not only by the rigid fit. It serves the
+            # residual and the read-out of unseen contacts; with neither, the head is not run.
+            deformed = None
+            if self.cfg.deformed_residual or self.cfg.hidden_contact_m is not None:
+                deformed = self.P_ref + self._deform(g_obs)
+            if self.cfg.deformed_residual and deformed is not None:
                 # The residual is the better of the two (the head may also predict a poor ΔP).
-                X = A_n @ P_hat
+                X = A_n @ (deformed @ R.transpose(1, 2) + t.unsqueeze(1))
                 resid = torch.minimum(resid, ((X - x).norm(dim=2) * mass).sum(1) / mass.sum(1))
         out = []
         for i in range(k):
@@ -171,7 +179,7 @@ class GeometricPath:
                     mass[i].numpy(),
                     float(resid[i]) * self.template.scale_m,
                     Z[i].numpy().astype(float) * self.template.scale_m + self.template.center_m,
-                    _apply(T_world_norm[i], P_hat[i].numpy().astype(float)),
+                    None if deformed is None else deformed[i].numpy(),
                 )
             )
         t4 = time.perf_counter()
@@ -254,7 +262,7 @@ class GeometricPath:
         self.rows_s = contact_rows(corr.A, corr.points_m, contacts_world_m)
         self.z_s = contact_canonical(self.rows_s, self.template.points_m)
         # The template points the contacts correspond to (read from P̂_ref when a contact is unseen).
-        self.m_s = np.linalg.norm(self.template.points_m[None] - self.z_s[:, None], axis=2).argmin(axis=1)
+        self.m_s = transfer_contacts_canonical(self.z_s, self.template.points_m)[0]
         if self.cfg.transfer == "local-rigid":
             Z_s = canonical_coords(corr, self.template.points_m)
             fits = [self._local_fit(corr, Z_s, z) for z in self.z_s]
@@ -304,16 +312,17 @@ class GeometricPath:
             else:
                 j, d = transfer_contacts_canonical(self.z_s, self.last_canonical)
                 cos = 0.5 ** (d / self.cfg.canonical_tol_m)
-            contacts = corr.points_m[j].copy()
+            contacts = corr.points_m[j]
             observed = np.ones(len(j), bool)
             if (
                 self.cfg.transfer == "canonical"
                 and self.cfg.hidden_contact_m is not None
-                and corr.adapted_m is not None
+                and corr.deformed_norm is not None
             ):
                 observed = d <= self.cfg.hidden_contact_m
                 # An unseen contact: where the adapted template puts it, trusted as far as the fit is.
-                contacts[~observed] = corr.adapted_m[self.m_s[~observed]]
+                hidden = self.m_s[~observed]
+                contacts[~observed] = transform_points(corr.T_world_norm, corr.deformed_norm[hidden])
                 cos = np.where(observed, cos, 0.5 ** (corr.residual_m / self.cfg.canonical_tol_m))
             mass = float(np.clip(corr.row_mass[j[observed]].min(), 0, 1)) if observed.any() else 1.0
             from_template = ~observed
@@ -358,11 +367,6 @@ class GeometricPath:
                 from_template,
             )
         return TransferResult(True, "ok", T, contacts, confidence, corr.residual_m, n_vis, timing, from_template)
-
-
-def _apply(T: FloatArray, points: FloatArray) -> FloatArray:
-    """``points`` (N, 3) under the similarity transform ``T`` (4, 4)."""
-    return points @ T[:3, :3].T + T[:3, 3]
 
 
 def _rotation_of(T_similarity: FloatArray) -> FloatArray:
