@@ -215,14 +215,17 @@ def test_local_rigid_transfer_follows_a_rigid_motion_exactly(seed):
     t_s, t_t = rng.uniform(-0.5, 0.5, 3), rng.uniform(-0.5, 0.5, 3)
     P_s, P_t = Z @ R_s.T + t_s, Z @ R_t.T + t_t
     mass = np.ones(len(Z))
-    z_c = Z[:2]
+    # Two points away from the cube's corners: a corner point can have fewer than the 6 neighbours a fit
+    # needs within 3 cm (seed 7587 drew one with 5).
+    c = np.argsort(np.linalg.norm(Z, axis=1))[:2]
+    z_c = Z[c]
     fits_s = [local_fit(Z, P_s, mass, z, 0.03) for z in z_c]
     fits_t = [local_fit(Z, P_t, mass, z, 0.03) for z in z_c]
     assert all(f is not None for f in fits_s)
-    moved, conf = transfer_contacts_local(fits_s, P_s[:2], fits_t)  # type: ignore[arg-type]
-    np.testing.assert_allclose(moved, P_t[:2], atol=1e-9)
+    moved, conf = transfer_contacts_local(fits_s, P_s[c], fits_t)  # type: ignore[arg-type]
+    np.testing.assert_allclose(moved, P_t[c], atol=1e-9)
     np.testing.assert_allclose(conf, 1.0)
     # A contact whose neighbourhood is unseen gets zero confidence and is not moved.
-    moved, conf = transfer_contacts_local(fits_s, P_s[:2], [fits_t[0], None])  # type: ignore[arg-type]
-    assert conf[1] == 0.0 and np.allclose(moved[1], P_s[1])
+    moved, conf = transfer_contacts_local(fits_s, P_s[c], [fits_t[0], None])  # type: ignore[arg-type]
+    assert conf[1] == 0.0 and np.allclose(moved[1], P_s[c[1]])
     assert local_fit(Z, P_t, mass, np.array([1.0, 1.0, 1.0]), 0.03) is None  # nothing near: no fit
