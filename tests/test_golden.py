@@ -9,6 +9,7 @@ import pytest
 
 from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from dualmanip.geometric.golden import GOLDEN_DIR, T_KNOWN, run_golden
+from dualmanip.geometric.refine import RefineConfig
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
 from dualmanip.sim.geometry import make_T, rotation_angle_rad, transform_points
 from dualmanip.sim.tasks.common import yaw_matrix
@@ -65,7 +66,7 @@ def test_unseen_contacts_are_read_from_the_adapted_template(hidden_contact_m):
     pts, c = ck.template.points_m, ck.template.center_m
     T_grasp = T_KNOWN @ make_T(np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]]), c)  # closing along the width
     source = transform_points(T_KNOWN, pts)
-    path = GeometricPath(ck, TrackerConfig(hidden_contact_m=hidden_contact_m), seed=0)
+    path = GeometricPath(ck, TrackerConfig(transfer="canonical", hidden_contact_m=hidden_contact_m), seed=0)
     path.set_grasp(source, T_grasp, contacts_from_grasp(T_grasp, source))
     res = path.update(transform_points(make_T(yaw_matrix(0.2), np.array([0.01, 0.02, 0.0])), source))
     assert res.from_template is not None and res.contacts_world_m is not None and path.last is not None
@@ -77,3 +78,44 @@ def test_unseen_contacts_are_read_from_the_adapted_template(hidden_contact_m):
     else:
         assert res.from_template.all()
         np.testing.assert_allclose(res.contacts_world_m, adapted[path.m_s])
+
+
+@pytest.mark.parametrize("refine", [None, RefineConfig()], ids=["network-pose", "refined"])
+def test_rigid_readout_carries_the_contacts_by_the_template_pose(refine):
+    """``transfer="rigid"``: both contacts move with the template's estimated pose between the source and
+    this frame — the network's own (``refine=None``), or that pose refined by ICP on the frame's cloud — so a
+    rigid motion of the object moves them with it."""
+    from dualmanip.geometric.transfer import contacts_from_grasp
+
+    ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
+    pts, c = ck.template.points_m, ck.template.center_m
+    T_grasp = T_KNOWN @ make_T(np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]]), c)
+    source = transform_points(T_KNOWN, pts)
+    contacts = contacts_from_grasp(T_grasp, source)
+    path = GeometricPath(ck, TrackerConfig(transfer="rigid", refine=refine), seed=0)
+    T_s = path.set_grasp(source, T_grasp, contacts).T_world_norm
+    centre = source.mean(axis=0)  # a 0.2 rad turn about the object's own centre and a 2 cm slide
+    motion = make_T(yaw_matrix(0.2), centre - yaw_matrix(0.2) @ centre + np.array([0.01, 0.02, 0.0]))
+    res = path.update(transform_points(motion, source))
+    assert res.ok and res.from_template is not None and res.from_template.all() and path.last is not None
+    err = np.linalg.norm(res.contacts_world_m - transform_points(motion, contacts), axis=1).max()
+    if refine is None:
+        estimated = path.last.T_world_norm @ np.linalg.inv(T_s)
+        np.testing.assert_allclose(res.contacts_world_m, transform_points(estimated, contacts), atol=1e-9)
+        assert err < 0.006  # measured 3.1 and 3.4 mm (block fish checkpoint, whole-surface cloud)
+    else:  # the cloud is the template's own points moved: the refinement recovers the motion exactly
+        assert err < 1e-6
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_auto_readout_is_canonical_for_deformable_objects_and_rigid_otherwise(path):
+    from dataclasses import replace
+
+    from dualmanip.sim.tasks.registry import get_task
+
+    ck = load_checkpoint(path)
+    task = get_task(ck.extra["task"])
+    kind = task.catalogue().get(ck.object).kind
+    assert GeometricPath(ck).transfer == ("canonical" if kind == "deformable" else "rigid")
+    assert GeometricPath(replace(ck, extra={})).transfer == "rigid"  # a checkpoint that names no task
+    assert GeometricPath(ck, TrackerConfig(transfer="affinity")).transfer == "affinity"

@@ -190,9 +190,12 @@ def evaluate(
             "grasp's pads close on no part of the object's surface in the first frame of each"
         )
     paths = {"network": GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn))}  # type: ignore[arg-type]
-    # The same network reading every contact from its nearest observed point (no adapted-template read-out
-    # of unseen contacts): what the tracker did before `hidden_contact_m`.
-    paths["network[observed-only]"] = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn, hidden_contact_m=None))  # type: ignore[arg-type]
+    # The same network's canonical read-out with every contact on its nearest observed point (no
+    # adapted-template read-out of unseen contacts): the tracker's default before `hidden_contact_m`.
+    paths["network[observed-only]"] = GeometricPath(
+        ck,
+        TrackerConfig(sinkhorn=sinkhorn, transfer="canonical", hidden_contact_m=None),  # type: ignore[arg-type]
+    )
     for mode in transfers:
         paths[f"network[{mode}]"] = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn, transfer=mode))  # type: ignore[arg-type]
     errors: dict[str, list[float]] = {**{k: [] for k in paths}, "icp": [], "cpd": []}

@@ -22,6 +22,7 @@ from torch import nn
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import Checkpoint
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
+from dualmanip.geometric.refine import RefineConfig, TemplateRefiner
 from dualmanip.geometric.samples import normalizer
 from dualmanip.geometric.transfer import (
     LocalFit,
@@ -49,9 +50,15 @@ class TrackerConfig:
     reinit_residual_m: float = 0.015  # above this, the warm start is abandoned for a heading search
     refine_passes: int = 1  # extra passes from the refined pose (each re-centres the observation)
     # "canonical": nearest target in template coordinates; "affinity": the paper's argmax of A_s A_tᵀ;
-    # "local-rigid": each contact moved by the rigid motion of its neighbourhood's correspondences.
+    # "local-rigid": each contact moved by the rigid motion of its neighbourhood's correspondences;
+    # "rigid": both contacts carried by the network's rigid estimate (R_t, τ_t) of the whole template
+    # (the weighted Procrustes fit of all points' correspondences), refined by `refine`, seen or not;
+    # "auto": "canonical" for a deformable object, "rigid" for any other (or when the checkpoint names no task).
     # Chosen by `dualmanip corr-eval` measurements (see the closing notes / README).
-    transfer: Literal["canonical", "affinity", "local-rigid"] = "canonical"
+    transfer: Literal["auto", "canonical", "affinity", "local-rigid", "rigid"] = "auto"
+    # "rigid": trimmed point-to-plane ICP of the observation onto the template from the network's pose (None:
+    # the network's pose as it is)
+    refine: RefineConfig | None = field(default_factory=RefineConfig)
     local_radius_m: float = 0.03  # "local-rigid": the neighbourhood (canonical distance) of each contact
     canonical_tol_m: float = 0.01  # canonical-coordinate mismatch at which confidence halves
     # Contacts closer than this (a thin part's two faces) give no closing direction: the source's closing
@@ -101,7 +108,8 @@ class TransferResult:
     residual_m: float
     n_visible: int
     timings_ms: dict[str, float]
-    # (2,) True for a contact read from the adapted template (unseen on this frame), not from an observed point
+    # (2,) True for a contact read from the template's estimated pose (unseen on this frame, or the "rigid" read-out),
+    # not from an observed point
     from_template: np.ndarray | None = None
 
 
@@ -122,6 +130,12 @@ class GeometricPath:
             self._deform_ref = self.F_ref[0] @ W[:, :fd].T + self.P_ref @ W[:, -3:].T + first.bias  # (1, M, 2w)
             self._W_global = W[:, fd:-3]  # (2w, 2w): the observation's global feature
         self.rng = np.random.default_rng(seed)
+        self.transfer = _resolve_transfer(config.transfer, checkpoint)
+        self.refiner = (
+            TemplateRefiner(self.template.normalized, self.template.normals, self.template.scale_m, config.refine)
+            if self.transfer == "rigid" and config.refine is not None
+            else None
+        )
         self.T_world_norm: FloatArray | None = None
         self.source: SourceGrasp | None = None
         self.rows_s: FloatArray | None = None
@@ -258,18 +272,24 @@ class GeometricPath:
         corr, _, _ = self.correspond(cloud_world_m)
         self.T_world_norm = corr.T_world_norm
         self._R_world_norm_s = _rotation_of(corr.T_world_norm)
+        # "rigid": the source's (refined) template pose, to carry the contacts in the template's frame
+        self._T_norm_world_s = np.linalg.inv(self._rigid_pose(corr))
         self.source = make_source_grasp(T_world_grasp, contacts_world_m)
         self.rows_s = contact_rows(corr.A, corr.points_m, contacts_world_m)
         self.z_s = contact_canonical(self.rows_s, self.template.points_m)
         # The template points the contacts correspond to (read from P̂_ref when a contact is unseen).
         self.m_s = transfer_contacts_canonical(self.z_s, self.template.points_m)[0]
-        if self.cfg.transfer == "local-rigid":
+        if self.transfer == "local-rigid":
             Z_s = canonical_coords(corr, self.template.points_m)
             fits = [self._local_fit(corr, Z_s, z) for z in self.z_s]
             if any(f is None for f in fits):
                 raise InvalidInputError("the grasp's contacts have no correspondence support in the source frame")
             self.fits_s = [f for f in fits if f is not None]
         return corr
+
+    def _rigid_pose(self, corr: Correspondence) -> FloatArray:
+        """The template's pose for the "rigid" read-out: the network's, refined on the frame's cloud."""
+        return corr.T_world_norm if self.refiner is None else self.refiner(corr.T_world_norm, corr.points_m)
 
     def _local_fit(self, corr: Correspondence, Z: FloatArray, z_c: FloatArray) -> LocalFit | None:
         """The contact's neighbourhood fit (see :func:`local_fit`), widening the radius once when sparse."""
@@ -295,7 +315,7 @@ class GeometricPath:
         t1 = time.perf_counter()
         self.last_canonical = canonical_coords(corr, self.template.points_m)
         assert self.z_s is not None
-        if self.cfg.transfer == "local-rigid":
+        if self.transfer == "local-rigid":
             fits_t = [self._local_fit(corr, self.last_canonical, z) for z in self.z_s]
             contacts, seen = transfer_contacts_local(self.fits_s, self.source.contacts_world_m, fits_t)
             # A neighbourhood that fits worse than it did at the source is deforming inside the radius, or
@@ -306,8 +326,15 @@ class GeometricPath:
             cos = seen * 0.5 ** (np.asarray(worse) / self.cfg.canonical_tol_m)
             mass = 1.0
             from_template = np.zeros(len(contacts), bool)
+        elif self.transfer == "rigid":
+            # Source contacts → template frame (source estimate) → world (this frame's estimate); trusted as
+            # far as the fit is, like an unseen contact read from the adapted template.
+            contacts = transform_points(self._rigid_pose(corr) @ self._T_norm_world_s, self.source.contacts_world_m)
+            cos = np.full(len(contacts), 0.5 ** (corr.residual_m / self.cfg.canonical_tol_m))
+            mass = 1.0
+            from_template = np.ones(len(contacts), bool)
         else:
-            if self.cfg.transfer == "affinity":
+            if self.transfer == "affinity":
                 j, cos = transfer_contacts(self.rows_s, corr.A)
             else:
                 j, d = transfer_contacts_canonical(self.z_s, self.last_canonical)
@@ -315,7 +342,7 @@ class GeometricPath:
             contacts = corr.points_m[j]
             observed = np.ones(len(j), bool)
             if (
-                self.cfg.transfer == "canonical"
+                self.transfer == "canonical"
                 and self.cfg.hidden_contact_m is not None
                 and corr.deformed_norm is not None
             ):
@@ -367,6 +394,25 @@ class GeometricPath:
                 from_template,
             )
         return TransferResult(True, "ok", T, contacts, confidence, corr.residual_m, n_vis, timing, from_template)
+
+
+def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
+    """The read-out "auto" stands for: "canonical" for a deformable object, "rigid" for rigid and articulated
+    ones (the grasped part moves with the template's dominant rigid motion) — as `dualmanip corr-eval`
+    measured (README, "Correspondence read-outs")."""
+    if mode != "auto":
+        return mode
+    task = (ck.extra or {}).get("task")
+    if not isinstance(task, str):
+        return "rigid"
+    from dualmanip.errors import DualManipError
+    from dualmanip.sim.tasks.registry import get_task
+
+    try:
+        kind = get_task(task).catalogue().get(ck.object).kind
+    except DualManipError:
+        return "rigid"
+    return "canonical" if kind == "deformable" else "rigid"
 
 
 def _rotation_of(T_similarity: FloatArray) -> FloatArray:

@@ -1,0 +1,78 @@
+"""Local rigid refinement of the network's template pose: trimmed point-to-plane ICP of the observation onto
+the template (its normals), started from the network's estimate.
+
+The network's rigid estimate (the weighted Procrustes fit of soft correspondences) settles the coarse pose —
+heading, which end is which — but its soft averaging leaves a bias of about a centimetre. A few ICP
+iterations from that start remove it, as ICP does best when it starts close. The observation goes onto the
+template (every observed point has a counterpart on the whole template; the reverse is not true of a partial
+view), and the farthest points are trimmed each iteration so a moving limb or a stray pixel does not pull the
+fit. Point-to-plane converges in a few iterations where point-to-point needs tens (measured on the block:
+10 point-to-point iterations left 6.1 mm median contact error, 30 left 4.7 mm). The template's k-d tree is
+built once per object, in its normalised frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from dualmanip.types import FloatArray
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    iterations: int = 5
+    point_to_plane: bool = True  # False: point-to-point (Kabsch on the matches)
+    keep_fraction: float = 0.8  # each iteration fits the nearest 80 % of the observed points …
+    keep_within_m: float = 0.01  # … and any other point this close to the template
+
+
+def _kabsch(src: FloatArray, dst: FloatArray) -> FloatArray:
+    ms, md = src.mean(0), dst.mean(0)
+    U, _, Vt = np.linalg.svd((src - ms).T @ (dst - md))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = R, md - R @ ms
+    return M
+
+
+def _point_to_plane_step(src: FloatArray, dst: FloatArray, n: FloatArray) -> FloatArray:
+    """The small rigid motion (4, 4) minimising Σ ((R src + t − dst) · n)², linearised in the rotation."""
+    A = np.hstack([np.cross(src, n), n])  # (K, 6): d/d(ω, t) of the signed plane distance
+    b = np.einsum("ij,ij->i", dst - src, n)
+    x, *_ = np.linalg.lstsq(A, b, rcond=None)
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]
+    return M
+
+
+class TemplateRefiner:
+    """Refines ``T_world_norm`` (the template's normalised frame → world, a similarity) on one cloud."""
+
+    def __init__(
+        self, template_normalized: FloatArray, normals: FloatArray, scale_m: float, cfg: RefineConfig = RefineConfig()
+    ) -> None:
+        self.points = np.asarray(template_normalized, float)
+        self.normals = np.asarray(normals, float)
+        self.tree = cKDTree(self.points)
+        self.scale_m, self.cfg = scale_m, cfg
+
+    def __call__(self, T_world_norm: FloatArray, cloud_world_m: FloatArray) -> FloatArray:
+        Tn = np.linalg.inv(T_world_norm)
+        u = cloud_world_m @ Tn[:3, :3].T + Tn[:3, 3]  # the cloud in the template's normalised frame
+        M = np.eye(4)
+        within = self.cfg.keep_within_m / self.scale_m
+        for _ in range(self.cfg.iterations):
+            v = u @ M[:3, :3].T + M[:3, 3]
+            d, i = self.tree.query(v)
+            keep = d <= max(within, float(np.quantile(d, self.cfg.keep_fraction)))
+            if self.cfg.point_to_plane:
+                M = _point_to_plane_step(v[keep], self.points[i[keep]], self.normals[i[keep]]) @ M
+            else:
+                M = _kabsch(u[keep], self.points[i[keep]])
+        # x ↦ M T⁻¹ x is the refined normalised coordinate, so the refined pose is T M⁻¹.
+        return T_world_norm @ np.linalg.inv(M)

@@ -1,0 +1,60 @@
+"""The template-pose refinement (trimmed ICP from the network's estimate): properties on synthetic clouds."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dualmanip.geometric.refine import RefineConfig, TemplateRefiner
+from dualmanip.sim.geometry import make_T, rotation_angle_rad, transform_points
+from dualmanip.sim.tasks.common import yaw_matrix
+
+
+def _box_surface(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Points on an asymmetric box's surface (no symmetry for ICP to slide along), normalised units, and
+    their outward normals."""
+    half = np.array([1.6, 0.9, 0.5])
+    p = rng.uniform(-1, 1, (n, 3)) * half
+    axis = rng.integers(3, size=n)
+    sign = np.sign(rng.uniform(-1, 1, n))
+    p[np.arange(n), axis] = sign * half[axis]
+    normals = np.zeros((n, 3))
+    normals[np.arange(n), axis] = sign
+    return p, normals
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    point_to_plane=st.booleans(),
+    seed=st.integers(0, 10_000),
+    yaw=st.floats(-0.15, 0.15),
+    shift=st.tuples(*[st.floats(-0.1, 0.1)] * 3),
+    scale=st.floats(0.03, 0.2),
+)
+def test_refinement_undoes_a_small_pose_error_on_a_partial_noisy_view(point_to_plane, seed, yaw, shift, scale):
+    """Start from a pose off by a few degrees and a tenth of the object's size; observe the top and two
+    sides only (a partial view) with 1 % noise: the refined pose is within 1 degree and 2 % of the size —
+    point-to-plane in its default 5 iterations, point-to-point in 30."""
+    rng = np.random.default_rng(seed)
+    tmpl, normals = _box_surface(1024, rng)
+    iters = RefineConfig().iterations if point_to_plane else 30
+    T_true = make_T(yaw_matrix(rng.uniform(-np.pi, np.pi)), rng.uniform(-1, 1, 3))
+    T_true[:3, :3] *= scale  # T_world_norm is a similarity: the template's scale
+    seen = tmpl[(tmpl[:, 2] > -0.49) & (tmpl[:, 0] > -1.59)]
+    cloud = transform_points(T_true, seen + rng.normal(0, 0.01, seen.shape))
+    T_start = T_true @ make_T(yaw_matrix(yaw), np.asarray(shift))
+    T = TemplateRefiner(tmpl, normals, scale, RefineConfig(point_to_plane=point_to_plane, iterations=iters))(
+        T_start, cloud
+    )
+    R, R_true = T[:3, :3] / scale, T_true[:3, :3] / scale
+    assert np.rad2deg(rotation_angle_rad(R, R_true)) < 1.0
+    assert np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 0.02 * scale
+
+
+def test_refinement_keeps_the_templates_scale():
+    rng = np.random.default_rng(0)
+    tmpl, normals = _box_surface(512, rng)
+    T = make_T(yaw_matrix(0.3), np.array([0.5, 0.0, 0.1]))
+    T[:3, :3] *= 0.07
+    out = TemplateRefiner(tmpl, normals, 0.07)(T, transform_points(T, tmpl))
+    np.testing.assert_allclose(np.cbrt(np.linalg.det(out[:3, :3])), 0.07, rtol=1e-9)
+    np.testing.assert_allclose(out, T, atol=1e-9)
