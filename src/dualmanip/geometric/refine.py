@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from dualmanip.geometric.samples import rigid_fit
 from dualmanip.types import FloatArray
 
 
@@ -28,16 +29,6 @@ class RefineConfig:
     point_to_plane: bool = True  # False: point-to-point (Kabsch on the matches)
     keep_fraction: float = 0.8  # each iteration fits the nearest 80 % of the observed points …
     keep_within_m: float = 0.01  # … and any other point this close to the template
-
-
-def _kabsch(src: FloatArray, dst: FloatArray) -> FloatArray:
-    ms, md = src.mean(0), dst.mean(0)
-    U, _, Vt = np.linalg.svd((src - ms).T @ (dst - md))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    M = np.eye(4)
-    M[:3, :3], M[:3, 3] = R, md - R @ ms
-    return M
 
 
 def _point_to_plane_step(src: FloatArray, dst: FloatArray, n: FloatArray) -> FloatArray:
@@ -73,6 +64,6 @@ class TemplateRefiner:
             if self.cfg.point_to_plane:
                 M = _point_to_plane_step(v[keep], self.points[i[keep]], self.normals[i[keep]]) @ M
             else:
-                M = _kabsch(u[keep], self.points[i[keep]])
+                M = rigid_fit(u[keep], self.points[i[keep]])
         # x ↦ M T⁻¹ x is the refined normalised coordinate, so the refined pose is T M⁻¹.
         return T_world_norm @ np.linalg.inv(M)
