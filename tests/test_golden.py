@@ -108,7 +108,7 @@ def test_rigid_readout_carries_the_contacts_by_the_template_pose(refine):
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
-def test_auto_readout_is_canonical_for_deformable_objects_and_rigid_otherwise(path):
+def test_auto_readout_is_rigid_for_rigid_objects_and_canonical_otherwise(path):
     from dataclasses import replace
 
     from dualmanip.sim.tasks.registry import get_task
@@ -116,6 +116,6 @@ def test_auto_readout_is_canonical_for_deformable_objects_and_rigid_otherwise(pa
     ck = load_checkpoint(path)
     task = get_task(ck.extra["task"])
     kind = task.catalogue().get(ck.object).kind
-    assert GeometricPath(ck).transfer == ("canonical" if kind == "deformable" else "rigid")
+    assert GeometricPath(ck).transfer == ("rigid" if kind == "rigid" else "canonical")
     assert GeometricPath(replace(ck, extra={})).transfer == "rigid"  # a checkpoint that names no task
     assert GeometricPath(ck, TrackerConfig(transfer="affinity")).transfer == "affinity"

@@ -53,7 +53,7 @@ class TrackerConfig:
     # "local-rigid": each contact moved by the rigid motion of its neighbourhood's correspondences;
     # "rigid": both contacts carried by the network's rigid estimate (R_t, τ_t) of the whole template
     # (the weighted Procrustes fit of all points' correspondences), refined by `refine`, seen or not;
-    # "auto": "canonical" for a deformable object, "rigid" for any other (or when the checkpoint names no task).
+    # "auto": "rigid" for a rigid object (or when the checkpoint names no task), "canonical" for any other.
     # Chosen by `dualmanip corr-eval` measurements (see the closing notes / README).
     transfer: Literal["auto", "canonical", "affinity", "local-rigid", "rigid"] = "auto"
     # "rigid": trimmed point-to-plane ICP of the observation onto the template from the network's pose (None:
@@ -397,9 +397,8 @@ class GeometricPath:
 
 
 def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
-    """The read-out "auto" stands for: "canonical" for a deformable object, "rigid" for rigid and articulated
-    ones (the grasped part moves with the template's dominant rigid motion) — as `dualmanip corr-eval`
-    measured (README, "Correspondence read-outs")."""
+    """The read-out "auto" stands for: "rigid" for a rigid object, "canonical" for articulated and deformable
+    ones — as `dualmanip corr-eval` and the benchmark measured (README, "Correspondence read-outs")."""
     if mode != "auto":
         return mode
     task = (ck.extra or {}).get("task")
@@ -412,7 +411,7 @@ def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
         kind = get_task(task).catalogue().get(ck.object).kind
     except DualManipError:
         return "rigid"
-    return "canonical" if kind == "deformable" else "rigid"
+    return "rigid" if kind == "rigid" else "canonical"
 
 
 def _rotation_of(T_similarity: FloatArray) -> FloatArray:
