@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
@@ -36,6 +36,9 @@ def test_recovers_a_pose_pinned_by_three_points(seed, yaw_deg):
     rng = np.random.default_rng(seed)
     T_true = make_T(random_rotation(rng), rng.uniform(-0.5, 0.5, 3))
     pts = rng.uniform(-0.1, 0.1, (3, 3))
+    # Three nearly collinear points leave the turn about their line ill-determined (seed 538: the triangle is
+    # 4 mm wide; pose off by 2e-6 with the residuals met): the input, not the solver, fails. Keep 2 cm.
+    assume(np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)[1] > 0.02)
     cs = ConstraintSet(tuple(PointPoint(p, T_true[:3, :3] @ p + T_true[:3, 3]) for p in pts), "test")
     R_ref = yaw_matrix(np.deg2rad(yaw_deg)) @ _turn(rng, np.deg2rad(100)) @ T_true[:3, :3]
     res = solve_pose(cs, np.eye(4), T_world_object_ref=make_T(R_ref, rng.uniform(-0.5, 0.5, 3)))
