@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from dualmanip.geometric.samples import rigid_fit
+from dualmanip.sim.geometry import make_T, transform_points
 from dualmanip.types import FloatArray
 
 
@@ -36,9 +37,7 @@ def _point_to_plane_step(src: FloatArray, dst: FloatArray, n: FloatArray) -> Flo
     A = np.hstack([np.cross(src, n), n])  # (K, 6): d/d(ω, t) of the signed plane distance
     b = np.einsum("ij,ij->i", dst - src, n)
     x, *_ = np.linalg.lstsq(A, b, rcond=None)
-    M = np.eye(4)
-    M[:3, :3], M[:3, 3] = Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]
-    return M
+    return make_T(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:])
 
 
 class TemplateRefiner:
@@ -53,12 +52,12 @@ class TemplateRefiner:
         self.scale_m, self.cfg = scale_m, cfg
 
     def __call__(self, T_world_norm: FloatArray, cloud_world_m: FloatArray) -> FloatArray:
-        Tn = np.linalg.inv(T_world_norm)
-        u = cloud_world_m @ Tn[:3, :3].T + Tn[:3, 3]  # the cloud in the template's normalised frame
+        Tn = np.asarray(np.linalg.inv(T_world_norm), dtype=np.float64)  # a similarity: not invert_T
+        u = transform_points(Tn, cloud_world_m)  # the cloud in the template's normalised frame
         M = np.eye(4)
         within = self.cfg.keep_within_m / self.scale_m
         for _ in range(self.cfg.iterations):
-            v = u @ M[:3, :3].T + M[:3, 3]
+            v = transform_points(M, u)
             d, i = self.tree.query(v)
             keep = d <= max(within, float(np.quantile(d, self.cfg.keep_fraction)))
             if self.cfg.point_to_plane:

@@ -291,6 +291,11 @@ class GeometricPath:
         """The template's pose for the "rigid" read-out: the network's, refined on the frame's cloud."""
         return corr.T_world_norm if self.refiner is None else self.refiner(corr.T_world_norm, corr.points_m)
 
+    def _fit_confidence(self, corr: Correspondence) -> float:
+        """Confidence in a contact placed by the template's estimated pose rather than matched to an observed
+        point: it halves per `canonical_tol_m` of the correspondence's residual."""
+        return float(0.5 ** (corr.residual_m / self.cfg.canonical_tol_m))
+
     def _local_fit(self, corr: Correspondence, Z: FloatArray, z_c: FloatArray) -> LocalFit | None:
         """The contact's neighbourhood fit (see :func:`local_fit`), widening the radius once when sparse."""
         for r in (self.cfg.local_radius_m, 2 * self.cfg.local_radius_m):
@@ -330,7 +335,7 @@ class GeometricPath:
             # Source contacts → template frame (source estimate) → world (this frame's estimate); trusted as
             # far as the fit is, like an unseen contact read from the adapted template.
             contacts = transform_points(self._rigid_pose(corr) @ self._T_norm_world_s, self.source.contacts_world_m)
-            cos = np.full(len(contacts), 0.5 ** (corr.residual_m / self.cfg.canonical_tol_m))
+            cos = np.full(len(contacts), self._fit_confidence(corr))
             mass = 1.0
             from_template = np.ones(len(contacts), bool)
         else:
@@ -350,7 +355,7 @@ class GeometricPath:
                 # An unseen contact: where the adapted template puts it, trusted as far as the fit is.
                 hidden = self.m_s[~observed]
                 contacts[~observed] = transform_points(corr.T_world_norm, corr.deformed_norm[hidden])
-                cos = np.where(observed, cos, 0.5 ** (corr.residual_m / self.cfg.canonical_tol_m))
+                cos = np.where(observed, cos, self._fit_confidence(corr))
             mass = float(np.clip(corr.row_mass[j[observed]].min(), 0, 1)) if observed.any() else 1.0
             from_template = ~observed
         t2 = time.perf_counter()
