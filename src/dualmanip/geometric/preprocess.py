@@ -1,7 +1,7 @@
 """Observation pre-processing for the geometric loop: segmented fused cloud → cleaned 1024 points.
 
-Per frame, in this order: drop non-finite points; statistical outlier removal on a k-NN graph (SciPy
-cKDTree: points whose mean neighbour distance is far above the cloud's typical one — flying pixels at
+Per frame, in this order: drop non-finite points; statistical outlier removal on a k-NN graph (a
+pykdtree k-d tree: points whose mean neighbour distance is far above the cloud's typical one — flying pixels at
 depth edges, stray pixels of a neighbour in the mask); then farthest-point sampling to ``n`` points (or
 sampling with replacement when fewer are visible, reported as such). Everything is vectorised; nothing
 here is reused across frames because the cloud changes every frame.
@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+from pykdtree.kdtree import KDTree
 
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.template import farthest_point_indices
@@ -53,7 +53,7 @@ def prepare_cloud(
     if len(idx) > cfg.max_input_points:
         idx = np.sort(rng.choice(idx, cfg.max_input_points, replace=False))
     sub = pts[idx]
-    d, _ = cKDTree(sub).query(sub, k=cfg.outlier_k + 1, workers=-1)
+    d, _ = KDTree(sub).query(sub, k=cfg.outlier_k + 1)
     mean_d = d[:, 1:].mean(axis=1)
     keep = mean_d < np.median(mean_d) + cfg.outlier_std * (np.std(mean_d) + 1e-9)
     idx, sub = idx[keep], sub[keep]

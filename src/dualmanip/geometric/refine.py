@@ -6,7 +6,7 @@ heading, which end is which — but its soft averaging leaves a bias of about a 
 iterations from that start remove it, as ICP does best when it starts close. The observation goes onto the
 template (every observed point has a counterpart on the whole template; the reverse is not true of a partial
 view), and the farthest points are trimmed each iteration so a moving limb or a stray pixel does not pull the
-fit. Point-to-plane converges in a few iterations where point-to-point needs tens (measured on the block:
+fit (pykdtree: a 1024-point query costs 0.14 ms here, SciPy's cKDTree 0.4 ms). Point-to-plane converges in a few iterations where point-to-point needs tens (measured on the block:
 10 point-to-point iterations left 6.1 mm median contact error, 30 left 4.7 mm). The template's k-d tree is
 built once per object, in its normalised frame.
 """
@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+from pykdtree.kdtree import KDTree
 from scipy.spatial.transform import Rotation
 
 from dualmanip.geometric.samples import rigid_fit
@@ -30,14 +30,25 @@ class RefineConfig:
     point_to_plane: bool = True  # False: point-to-point (Kabsch on the matches)
     keep_fraction: float = 0.8  # each iteration fits the nearest 80 % of the observed points …
     keep_within_m: float = 0.01  # … and any other point this close to the template
+    # Stop early once a point-to-plane step moves the template less than this (radians, and the template's
+    # normalised length unit — for the block 1e-4 is 3 µm): further iterations would not change the contacts.
+    converged: float = 1e-4
 
 
-def _point_to_plane_step(src: FloatArray, dst: FloatArray, n: FloatArray) -> FloatArray:
-    """The small rigid motion (4, 4) minimising Σ ((R src + t − dst) · n)², linearised in the rotation."""
-    A = np.hstack([np.cross(src, n), n])  # (K, 6): d/d(ω, t) of the signed plane distance
-    b = np.einsum("ij,ij->i", dst - src, n)
+def _point_to_plane_step(src: FloatArray, dst: FloatArray, n: FloatArray) -> tuple[FloatArray, float]:
+    """The small rigid motion (4, 4) minimising Σ ((R src + t − dst) · n)², linearised in the rotation, and
+    the step's size (the larger of its rotation, rad, and its translation). Least squares, not the normal
+    equations: a view of two faces of a box leaves a direction unconstrained, and the minimum-norm step
+    does not move along it."""
+    A = np.empty((len(src), 6))  # d/d(ω, t) of the signed plane distance: [src × n, n]
+    A[:, 0] = src[:, 1] * n[:, 2] - src[:, 2] * n[:, 1]
+    A[:, 1] = src[:, 2] * n[:, 0] - src[:, 0] * n[:, 2]
+    A[:, 2] = src[:, 0] * n[:, 1] - src[:, 1] * n[:, 0]
+    A[:, 3:] = n
+    b = ((dst - src) * n).sum(axis=1)
     x, *_ = np.linalg.lstsq(A, b, rcond=None)
-    return make_T(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:])
+    size = max(float(np.linalg.norm(x[:3])), float(np.linalg.norm(x[3:])))
+    return make_T(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]), size
 
 
 class TemplateRefiner:
@@ -48,7 +59,7 @@ class TemplateRefiner:
     ) -> None:
         self.points = np.asarray(template_normalized, float)
         self.normals = np.asarray(normals, float)
-        self.tree = cKDTree(self.points)
+        self.tree = KDTree(self.points)
         self.scale_m, self.cfg = scale_m, cfg
 
     def __call__(self, T_world_norm: FloatArray, cloud_world_m: FloatArray) -> FloatArray:
@@ -56,12 +67,16 @@ class TemplateRefiner:
         u = transform_points(Tn, cloud_world_m)  # the cloud in the template's normalised frame
         M = np.eye(4)
         within = self.cfg.keep_within_m / self.scale_m
+        kth = min(len(u) - 1, int(np.ceil(self.cfg.keep_fraction * (len(u) - 1))))
         for _ in range(self.cfg.iterations):
             v = transform_points(M, u)
             d, i = self.tree.query(v)
-            keep = d <= max(within, float(np.quantile(d, self.cfg.keep_fraction)))
+            keep = d <= max(within, float(np.partition(d, kth)[kth]))
             if self.cfg.point_to_plane:
-                M = _point_to_plane_step(v[keep], self.points[i[keep]], self.normals[i[keep]]) @ M
+                step, size = _point_to_plane_step(v[keep], self.points[i[keep]], self.normals[i[keep]])
+                M = step @ M
+                if size < self.cfg.converged:
+                    break
             else:
                 M = rigid_fit(u[keep], self.points[i[keep]])
         # x ↦ M T⁻¹ x is the refined normalised coordinate, so the refined pose is T M⁻¹.

@@ -92,10 +92,16 @@ def scaling_sinkhorn(
     *,
     balanced: bool = False,
     grad_iterations: int | None = None,
+    overwrite_scores: bool = False,
 ) -> torch.Tensor:
-    """The same fixed point as :func:`log_sinkhorn` by alternating scalings of ``exp(scores - max)``."""
+    """The same fixed point as :func:`log_sinkhorn` by alternating scalings of ``exp(scores - max)``.
+
+    ``overwrite_scores``: at inference (no autograd) with the dustbin, ``scores`` may be reused as the
+    output's storage (for a caller whose scores are a temporary)."""
     b, n, m = scores.shape
     inference = not torch.is_grad_enabled()  # then K is built and scaled in place: no 4 MB temporaries
+    if inference and not balanced:
+        return _scaling_dustbin(scores, dustbin, iterations, overwrite_scores)
     z = scores if balanced else _augment(scores, dustbin)
     if inference:
         K = (z.clone() if balanced else z).sub_(z.amax(dim=(1, 2), keepdim=True)).exp_()
@@ -125,3 +131,30 @@ def scaling_sinkhorn(
         return P if balanced else P[:, :n, :m]
     P = u.unsqueeze(2) * K * v.unsqueeze(1)
     return P * scale if balanced else P[:, :n, :m] * scale
+
+
+def _scaling_dustbin(scores: torch.Tensor, dustbin: torch.Tensor, iterations: int, overwrite: bool) -> torch.Tensor:
+    """:func:`scaling_sinkhorn` with a dustbin, at inference: the same iterations without building the
+    augmented (N+1, M+1) kernel. Its dustbin row and column are one constant ``k_d``, so their products are
+    sums: ``K_aug v = [K v_m + k_d v_d ; k_d (Σ v_m + v_d)]``. With ``overwrite`` the scores' storage
+    becomes the returned assignment: a frame then costs one pass to exponentiate, two mat-vecs per
+    iteration and one pass to scale, with no (N, M) temporary.
+    """
+    b, n, m = scores.shape
+    shift = torch.maximum(scores.amax(dim=(1, 2)), dustbin.detach()).view(b, 1, 1)
+    K = (scores.sub_(shift) if overwrite else scores - shift).exp_()  # (B, N, M)
+    kd = torch.exp(dustbin.detach() - shift).view(b, 1)  # (B, 1): every dustbin entry of the kernel
+    log_a, log_b = _marginals(n, m, scores.device, scores.dtype)
+    a, bb = torch.exp(log_a), torch.exp(log_b)
+    a_n, a_d, b_m, b_d = a[:n], a[n], bb[:m], bb[m]
+    tiny = torch.finfo(scores.dtype).tiny
+    v_m = torch.ones(b, m, dtype=scores.dtype, device=scores.device)
+    v_d = torch.ones(b, 1, dtype=scores.dtype, device=scores.device)
+    Kt = K.transpose(1, 2)
+    u_n = a_n / (torch.bmm(K, v_m.unsqueeze(2)).squeeze(2) + kd * v_d + tiny)
+    for _ in range(iterations):
+        u_n = a_n / (torch.bmm(K, v_m.unsqueeze(2)).squeeze(2) + kd * v_d + tiny)
+        u_d = a_d / (kd * (v_m.sum(1, keepdim=True) + v_d) + tiny)
+        v_m = b_m / (torch.bmm(Kt, u_n.unsqueeze(2)).squeeze(2) + kd * u_d + tiny)
+        v_d = b_d / (kd * (u_n.sum(1, keepdim=True) + u_d) + tiny)
+    return K.mul_((u_n * (n + m)).unsqueeze(2)).mul_(v_m.unsqueeze(1))

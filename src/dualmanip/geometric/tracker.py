@@ -166,21 +166,25 @@ class GeometricPath:
             )
             t3 = time.perf_counter()
             mass = A.sum(2)
-            A_n = A / mass.clamp_min(1e-12).unsqueeze(2)  # rows renormalised: the dustbin share dropped
-            Z = A_n @ self.P_ref.expand(k, -1, -1)
-            from dualmanip.geometric.network import weighted_procrustes
-
-            R, t = weighted_procrustes(Z, x, mass)
-            resid = ((Z @ R.transpose(1, 2) + t.unsqueeze(1) - x).norm(dim=2) * mass).sum(1) / mass.sum(1)
+            inv_mass = 1.0 / mass.clamp_min(1e-12).unsqueeze(2)  # rows renormalised: the dustbin share dropped
             # The paper's adapted template P̂_ref = (P_ref + ΔP_ref) Rᵀ + τ and X = Â P̂_ref: a bending or
             # re-posed object is explained by the deformation head, not only by the rigid fit. It serves the
             # residual and the read-out of unseen contacts; with neither, the head is not run.
             deformed = None
             if self.cfg.deformed_residual or self.cfg.hidden_contact_m is not None:
                 deformed = self.P_ref + self._deform(g_obs)
+            P_ref = self.P_ref.expand(k, -1, -1)
+            # Â P_ref and Â (P_ref + ΔP) in one product, without materialising the row-normalised Â (rows
+            # of Â sum to one, so Â P̂_ref = (Â (P_ref + ΔP)) Rᵀ + τ).
+            AP = A @ (P_ref if deformed is None else torch.cat([P_ref, deformed], dim=2)) * inv_mass
+            Z = AP[..., :3]
+            from dualmanip.geometric.network import weighted_procrustes
+
+            R, t = weighted_procrustes(Z, x, mass)
+            resid = ((Z @ R.transpose(1, 2) + t.unsqueeze(1) - x).norm(dim=2) * mass).sum(1) / mass.sum(1)
             if self.cfg.deformed_residual and deformed is not None:
                 # The residual is the better of the two (the head may also predict a poor ΔP).
-                X = A_n @ (deformed @ R.transpose(1, 2) + t.unsqueeze(1))
+                X = AP[..., 3:] @ R.transpose(1, 2) + t.unsqueeze(1)
                 resid = torch.minimum(resid, ((X - x).norm(dim=2) * mass).sum(1) / mass.sum(1))
         out = []
         for i in range(k):
