@@ -103,8 +103,10 @@ def test_rigid_readout_carries_the_contacts_by_the_template_pose(refine):
         estimated = path.last.T_world_norm @ np.linalg.inv(T_s)
         np.testing.assert_allclose(res.contacts_world_m, transform_points(estimated, contacts), atol=1e-9)
         assert err < 0.006  # measured 3.1 and 3.4 mm (block fish checkpoint, whole-surface cloud)
-    else:  # the cloud is the template's own points moved: the refinement recovers the motion exactly
+    else:  # the cloud is the template's own points moved: the refinement recovers the motion exactly …
         assert err < 1e-6
+        # … and the confidence is the refined fit's (RMS ≈ 0), not the network's soft-correspondence residual
+        assert res.confidence > 0.99 > path._fit_confidence(res.residual_m)
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)

@@ -58,3 +58,18 @@ def test_refinement_keeps_the_templates_scale():
     out = TemplateRefiner(tmpl, normals, 0.07)(T, transform_points(T, tmpl))
     np.testing.assert_allclose(np.cbrt(np.linalg.det(out[:3, :3])), 0.07, rtol=1e-9)
     np.testing.assert_allclose(out, T, atol=1e-9)
+
+
+def test_the_fits_rms_is_the_clouds_distance_to_the_posed_template():
+    """``fit`` reports the refined pose's RMS distance (m) of the kept points to the template: zero for the
+    template's own points, about the noise for a noisy copy, and the points it kept."""
+    rng = np.random.default_rng(1)
+    tmpl, normals = _box_surface(1024, rng)
+    T = make_T(yaw_matrix(-0.4), np.array([0.2, 0.1, 0.0]))
+    T[:3, :3] *= 0.05
+    refiner = TemplateRefiner(tmpl, normals, 0.05)
+    exact = refiner.fit(T, transform_points(T, tmpl))
+    assert exact.rms_m < 1e-9 and exact.n_kept == len(tmpl)
+    # 1 mm per axis at this scale: an RMS 3-D offset of √3 mm, of which the nearest template point takes some
+    noisy = refiner.fit(T, transform_points(T, tmpl + rng.normal(0, 0.02, tmpl.shape)))
+    assert 0.5e-3 < noisy.rms_m < np.sqrt(3) * 1e-3

@@ -33,6 +33,7 @@ class RefineConfig:
     # Stop early once a point-to-plane step moves the template less than this (radians, and the template's
     # normalised length unit — for the block 1e-4 is 3 µm): further iterations would not change the contacts.
     converged: float = 1e-4
+    min_points: int = 12  # fewer kept points than this: the pose is left where it is
 
 
 def _point_to_plane_step(src: FloatArray, dst: FloatArray, n: FloatArray) -> tuple[FloatArray, float]:
@@ -51,6 +52,13 @@ def _point_to_plane_step(src: FloatArray, dst: FloatArray, n: FloatArray) -> tup
     return make_T(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]), size
 
 
+@dataclass(frozen=True)
+class RefinedPose:
+    T_world_norm: FloatArray  # the refined pose (a similarity: the template's normalised frame → world)
+    rms_m: float  # RMS distance of the kept observed points to their nearest template points, after the fit
+    n_kept: int  # observed points the last iteration kept
+
+
 class TemplateRefiner:
     """Refines ``T_world_norm`` (the template's normalised frame → world, a similarity) on one cloud."""
 
@@ -63,15 +71,21 @@ class TemplateRefiner:
         self.scale_m, self.cfg = scale_m, cfg
 
     def __call__(self, T_world_norm: FloatArray, cloud_world_m: FloatArray) -> FloatArray:
+        return self.fit(T_world_norm, cloud_world_m).T_world_norm
+
+    def fit(self, T_world_norm: FloatArray, cloud_world_m: FloatArray) -> RefinedPose:
         Tn = np.asarray(np.linalg.inv(T_world_norm), dtype=np.float64)  # a similarity: not invert_T
         u = transform_points(Tn, cloud_world_m)  # the cloud in the template's normalised frame
         M = np.eye(4)
         within = self.cfg.keep_within_m / self.scale_m
         kth = min(len(u) - 1, int(np.ceil(self.cfg.keep_fraction * (len(u) - 1))))
+        keep = np.zeros(len(u), bool)
         for _ in range(self.cfg.iterations):
             v = transform_points(M, u)
             d, i = self.tree.query(v)
             keep = d <= max(within, float(np.partition(d, kth)[kth]))
+            if keep.sum() < self.cfg.min_points:
+                break
             if self.cfg.point_to_plane:
                 step, size = _point_to_plane_step(v[keep], self.points[i[keep]], self.normals[i[keep]])
                 M = step @ M
@@ -80,4 +94,8 @@ class TemplateRefiner:
             else:
                 M = rigid_fit(u[keep], self.points[i[keep]])
         # x ↦ M T⁻¹ x is the refined normalised coordinate, so the refined pose is T M⁻¹.
-        return T_world_norm @ np.linalg.inv(M)
+        v = transform_points(M, u)
+        d, _ = self.tree.query(v)
+        kept = d <= max(within, float(np.partition(d, kth)[kth]))
+        rms = float(np.sqrt(np.mean(d[kept] ** 2))) * self.scale_m if kept.any() else float("inf")
+        return RefinedPose(T_world_norm @ np.linalg.inv(M), rms, int(kept.sum()))

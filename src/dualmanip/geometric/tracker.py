@@ -65,7 +65,11 @@ class TrackerConfig:
     # axis is rotated by the network's rigid estimate instead (see reconstruct_grasp).
     min_contact_separation_m: float = 0.02
     threads: int | None = None  # torch intra-op threads; None: $DUALMANIP_TORCH_THREADS, else 2
-    iterations: int | None = None  # Sinkhorn iterations at run time (None: the checkpoint's own, 15)
+    # Sinkhorn iterations at run time (None: the checkpoint's own, 15). Five: measured by `dualmanip corr-eval`
+    # on the same frames, 5 and 15 are within noise of each other (block fish single-change 2.6 / 6.7 vs
+    # 3.1 / 6.7 mm, continuous 2.1 / 3.6 vs 2.2 / 3.6; toy 26.3 both; snake 22.9 / 60.9 vs 26.0 / 57.3) and
+    # 5 saves 3 ms a frame.
+    iterations: int | None = 5
     sinkhorn: Literal["dustbin", "balanced"] = "dustbin"  # balanced: no dustbin (for the measured comparison)
     # Residual (reliability check, warm-start re-initialisation) of the deformation-adapted template X_t as
     # well as of the rigid fit: the smaller counts. False: rigid only (the earlier behaviour).
@@ -277,7 +281,7 @@ class GeometricPath:
         self.T_world_norm = corr.T_world_norm
         self._R_world_norm_s = _rotation_of(corr.T_world_norm)
         # "rigid": the source's (refined) template pose, to carry the contacts in the template's frame
-        self._T_norm_world_s = np.linalg.inv(self._rigid_pose(corr))
+        self._T_norm_world_s = np.linalg.inv(self._rigid_pose(corr)[0])
         self.source = make_source_grasp(T_world_grasp, contacts_world_m)
         self.rows_s = contact_rows(corr.A, corr.points_m, contacts_world_m)
         self.z_s = contact_canonical(self.rows_s, self.template.points_m)
@@ -291,14 +295,19 @@ class GeometricPath:
             self.fits_s = [f for f in fits if f is not None]
         return corr
 
-    def _rigid_pose(self, corr: Correspondence) -> FloatArray:
-        """The template's pose for the "rigid" read-out: the network's, refined on the frame's cloud."""
-        return corr.T_world_norm if self.refiner is None else self.refiner(corr.T_world_norm, corr.points_m)
+    def _rigid_pose(self, corr: Correspondence) -> tuple[FloatArray, float]:
+        """The template's pose for the "rigid" read-out — the network's, refined on the frame's cloud — and the
+        fit's RMS distance (m) of the observed points to the posed template (the network's residual when
+        there is no refinement)."""
+        if self.refiner is None:
+            return corr.T_world_norm, corr.residual_m
+        fit = self.refiner.fit(corr.T_world_norm, corr.points_m)
+        return fit.T_world_norm, fit.rms_m
 
-    def _fit_confidence(self, corr: Correspondence) -> float:
+    def _fit_confidence(self, residual_m: float) -> float:
         """Confidence in a contact placed by the template's estimated pose rather than matched to an observed
-        point: it halves per `canonical_tol_m` of the correspondence's residual."""
-        return float(0.5 ** (corr.residual_m / self.cfg.canonical_tol_m))
+        point: it halves per `canonical_tol_m` of the pose's residual."""
+        return float(0.5 ** (residual_m / self.cfg.canonical_tol_m))
 
     def _local_fit(self, corr: Correspondence, Z: FloatArray, z_c: FloatArray) -> LocalFit | None:
         """The contact's neighbourhood fit (see :func:`local_fit`), widening the radius once when sparse."""
@@ -338,8 +347,12 @@ class GeometricPath:
         elif self.transfer == "rigid":
             # Source contacts → template frame (source estimate) → world (this frame's estimate); trusted as
             # far as the fit is, like an unseen contact read from the adapted template.
-            contacts = transform_points(self._rigid_pose(corr) @ self._T_norm_world_s, self.source.contacts_world_m)
-            cos = np.full(len(contacts), self._fit_confidence(corr))
+            # The confidence is the refined fit's: the network's residual measures its soft correspondences,
+            # which are a centimetre off where the refined pose is within millimetres (block fish,
+            # single-change: residual 14 mm, ICP RMS 2.4 mm, contacts 1.3 mm off).
+            T_world_norm, rms_m = self._rigid_pose(corr)
+            contacts = transform_points(T_world_norm @ self._T_norm_world_s, self.source.contacts_world_m)
+            cos = np.full(len(contacts), self._fit_confidence(rms_m))
             mass = 1.0
             from_template = np.ones(len(contacts), bool)
         else:
@@ -359,7 +372,7 @@ class GeometricPath:
                 # An unseen contact: where the adapted template puts it, trusted as far as the fit is.
                 hidden = self.m_s[~observed]
                 contacts[~observed] = transform_points(corr.T_world_norm, corr.deformed_norm[hidden])
-                cos = np.where(observed, cos, self._fit_confidence(corr))
+                cos = np.where(observed, cos, self._fit_confidence(corr.residual_m))
             mass = float(np.clip(corr.row_mass[j[observed]].min(), 0, 1)) if observed.any() else 1.0
             from_template = ~observed
         t2 = time.perf_counter()
