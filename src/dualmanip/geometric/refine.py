@@ -6,8 +6,8 @@ heading, which end is which — but its soft averaging leaves a bias of about a 
 iterations from that start remove it, as ICP does best when it starts close. The observation goes onto the
 template (every observed point has a counterpart on the whole template; the reverse is not true of a partial
 view), and the farthest points are trimmed each iteration so a moving limb or a stray pixel does not pull the
-fit (pykdtree: a 1024-point query costs 0.14 ms here, SciPy's cKDTree 0.4 ms). Point-to-plane converges in a few iterations where point-to-point needs tens (measured on the block:
-10 point-to-point iterations left 6.1 mm median contact error, 30 left 4.7 mm). The template's k-d tree is
+fit (pykdtree: a 1024-point query costs 0.14 ms here, SciPy's cKDTree 0.4 ms). Point-to-plane converges
+in a few iterations where point-to-point needs tens (measured on the block: 10 point-to-point iterations left 6.1 mm median contact error, 30 left 4.7 mm). The template's k-d tree is
 built once per object, in its normalised frame.
 """
 
@@ -79,11 +79,14 @@ class TemplateRefiner:
         M = np.eye(4)
         within = self.cfg.keep_within_m / self.scale_m
         kth = min(len(u) - 1, int(np.ceil(self.cfg.keep_fraction * (len(u) - 1))))
-        keep = np.zeros(len(u), bool)
+
+        def trimmed(d: FloatArray) -> np.ndarray:  # the nearest `keep_fraction`, and any within `keep_within_m`
+            return d <= max(within, float(np.partition(d, kth)[kth]))
+
         for _ in range(self.cfg.iterations):
             v = transform_points(M, u)
             d, i = self.tree.query(v)
-            keep = d <= max(within, float(np.partition(d, kth)[kth]))
+            keep = trimmed(d)
             if keep.sum() < self.cfg.min_points:
                 break
             if self.cfg.point_to_plane:
@@ -94,8 +97,7 @@ class TemplateRefiner:
             else:
                 M = rigid_fit(u[keep], self.points[i[keep]])
         # x ↦ M T⁻¹ x is the refined normalised coordinate, so the refined pose is T M⁻¹.
-        v = transform_points(M, u)
-        d, _ = self.tree.query(v)
-        kept = d <= max(within, float(np.partition(d, kth)[kth]))
+        d, _ = self.tree.query(transform_points(M, u))  # the residual at the final pose
+        kept = trimmed(d)
         rms = float(np.sqrt(np.mean(d[kept] ** 2))) * self.scale_m if kept.any() else float("inf")
         return RefinedPose(T_world_norm @ np.linalg.inv(M), rms, int(kept.sum()))
