@@ -119,6 +119,20 @@ def test_a_tiny_network_overfits_one_pair():
     assert losses[-1] < losses[0] / 10
 
 
+def test_the_encoder_is_permutation_equivariant():
+    # Point order carries no information: permuting the cloud permutes its features and leaves the global
+    # feature as it is.
+    torch.manual_seed(0)
+    net = CorrespondenceNet(NetConfig(width=16, feature_dim=16, knn=8)).eval()
+    P = torch.randn(1, 200, 3)
+    perm = torch.randperm(200)
+    with torch.no_grad():
+        F, g = net.encode(P)
+        Fp, gp = net.encode(P[:, perm])
+    assert torch.allclose(Fp, F[:, perm], atol=1e-5)
+    assert torch.allclose(gp, g, atol=1e-5)
+
+
 def test_transfer_returns_the_right_contacts_on_a_known_correspondence():
     rng = np.random.default_rng(0)
     m = 50

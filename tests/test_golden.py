@@ -110,7 +110,7 @@ def test_rigid_readout_carries_the_contacts_by_the_template_pose(refine):
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
-def test_auto_readout_is_rigid_for_rigid_objects_and_canonical_otherwise(path):
+def test_auto_readout_is_rigid_part_rigid_or_canonical_by_the_objects_kind(path):
     from dataclasses import replace
 
     from dualmanip.sim.tasks.registry import get_task
@@ -118,6 +118,32 @@ def test_auto_readout_is_rigid_for_rigid_objects_and_canonical_otherwise(path):
     ck = load_checkpoint(path)
     task = get_task(ck.extra["task"])
     kind = task.catalogue().get(ck.object).kind
-    assert GeometricPath(ck).transfer == ("rigid" if kind == "rigid" else "canonical")
+    assert GeometricPath(ck).transfer == {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "canonical")
     assert GeometricPath(replace(ck, extra={})).transfer == "rigid"  # a checkpoint that names no task
     assert GeometricPath(ck, TrackerConfig(transfer="affinity")).transfer == "affinity"
+
+
+def test_part_rigid_readout_refines_on_the_grasped_part_only():
+    """The toy, grasped on its torso: "part-rigid" builds the torso's refinement (the geoms of the contacts'
+    template points, a strict subset of the figure) at set_grasp and carries the contacts by the torso's
+    pose, which, for a rigid motion of the whole figure, is the motion itself."""
+    from dualmanip.geometric.transfer import contacts_from_grasp
+
+    ck = load_checkpoint(CHECKPOINT_DIR / "ultraman_toy.pt")
+    pts, c = ck.template.points_m, ck.template.center_m
+    T_grasp = T_KNOWN @ make_T(np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]]), c)  # pads on chest and back
+    source = transform_points(T_KNOWN, pts)
+    contacts = contacts_from_grasp(T_grasp, source)
+    path = GeometricPath(ck, TrackerConfig(transfer="part-rigid"), seed=0)
+    path.set_grasp(source, T_grasp, contacts)
+    assert path.part is not None and 0 < path.part.mask.sum() < len(pts)
+    local = transform_points(np.linalg.inv(T_KNOWN), contacts)  # the contacts in the template's frame
+    touched = {int(ck.template.geom_ids[np.argmin(np.linalg.norm(pts - p, axis=1))]) for p in local}
+    assert set(ck.template.geom_ids[path.part.mask].tolist()) == touched
+    centre = source.mean(axis=0)
+    motion = make_T(yaw_matrix(0.2), centre - yaw_matrix(0.2) @ centre + np.array([0.01, 0.02, 0.0]))
+    res = path.update(transform_points(motion, source))
+    assert res.ok and res.contacts_world_m is not None
+    assert np.linalg.norm(res.contacts_world_m - transform_points(motion, contacts), axis=1).max() < 1e-4
+    path.reset()
+    assert path.part is None

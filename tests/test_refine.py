@@ -3,8 +3,9 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
-from dualmanip.geometric.refine import RefineConfig, TemplateRefiner
+from dualmanip.geometric.refine import PartRefiner, RefineConfig, TemplateRefiner
 from dualmanip.sim.geometry import make_T, rotation_angle_rad, transform_points
 from dualmanip.sim.tasks.common import yaw_matrix
 
@@ -73,3 +74,51 @@ def test_the_fits_rms_is_the_clouds_distance_to_the_posed_template():
     # 1 mm per axis at this scale: an RMS 3-D offset of √3 mm, of which the nearest template point takes some
     noisy = refiner.fit(T, transform_points(T, tmpl + rng.normal(0, 0.02, tmpl.shape)))
     assert 0.5e-3 < noisy.rms_m < np.sqrt(3) * 1e-3
+
+
+def test_the_part_refinement_recovers_the_grasped_part_of_an_articulated_object():
+    """Two boxes joined at a hinge: the torso (the grasped part) moves by a small pose error, the limb also
+    swings 35 degrees about the hinge. The whole-template fit compromises between the two; refined again on
+    the torso alone (`PartRefiner`), the pose is the torso's within 1 degree and 1 % of the size."""
+    rng = np.random.default_rng(3)
+    torso, n_t = _box_surface(700, rng)
+    limb, n_l = _box_surface(500, rng)
+    limb, n_l = limb * [0.5, 0.5, 1.2] + [0.0, 1.6, 0.0], n_l  # a long thin box beside the torso
+    tmpl = np.vstack([torso, limb])
+    normals = np.vstack([n_t, n_l / np.linalg.norm(n_l, axis=1, keepdims=True)])
+    is_torso = np.arange(len(tmpl)) < len(torso)
+    hinge = np.array([0.0, 1.0, 0.5])
+    swing = make_T(Rotation.from_euler("y", 35, degrees=True).as_matrix(), np.zeros(3))
+    limb_posed = transform_points(make_T(np.eye(3), hinge) @ swing @ make_T(np.eye(3), -hinge), limb)
+    scale = 0.05
+    T_true = make_T(yaw_matrix(0.7), np.array([0.4, -0.2, 0.1]))
+    T_true[:3, :3] *= scale
+    posed = np.vstack([torso, limb_posed])
+    seen = posed[posed[:, 2] > -0.45]  # the top and the sides
+    cloud = transform_points(T_true, seen + rng.normal(0, 0.005, seen.shape))
+    T_start = T_true @ make_T(yaw_matrix(0.05), np.array([0.05, -0.03, 0.02]))
+    whole_refiner = TemplateRefiner(tmpl, normals, scale)
+    whole = whole_refiner.fit(T_start, cloud)
+    part = PartRefiner(whole_refiner, is_torso, margin_m=0.1 * scale).fit(whole, cloud)
+
+    def errors(T: np.ndarray) -> tuple[float, float]:
+        R, R_true = T[:3, :3] / scale, T_true[:3, :3] / scale
+        return np.rad2deg(rotation_angle_rad(R, R_true)), float(np.linalg.norm(T[:3, 3] - T_true[:3, 3])) / scale
+
+    deg, shift = errors(part.T_world_norm)
+    assert deg < 1.0 and shift < 0.01
+    whole_deg, whole_shift = errors(whole.T_world_norm)  # the whole-template fit's compromise is far worse
+    assert whole_deg > 5 * deg and whole_shift > 5 * shift
+
+
+def test_a_hidden_part_leaves_the_whole_templates_pose():
+    """No observed point near the part (it is out of view): the whole template's fit comes back unchanged."""
+    rng = np.random.default_rng(4)
+    tmpl, normals = _box_surface(800, rng)
+    T = make_T(yaw_matrix(0.2), np.zeros(3))
+    T[:3, :3] *= 0.05
+    refiner = TemplateRefiner(tmpl, normals, 0.05)
+    part_mask = tmpl[:, 0] > 1.0  # the +x end
+    cloud = transform_points(T, tmpl[tmpl[:, 0] < 0.0])  # only the -x half is seen
+    whole = refiner.fit(T, cloud)
+    assert PartRefiner(refiner, part_mask, margin_m=0.005).fit(whole, cloud) is whole

@@ -101,3 +101,39 @@ class TemplateRefiner:
         kept = trimmed(d)
         rms = float(np.sqrt(np.mean(d[kept] ** 2))) * self.scale_m if kept.any() else float("inf")
         return RefinedPose(T_world_norm @ np.linalg.inv(M), rms, int(kept.sum()))
+
+
+class PartRefiner:
+    """Refines a whole-template pose on one rigid part of an articulated object: the template points of
+    ``part_mask`` (M,) — the part the grasp's contacts lie on — and the observed points that the whole-template
+    pose puts within ``margin_m`` of them (nearer to them than to any other part).
+
+    The whole-template fit of an articulated object is a compromise between its parts: on the Ultraman toy
+    the trimmed ICP of the whole figure leaves the torso, which the grasp holds, several millimetres off
+    when the arms and legs are re-posed. Started from that compromise, ICP on the part alone removes it.
+    """
+
+    def __init__(
+        self,
+        whole: TemplateRefiner,
+        part_mask: np.ndarray,
+        *,
+        margin_m: float,
+        cfg: RefineConfig = RefineConfig(iterations=10),
+    ) -> None:
+        self.whole, self.mask, self.margin_m = whole, np.asarray(part_mask, bool), margin_m
+        self.part = TemplateRefiner(whole.points[self.mask], whole.normals[self.mask], whole.scale_m, cfg)
+
+    def select(self, T_world_norm: FloatArray, cloud_world_m: FloatArray) -> np.ndarray:
+        """(N,) the observed points that belong to the part under the whole-template pose ``T_world_norm``."""
+        u = transform_points(np.asarray(np.linalg.inv(T_world_norm), dtype=np.float64), cloud_world_m)
+        d, i = self.whole.tree.query(u)
+        return self.mask[i] & (d * self.whole.scale_m <= self.margin_m)
+
+    def fit(self, whole: RefinedPose, cloud_world_m: FloatArray) -> RefinedPose:
+        """The part's refined pose from the whole template's; ``whole`` itself when too few observed points
+        belong to the part (it is hidden on this frame)."""
+        sel = self.select(whole.T_world_norm, cloud_world_m)
+        if sel.sum() < max(self.part.cfg.min_points, 30):
+            return whole
+        return self.part.fit(whole.T_world_norm, cloud_world_m[sel])

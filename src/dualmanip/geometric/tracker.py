@@ -22,7 +22,7 @@ from torch import nn
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import Checkpoint
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
-from dualmanip.geometric.refine import RefineConfig, TemplateRefiner
+from dualmanip.geometric.refine import PartRefiner, RefineConfig, TemplateRefiner
 from dualmanip.geometric.samples import normalizer
 from dualmanip.geometric.transfer import (
     LocalFit,
@@ -53,12 +53,20 @@ class TrackerConfig:
     # "local-rigid": each contact moved by the rigid motion of its neighbourhood's correspondences;
     # "rigid": both contacts carried by the network's rigid estimate (R_t, τ_t) of the whole template
     # (the weighted Procrustes fit of all points' correspondences), refined by `refine`, seen or not;
-    # "auto": "rigid" for a rigid object (or when the checkpoint names no task), "canonical" for any other.
+    # "part-rigid": "rigid", then the pose refined again on the part the contacts lie on (the template points
+    # of their geoms; `PartRefiner`) — for an articulated object, whose whole-template fit compromises between
+    # parts that moved differently;
+    # "auto": "rigid" for a rigid object (or when the checkpoint names no task), "part-rigid" for an
+    # articulated one, "canonical" for a deformable one.
     # Chosen by `dualmanip corr-eval` measurements (see the closing notes / README).
-    transfer: Literal["auto", "canonical", "affinity", "local-rigid", "rigid"] = "auto"
+    transfer: Literal["auto", "canonical", "affinity", "local-rigid", "rigid", "part-rigid"] = "auto"
     # "rigid": trimmed point-to-plane ICP of the observation onto the template from the network's pose (None:
     # the network's pose as it is)
     refine: RefineConfig | None = field(default_factory=RefineConfig)
+    # "part-rigid": the part's own refinement, and how near (under the whole-template pose) an observed point
+    # must be to the part's template points to count as the part's
+    part_refine: RefineConfig = field(default_factory=lambda: RefineConfig(iterations=10))
+    part_margin_m: float = 0.02
     local_radius_m: float = 0.03  # "local-rigid": the neighbourhood (canonical distance) of each contact
     canonical_tol_m: float = 0.01  # canonical-coordinate mismatch at which confidence halves
     # Contacts closer than this (a thin part's two faces) give no closing direction: the source's closing
@@ -137,9 +145,10 @@ class GeometricPath:
         self.transfer = _resolve_transfer(config.transfer, checkpoint)
         self.refiner = (
             TemplateRefiner(self.template.normalized, self.template.normals, self.template.scale_m, config.refine)
-            if self.transfer == "rigid" and config.refine is not None
+            if self.transfer in ("rigid", "part-rigid") and config.refine is not None
             else None
         )
+        self.part: PartRefiner | None = None  # "part-rigid": the grasped part's refinement (once per grasp)
         self.T_world_norm: FloatArray | None = None
         self.source: SourceGrasp | None = None
         self.rows_s: FloatArray | None = None
@@ -270,7 +279,7 @@ class GeometricPath:
     def reset(self) -> None:
         """Forget the warm start and the grasp (a new object or a new episode)."""
         self.T_world_norm, self.source, self.rows_s, self.last = None, None, None, None
-        self.z_s, self.last_canonical, self.fits_s = None, None, []
+        self.z_s, self.last_canonical, self.fits_s, self.part = None, None, [], None
 
     # -- grasp -------------------------------------------------------------------------------------------
     def set_grasp(
@@ -280,6 +289,9 @@ class GeometricPath:
         corr, _, _ = self.correspond(cloud_world_m)
         self.T_world_norm = corr.T_world_norm
         self._R_world_norm_s = _rotation_of(corr.T_world_norm)
+        self.part = None
+        if self.transfer == "part-rigid" and self.refiner is not None:
+            self.part = self._grasped_part(self._rigid_pose(corr)[0], contacts_world_m)
         # "rigid": the source's (refined) template pose, to carry the contacts in the template's frame
         self._T_norm_world_s = np.linalg.inv(self._rigid_pose(corr)[0])
         self.source = make_source_grasp(T_world_grasp, contacts_world_m)
@@ -295,13 +307,29 @@ class GeometricPath:
             self.fits_s = [f for f in fits if f is not None]
         return corr
 
+    def _grasped_part(self, T_world_norm: FloatArray, contacts_world_m: FloatArray) -> PartRefiner | None:
+        """The refinement of the part the contacts lie on: the template points of the geoms of the contacts'
+        nearest template points under the pose ``T_world_norm``. None when that is the whole template (one
+        geom) or the template has no parts (a mesh template's geoms are all -1)."""
+        assert self.refiner is not None
+        _, i = self.refiner.tree.query(
+            transform_points(np.asarray(np.linalg.inv(T_world_norm), dtype=np.float64), contacts_world_m)
+        )
+        geoms = self.template.geom_ids[i]
+        mask = np.isin(self.template.geom_ids, geoms)
+        if (geoms < 0).any() or mask.all():
+            return None
+        return PartRefiner(self.refiner, mask, margin_m=self.cfg.part_margin_m, cfg=self.cfg.part_refine)
+
     def _rigid_pose(self, corr: Correspondence) -> tuple[FloatArray, float]:
-        """The template's pose for the "rigid" read-out — the network's, refined on the frame's cloud — and the
-        fit's RMS distance (m) of the observed points to the posed template (the network's residual when
-        there is no refinement)."""
+        """The template's pose for the "rigid" read-out — the network's, refined on the frame's cloud (and then
+        on the grasped part for "part-rigid") — and the fit's RMS distance (m) of the observed points to the
+        posed template (the network's residual when there is no refinement)."""
         if self.refiner is None:
             return corr.T_world_norm, corr.residual_m
         fit = self.refiner.fit(corr.T_world_norm, corr.points_m)
+        if self.part is not None:
+            fit = self.part.fit(fit, corr.points_m)
         return fit.T_world_norm, fit.rms_m
 
     def _fit_confidence(self, residual_m: float) -> float:
@@ -344,7 +372,7 @@ class GeometricPath:
             cos = seen * 0.5 ** (np.asarray(worse) / self.cfg.canonical_tol_m)
             mass = 1.0
             from_template = np.zeros(len(contacts), bool)
-        elif self.transfer == "rigid":
+        elif self.transfer in ("rigid", "part-rigid"):
             # Source contacts → template frame (source estimate) → world (this frame's estimate); trusted as
             # far as the fit is, like an unseen contact read from the adapted template.
             # The confidence is the refined fit's: the network's residual measures its soft correspondences,
@@ -419,8 +447,9 @@ class GeometricPath:
 
 
 def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
-    """The read-out "auto" stands for: "rigid" for a rigid object, "canonical" for articulated and deformable
-    ones — as `dualmanip corr-eval` and the benchmark measured (README, "Correspondence read-outs")."""
+    """The read-out "auto" stands for: "rigid" for a rigid object, "part-rigid" for an articulated one,
+    "canonical" for a deformable one — as `dualmanip corr-eval` and the benchmark measured (README,
+    "Correspondence read-outs")."""
     if mode != "auto":
         return mode
     task = (ck.extra or {}).get("task")
@@ -433,7 +462,7 @@ def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
         kind = get_task(task).catalogue().get(ck.object).kind
     except DualManipError:
         return "rigid"
-    return "rigid" if kind == "rigid" else "canonical"
+    return {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "canonical")
 
 
 def _rotation_of(T_similarity: FloatArray) -> FloatArray:
