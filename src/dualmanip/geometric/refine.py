@@ -119,7 +119,7 @@ class PartRefiner:
         part_mask: np.ndarray,
         *,
         margin_m: float,
-        cfg: RefineConfig = RefineConfig(iterations=10),
+        cfg: RefineConfig = RefineConfig(),
     ) -> None:
         self.whole, self.mask, self.margin_m = whole, np.asarray(part_mask, bool), margin_m
         self.part = TemplateRefiner(whole.points[self.mask], whole.normals[self.mask], whole.scale_m, cfg)

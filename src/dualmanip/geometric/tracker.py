@@ -65,7 +65,7 @@ class TrackerConfig:
     refine: RefineConfig | None = field(default_factory=RefineConfig)
     # "part-rigid": the part's own refinement, and how near (under the whole-template pose) an observed point
     # must be to the part's template points to count as the part's
-    part_refine: RefineConfig = field(default_factory=lambda: RefineConfig(iterations=10))
+    part_refine: RefineConfig = field(default_factory=RefineConfig)
     part_margin_m: float = 0.02
     local_radius_m: float = 0.03  # "local-rigid": the neighbourhood (canonical distance) of each contact
     canonical_tol_m: float = 0.01  # canonical-coordinate mismatch at which confidence halves
