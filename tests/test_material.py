@@ -3,10 +3,13 @@
 import mujoco
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from dualmanip.sim.cameras import backproject, fuse
 from dualmanip.sim.env import EnvConfig, TaskEnv
+from dualmanip.sim.geometry import swing_of
 from dualmanip.sim.material import MaterialMap
 from dualmanip.sim.tasks.registry import all_task_names
 
@@ -86,3 +89,57 @@ def test_oracle_grasp_contacts_on_the_whole_surface_lie_between_the_pads(task):
     y = (world - T[:3, 3]) @ T[:3, 1]  # along the closing axis
     assert y[0] < 0 < y[1]
     np.testing.assert_allclose(mat.rest_to_world(env.sim.data, rest, geoms), world, atol=1e-9)
+
+
+def test_untwist_removes_a_capsules_spin_about_its_own_axis_and_nothing_else():
+    """corr-eval's twist-free truth: a snake segment spun about its own axis by 60 degrees moves its material
+    but not its surface; `untwist` puts the spun material back where it was. The segment's pose is written
+    directly (its geom frame turned about the capsule's axis, the geom's z), so nothing else moves."""
+    env = TaskEnv("snake-placement", "static", EnvConfig(render=False))
+    env.reset(0)
+    m, d = env.sim.model, env.sim.data
+    obj = env.task.catalogue().get(env.task.active_object)
+    mat = MaterialMap(m, obj)
+    g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "snake_seg3_geom")
+    assert m.body(int(m.geom_bodyid[g])).name in obj.axisymmetric_bodies
+    rest, geoms = mat.sample_rest_surface(4000, np.random.default_rng(0))
+    rest, geoms = rest[geoms == g][:8], geoms[geoms == g][:8]
+    R_ref = mat.geom_rotations(d, geoms)
+    before = mat.rest_to_world(d, rest, geoms)
+    b = int(m.geom_bodyid[g])
+
+    def turn(S: np.ndarray) -> None:  # the segment (body and geom frames) turned by S about its centre
+        c = d.geom_xpos[g].copy()
+        d.xpos[b] = c + S @ (d.xpos[b] - c)
+        d.xmat[b] = (S @ d.xmat[b].reshape(3, 3)).ravel()
+        d.geom_xmat[g] = (S @ d.geom_xmat[g].reshape(3, 3)).ravel()
+
+    R_g = d.geom_xmat[g].reshape(3, 3).copy()
+    turn(R_g @ Rotation.from_euler("z", 60, degrees=True).as_matrix() @ R_g.T)  # about the capsule's axis
+    after = mat.rest_to_world(d, rest, geoms)
+    assert np.linalg.norm(after - before, axis=1).min() > 5e-3  # the material moved around the ring …
+    np.testing.assert_allclose(mat.untwist(d, after, geoms, R_ref), before, atol=1e-9)  # … and back
+    # The segment also swings (its axis turns 20 degrees about a perpendicular one): the swing stays, only
+    # the spin is removed.
+    swing = Rotation.from_rotvec(np.deg2rad(20) * R_g[:, 0]).as_matrix()
+    turn(swing)
+    c = d.geom_xpos[g]
+    expect = c + (before - c) @ swing.T
+    np.testing.assert_allclose(mat.untwist(d, mat.rest_to_world(d, rest, geoms), geoms, R_ref), expect, atol=1e-9)
+    env.close()
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_swing_of_keeps_the_axis_motion_and_drops_the_spin(seed):
+    """R = swing @ twist: swing moves the axis as R does and turns about an axis perpendicular to it; the
+    rest is a rotation about the axis itself."""
+    rng = np.random.default_rng(seed)
+    R = Rotation.random(random_state=rng).as_matrix()
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    S = swing_of(R, axis)
+    np.testing.assert_allclose(S @ axis, R @ axis, atol=1e-9)
+    assert abs(Rotation.from_matrix(S).as_rotvec() @ axis) < 1e-9
+    twist = S.T @ R
+    np.testing.assert_allclose(twist @ axis, axis, atol=1e-9)

@@ -13,6 +13,7 @@ cloud (on a face the cameras do not see) is scored where it was predicted (:func
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,6 +47,9 @@ class Sequence:
     contacts_m: np.ndarray  # (2, 3) on the source cloud
     targets: list[Frame]
     truth_m: list[np.ndarray]  # per target (2, 3): where the contacts' material is
+    # per target (2, 3): where it would be had no axisymmetric part spun about its own axis since the source
+    # (MaterialMap.untwist); the same as truth_m for objects that declare no `axisymmetric_bodies`
+    untwisted_m: list[np.ndarray]
     between: list[list[Frame]]  # camera frames between the previous target (or the source) and each target
 
 
@@ -100,7 +104,8 @@ def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 
             except InvalidInputError:
                 env.close()
                 continue  # the oracle's grasp closes on no part of the object: nothing to score
-            targets, truths, between = [], [], []
+            R_ref = mat.geom_rotations(env.sim.data, contact_geoms)
+            targets, truths, untwisted, between = [], [], [], []
             frames: list[Frame] = []
             period = 1.0 / camera_hz
             next_frame = period
@@ -117,10 +122,11 @@ def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 
                     continue
                 targets.append(frame)
                 truths.append(mat.rest_to_world(env.sim.data, X, contact_geoms))
+                untwisted.append(mat.untwist(env.sim.data, truths[-1], contact_geoms, R_ref))
                 between.append(frames)
                 frames = []
         env.close()
-        out.append(Sequence(seed, src, T_grasp, contacts, targets, truths, between))
+        out.append(Sequence(seed, src, T_grasp, contacts, targets, truths, untwisted, between))
     return out
 
 
@@ -199,7 +205,9 @@ def evaluate(
     for mode in transfers:
         paths[f"network[{mode}]"] = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn, transfer=mode))  # type: ignore[arg-type]
     errors: dict[str, list[float]] = {**{k: [] for k in paths}, "icp": [], "cpd": []}
+    untwisted: dict[str, list[float]] = {k: [] for k in errors}  # the same predictions against `untwisted_m`
     floor: list[float] = []  # the truth's distance to the nearest observed point (see the report's key)
+    floor_untwisted: list[float] = []
     times: dict[str, list[float]] = {k: [] for k in errors}
     for seq in seqs:
         for path in paths.values():
@@ -207,7 +215,23 @@ def evaluate(
             path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m)
         icp_T = np.eye(4)
         icp_prev = seq.source.noisy_m
-        for frame, truth, between in zip(seq.targets, seq.truth_m, seq.between, strict=True):
+        for frame, truth, truth_u, between in zip(seq.targets, seq.truth_m, seq.untwisted_m, seq.between, strict=True):
+
+            def score(
+                name: str,
+                pred: np.ndarray,
+                frame: Frame = frame,
+                truth: np.ndarray = truth,
+                truth_u: np.ndarray = truth_u,
+            ) -> None:
+                if not np.all(np.isfinite(pred)):
+                    errors[name] += [np.inf, np.inf]
+                    untwisted[name] += [np.inf, np.inf]
+                    return
+                at = _scored(frame, pred)
+                errors[name] += list(np.linalg.norm(at - truth, axis=1))
+                untwisted[name] += list(np.linalg.norm(at - truth_u, axis=1))
+
             for mid in between:  # the tracker sees every frame; only the target frames are scored
                 for path in paths.values():
                     path.update(mid.noisy_m)
@@ -215,16 +239,12 @@ def evaluate(
                     icp_T = _icp_step(icp_prev, mid.noisy_m, icp_T)
                     icp_prev = mid.noisy_m
             floor += list(np.linalg.norm(_snap(frame, truth) - truth, axis=1))
+            floor_untwisted += list(np.linalg.norm(_snap(frame, truth_u) - truth_u, axis=1))
             for name, path in paths.items():
                 t0 = time.perf_counter()
                 res = path.update(frame.noisy_m)
                 times[name].append(time.perf_counter() - t0)
-                pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
-                errors[name] += (
-                    list(np.linalg.norm(_scored(frame, pred) - truth, axis=1))
-                    if np.all(np.isfinite(pred))
-                    else [np.inf, np.inf]
-                )
+                score(name, res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf))
             if baselines:
                 # ICP tracks frame to frame (warm-started, as a rigid tracker would run); CPD registers the
                 # source directly onto the target (seconds per pair: it could not run every frame).
@@ -232,13 +252,11 @@ def evaluate(
                 icp_T = _icp_step(icp_prev, frame.noisy_m, icp_T)
                 icp_prev = frame.noisy_m
                 times["icp"].append(time.perf_counter() - t0)
-                errors["icp"] += list(
-                    np.linalg.norm(_scored(frame, transform_points(icp_T, seq.contacts_m)) - truth, axis=1)
-                )
+                score("icp", transform_points(icp_T, seq.contacts_m))
                 t0 = time.perf_counter()
                 moved = _cpd(seq.source.noisy_m, frame.noisy_m, seq.contacts_m)
                 times["cpd"].append(time.perf_counter() - t0)
-                errors["cpd"] += list(np.linalg.norm(_scored(frame, moved) - truth, axis=1))
+                score("cpd", moved)
 
     def stats(e: list[float], t: list[float]) -> dict[str, float]:
         a = np.asarray(e)
@@ -263,4 +281,25 @@ def evaluate(
         # CPD snapped onto the cloud, the network's observed-only read-out) has at least this much error.
         "visibility_floor": {k: v for k, v in stats(floor, []).items() if k != "ms_per_frame"},
         "methods": {k: stats(errors[k], times[k]) for k in errors if errors[k]},
+        **({"twist_free": _twist_free(floor_untwisted, untwisted, stats)} if _has_axisymmetric_parts(task) else {}),
+    }
+
+
+def _has_axisymmetric_parts(task: str) -> bool:
+    from dualmanip.sim.tasks.registry import get_task
+
+    t = get_task(task)
+    return bool(t.catalogue().get(t.active_object).axisymmetric_bodies)
+
+
+def _twist_free(
+    floor: list[float], errors: dict[str, list[float]], stats: Callable[[list[float], list[float]], dict[str, float]]
+) -> dict[str, object]:
+    """The same predictions scored against where the contacts' material would be had no axisymmetric part
+    (``ObjectEntry.axisymmetric_bodies``) spun about its own axis: the error a depth-only method could avoid.
+    Reported beside the strict figures, never instead of them."""
+    drop = {"ms_per_frame"}
+    return {
+        "visibility_floor": {k: v for k, v in stats(floor, []).items() if k not in drop},
+        "methods": {k: {m: v for m, v in stats(e, []).items() if m not in drop} for k, e in errors.items() if e},
     }

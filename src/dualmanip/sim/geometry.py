@@ -56,3 +56,18 @@ def rotation_angle_rad(R_a: FloatArray, R_b: FloatArray) -> float:
 
 def random_rotation(rng: np.random.Generator) -> FloatArray:
     return Rotation.random(random_state=rng).as_matrix()
+
+
+def swing_of(R: FloatArray, axis: FloatArray) -> FloatArray:
+    """The swing part of rotation ``R`` in its swing–twist decomposition about the unit ``axis`` (both in one
+    frame): ``R = swing @ twist`` with ``twist`` a rotation about ``axis`` and ``swing`` a rotation about an
+    axis perpendicular to it. ``swing`` moves ``axis`` where ``R`` does; it is ``R`` with the spin about the
+    axis removed — the part of a capsule's motion a depth camera can see."""
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    proj = np.dot([x, y, z], a) * a
+    twist = np.array([*proj, w])
+    n = np.linalg.norm(twist)
+    if n < 1e-12:  # a half-turn about a perpendicular axis: no twist to remove
+        return np.asarray(R, float)
+    return (Rotation.from_matrix(R) * Rotation.from_quat(twist / n).inv()).as_matrix()

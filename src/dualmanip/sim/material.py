@@ -16,7 +16,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from dualmanip.sim.geometry import invert_T, make_T, transform_points
+from dualmanip.sim.geometry import invert_T, make_T, swing_of, transform_points
 from dualmanip.sim.tasks.base import ObjectEntry
 from dualmanip.types import FloatArray
 
@@ -128,6 +128,33 @@ class MaterialMap:
             sel = bodies == b
             T = _T_world_body(data, int(b)) @ invert_T(self.T_root_body_rest[int(b)])
             out[sel] = transform_points(T, points_rest[sel])
+        return out
+
+    def geom_rotations(self, data: mujoco.MjData, geom_ids: np.ndarray) -> FloatArray:
+        """(K, 3, 3) world rotations of the geoms ``geom_ids`` now: the reference :meth:`untwist` needs."""
+        return np.stack([_T_world_geom(data, int(g))[:3, :3] for g in geom_ids])
+
+    def untwist(
+        self, data: mujoco.MjData, points_world_m: FloatArray, geom_ids: np.ndarray, R_world_geom_ref: FloatArray
+    ) -> FloatArray:
+        """Where points of material (K, 3), on geoms ``geom_ids`` (K,), would be now had each axisymmetric
+        geom (a capsule or cylinder of a body in ``obj.axisymmetric_bodies``) not spun about its own axis
+        since the reference rotations ``R_world_geom_ref`` (K, 3, 3) (:meth:`geom_rotations`). The spin moves
+        the material, not the surface: no depth-only method can see it. Other points are returned as they are.
+        """
+        sym = {mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, b) for b in self.obj.axisymmetric_bodies}
+        out = np.array(points_world_m, dtype=float)
+        for k, g in enumerate(np.asarray(geom_ids, int)):
+            if int(self.model.geom_bodyid[g]) not in sym or int(self.model.geom_type[g]) not in (
+                _G.mjGEOM_CAPSULE,
+                _G.mjGEOM_CYLINDER,
+            ):
+                continue
+            T_now = _T_world_geom(data, int(g))
+            local = invert_T(T_now)[:3, :3] @ (out[k] - T_now[:3, 3])
+            R_ref = R_world_geom_ref[k]
+            R = R_ref @ swing_of(R_ref.T @ T_now[:3, :3], np.array([0.0, 0.0, 1.0]))  # the geom's axis is its z
+            out[k] = T_now[:3, 3] + R @ local
         return out
 
     def rest_sdf(self, points_rest: FloatArray) -> FloatArray:

@@ -56,6 +56,10 @@ class ObjectEntry:
     manipulable: bool
     regions: tuple[Region, ...] = ()
     description: str = ""
+    # Bodies whose only geometry is a capsule or cylinder: their spin about its own axis moves the material
+    # but not the surface, so a depth camera cannot see it (the snake's segments on ball joints). Scoring
+    # reports a twist-free error beside the strict one for contacts on them (see MaterialMap.untwist).
+    axisymmetric_bodies: tuple[str, ...] = ()
 
     def region(self, name: str) -> Region:
         for r in self.regions:

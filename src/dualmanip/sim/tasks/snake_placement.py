@@ -151,6 +151,7 @@ class SnakePlacement(Task):
                         Region("tail", "the snake's thin tail end", SEGS[-2:]),
                     ),
                     "a soft, floppy plush toy snake with green and yellow bands",
+                    axisymmetric_bodies=SEGS[1:],  # the head carries its eyes
                 ),
                 ObjectEntry(
                     "bowl",
