@@ -16,7 +16,10 @@ def test_dualmanip_completes_block_placement_static():
     env.close()
     assert result.success, result.reason
     assert result.geometric_updates > 0
-    assert result.adaptation_latency_median_ms is not None
+    # Nothing moves in the static setting: every update finds the scene unchanged since the grasp was approved
+    # and re-checks that grasp on the frame, so no fresh correspondence runs and no adaptation latency is
+    # recorded (the paper's latency is that of an adaptation to a change).
+    assert result.adaptation_latency_median_ms is None
 
 
 def test_deadband_treats_small_moves_and_the_180_degree_twin_as_the_same_grasp(rng):
