@@ -83,9 +83,9 @@ def test_the_part_refinement_recovers_the_grasped_part_of_an_articulated_object(
     rng = np.random.default_rng(3)
     torso, n_t = _box_surface(700, rng)
     limb, n_l = _box_surface(500, rng)
-    limb, n_l = limb * [0.5, 0.5, 1.2] + [0.0, 1.6, 0.0], n_l  # a long thin box beside the torso
+    limb = limb * [0.5, 0.5, 1.2] + [0.0, 1.6, 0.0]  # a long thin box beside the torso (axis-aligned normals)
     tmpl = np.vstack([torso, limb])
-    normals = np.vstack([n_t, n_l / np.linalg.norm(n_l, axis=1, keepdims=True)])
+    normals = np.vstack([n_t, n_l])
     is_torso = np.arange(len(tmpl)) < len(torso)
     hinge = np.array([0.0, 1.0, 0.5])
     swing = make_T(Rotation.from_euler("y", 35, degrees=True).as_matrix(), np.zeros(3))

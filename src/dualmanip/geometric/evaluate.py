@@ -13,7 +13,6 @@ cloud (on a face the cameras do not see) is scored where it was predicted (:func
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -209,6 +208,17 @@ def evaluate(
     floor: list[float] = []  # the truth's distance to the nearest observed point (see the report's key)
     floor_untwisted: list[float] = []
     times: dict[str, list[float]] = {k: [] for k in errors}
+
+    def score(name: str, pred: np.ndarray, frame: Frame, truth: np.ndarray, truth_u: np.ndarray) -> None:
+        """``pred`` (2, 3) against the strict truth and the twist-free one (one scoring rule, `_scored`)."""
+        if not np.all(np.isfinite(pred)):
+            errors[name] += [np.inf, np.inf]
+            untwisted[name] += [np.inf, np.inf]
+            return
+        at = _scored(frame, pred)
+        errors[name] += list(np.linalg.norm(at - truth, axis=1))
+        untwisted[name] += list(np.linalg.norm(at - truth_u, axis=1))
+
     for seq in seqs:
         for path in paths.values():
             path.reset()
@@ -216,22 +226,6 @@ def evaluate(
         icp_T = np.eye(4)
         icp_prev = seq.source.noisy_m
         for frame, truth, truth_u, between in zip(seq.targets, seq.truth_m, seq.untwisted_m, seq.between, strict=True):
-
-            def score(
-                name: str,
-                pred: np.ndarray,
-                frame: Frame = frame,
-                truth: np.ndarray = truth,
-                truth_u: np.ndarray = truth_u,
-            ) -> None:
-                if not np.all(np.isfinite(pred)):
-                    errors[name] += [np.inf, np.inf]
-                    untwisted[name] += [np.inf, np.inf]
-                    return
-                at = _scored(frame, pred)
-                errors[name] += list(np.linalg.norm(at - truth, axis=1))
-                untwisted[name] += list(np.linalg.norm(at - truth_u, axis=1))
-
             for mid in between:  # the tracker sees every frame; only the target frames are scored
                 for path in paths.values():
                     path.update(mid.noisy_m)
@@ -244,7 +238,8 @@ def evaluate(
                 t0 = time.perf_counter()
                 res = path.update(frame.noisy_m)
                 times[name].append(time.perf_counter() - t0)
-                score(name, res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf))
+                pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
+                score(name, pred, frame, truth, truth_u)
             if baselines:
                 # ICP tracks frame to frame (warm-started, as a rigid tracker would run); CPD registers the
                 # source directly onto the target (seconds per pair: it could not run every frame).
@@ -252,23 +247,11 @@ def evaluate(
                 icp_T = _icp_step(icp_prev, frame.noisy_m, icp_T)
                 icp_prev = frame.noisy_m
                 times["icp"].append(time.perf_counter() - t0)
-                score("icp", transform_points(icp_T, seq.contacts_m))
+                score("icp", transform_points(icp_T, seq.contacts_m), frame, truth, truth_u)
                 t0 = time.perf_counter()
                 moved = _cpd(seq.source.noisy_m, frame.noisy_m, seq.contacts_m)
                 times["cpd"].append(time.perf_counter() - t0)
-                score("cpd", moved)
-
-    def stats(e: list[float], t: list[float]) -> dict[str, float]:
-        a = np.asarray(e)
-        if not len(a):
-            return {}
-        return {
-            "median_mm": round(1e3 * float(np.median(a)), 2),
-            "p90_mm": round(1e3 * float(np.percentile(a, 90)), 2),
-            "under_1cm_pct": round(100 * float(np.mean(a < 0.01)), 1),
-            "n_contacts": len(a),
-            "ms_per_frame": round(1e3 * float(np.median(t)), 1) if t else float("nan"),
-        }
+                score("cpd", moved, frame, truth, truth_u)
 
     return {
         "task": task,
@@ -279,10 +262,26 @@ def evaluate(
         "sinkhorn": sinkhorn,
         # The truth's distance to the nearest *observed* point: a read-out limited to observed points (ICP and
         # CPD snapped onto the cloud, the network's observed-only read-out) has at least this much error.
-        "visibility_floor": {k: v for k, v in stats(floor, []).items() if k != "ms_per_frame"},
-        "methods": {k: stats(errors[k], times[k]) for k in errors if errors[k]},
-        **({"twist_free": _twist_free(floor_untwisted, untwisted, stats)} if _has_axisymmetric_parts(task) else {}),
+        "visibility_floor": _stats(floor),
+        "methods": {k: _stats(errors[k], times[k]) for k in errors if errors[k]},
+        **({"twist_free": _twist_free(floor_untwisted, untwisted)} if _has_axisymmetric_parts(task) else {}),
     }
+
+
+def _stats(errors_m: list[float], times_s: list[float] | None = None) -> dict[str, float]:
+    """Median, p90 and share under 1 cm of contact errors, and (with ``times_s``) the median time per frame."""
+    a = np.asarray(errors_m)
+    if not len(a):
+        return {}
+    out = {
+        "median_mm": round(1e3 * float(np.median(a)), 2),
+        "p90_mm": round(1e3 * float(np.percentile(a, 90)), 2),
+        "under_1cm_pct": round(100 * float(np.mean(a < 0.01)), 1),
+        "n_contacts": len(a),
+    }
+    if times_s is not None:
+        out["ms_per_frame"] = round(1e3 * float(np.median(times_s)), 1) if times_s else float("nan")
+    return out
 
 
 def _has_axisymmetric_parts(task: str) -> bool:
@@ -292,14 +291,8 @@ def _has_axisymmetric_parts(task: str) -> bool:
     return bool(t.catalogue().get(t.active_object).axisymmetric_bodies)
 
 
-def _twist_free(
-    floor: list[float], errors: dict[str, list[float]], stats: Callable[[list[float], list[float]], dict[str, float]]
-) -> dict[str, object]:
+def _twist_free(floor: list[float], errors: dict[str, list[float]]) -> dict[str, object]:
     """The same predictions scored against where the contacts' material would be had no axisymmetric part
     (``ObjectEntry.axisymmetric_bodies``) spun about its own axis: the error a depth-only method could avoid.
     Reported beside the strict figures, never instead of them."""
-    drop = {"ms_per_frame"}
-    return {
-        "visibility_floor": {k: v for k, v in stats(floor, []).items() if k not in drop},
-        "methods": {k: {m: v for m, v in stats(e, []).items() if m not in drop} for k, e in errors.items() if e},
-    }
+    return {"visibility_floor": _stats(floor), "methods": {k: _stats(e) for k, e in errors.items() if e}}

@@ -7,8 +7,9 @@ iterations from that start remove it, as ICP does best when it starts close. The
 template (every observed point has a counterpart on the whole template; the reverse is not true of a partial
 view), and the farthest points are trimmed each iteration so a moving limb or a stray pixel does not pull the
 fit (pykdtree: a 1024-point query costs 0.14 ms here, SciPy's cKDTree 0.4 ms). Point-to-plane converges
-in a few iterations where point-to-point needs tens (measured on the block: 10 point-to-point iterations left 6.1 mm median contact error, 30 left 4.7 mm). The template's k-d tree is
-built once per object, in its normalised frame.
+in a few iterations where point-to-point needs tens (measured on the block: 10 point-to-point iterations
+left 6.1 mm median contact error, 30 left 4.7 mm). The template's k-d tree is built once per object, in its
+normalised frame.
 """
 
 from __future__ import annotations
@@ -57,6 +58,10 @@ class RefinedPose:
     T_world_norm: FloatArray  # the refined pose (a similarity: the template's normalised frame → world)
     rms_m: float  # RMS distance of the kept observed points to their nearest template points, after the fit
     n_kept: int  # observed points the last iteration kept
+    # (N,) each observed point's nearest template point at this pose, and its distance (m): the final query
+    # that gave ``rms_m``, kept so that a part's refinement need not repeat it
+    nearest: np.ndarray
+    nearest_m: FloatArray
 
 
 class TemplateRefiner:
@@ -97,10 +102,13 @@ class TemplateRefiner:
             else:
                 M = rigid_fit(u[keep], self.points[i[keep]])
         # x ↦ M T⁻¹ x is the refined normalised coordinate, so the refined pose is T M⁻¹.
-        d, _ = self.tree.query(transform_points(M, u))  # the residual at the final pose
+        d, i = self.tree.query(transform_points(M, u))  # the residual at the final pose
         kept = trimmed(d)
         rms = float(np.sqrt(np.mean(d[kept] ** 2))) * self.scale_m if kept.any() else float("inf")
-        return RefinedPose(T_world_norm @ np.linalg.inv(M), rms, int(kept.sum()))
+        return RefinedPose(T_world_norm @ np.linalg.inv(M), rms, int(kept.sum()), i, d * self.scale_m)
+
+
+MIN_PART_POINTS = 30  # fewer observed points on the part than this: it is hidden, the whole pose is kept
 
 
 class PartRefiner:
@@ -124,16 +132,11 @@ class PartRefiner:
         self.whole, self.mask, self.margin_m = whole, np.asarray(part_mask, bool), margin_m
         self.part = TemplateRefiner(whole.points[self.mask], whole.normals[self.mask], whole.scale_m, cfg)
 
-    def select(self, T_world_norm: FloatArray, cloud_world_m: FloatArray) -> np.ndarray:
-        """(N,) the observed points that belong to the part under the whole-template pose ``T_world_norm``."""
-        u = transform_points(np.asarray(np.linalg.inv(T_world_norm), dtype=np.float64), cloud_world_m)
-        d, i = self.whole.tree.query(u)
-        return self.mask[i] & (d * self.whole.scale_m <= self.margin_m)
-
     def fit(self, whole: RefinedPose, cloud_world_m: FloatArray) -> RefinedPose:
-        """The part's refined pose from the whole template's; ``whole`` itself when too few observed points
-        belong to the part (it is hidden on this frame)."""
-        sel = self.select(whole.T_world_norm, cloud_world_m)
-        if sel.sum() < max(self.part.cfg.min_points, 30):
+        """The part's refined pose from the whole template's fit ``whole`` of the same cloud; ``whole`` itself
+        when too few observed points belong to the part (it is hidden on this frame). The part's points are
+        read from the whole fit's final nearest-point query, not queried again."""
+        sel = self.mask[whole.nearest] & (whole.nearest_m <= self.margin_m)
+        if sel.sum() < max(self.part.cfg.min_points, MIN_PART_POINTS):
             return whole
         return self.part.fit(whole.T_world_norm, cloud_world_m[sel])

@@ -151,10 +151,17 @@ def _scaling_dustbin(scores: torch.Tensor, dustbin: torch.Tensor, iterations: in
     v_m = torch.ones(b, m, dtype=scores.dtype, device=scores.device)
     v_d = torch.ones(b, 1, dtype=scores.dtype, device=scores.device)
     Kt = K.transpose(1, 2)
-    u_n = a_n / (torch.bmm(K, v_m.unsqueeze(2)).squeeze(2) + kd * v_d + tiny)
-    for _ in range(iterations):
-        u_n = a_n / (torch.bmm(K, v_m.unsqueeze(2)).squeeze(2) + kd * v_d + tiny)
+
+    def row_scaling(v_m: torch.Tensor, v_d: torch.Tensor) -> torch.Tensor:
+        return a_n / (torch.bmm(K, v_m.unsqueeze(2)).squeeze(2) + kd * v_d + tiny)
+
+    # Each iteration scales rows, then columns; the rows' scaling opens the next one (and is the result's
+    # after the last), so every mat-vec is done once.
+    u_n = row_scaling(v_m, v_d)
+    for i in range(iterations):
         u_d = a_d / (kd * (v_m.sum(1, keepdim=True) + v_d) + tiny)
         v_m = b_m / (torch.bmm(Kt, u_n.unsqueeze(2)).squeeze(2) + kd * u_d + tiny)
         v_d = b_d / (kd * (u_n.sum(1, keepdim=True) + u_d) + tiny)
+        if i + 1 < iterations:
+            u_n = row_scaling(v_m, v_d)
     return K.mul_((u_n * (n + m)).unsqueeze(2)).mul_(v_m.unsqueeze(1))

@@ -64,10 +64,11 @@ def swing_of(R: FloatArray, axis: FloatArray) -> FloatArray:
     axis perpendicular to it. ``swing`` moves ``axis`` where ``R`` does; it is ``R`` with the spin about the
     axis removed — the part of a capsule's motion a depth camera can see."""
     a = np.asarray(axis, float) / np.linalg.norm(axis)
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    rot = Rotation.from_matrix(R)
+    x, y, z, w = rot.as_quat()
     proj = np.dot([x, y, z], a) * a
     twist = np.array([*proj, w])
     n = np.linalg.norm(twist)
     if n < 1e-12:  # a half-turn about a perpendicular axis: no twist to remove
         return np.asarray(R, float)
-    return (Rotation.from_matrix(R) * Rotation.from_quat(twist / n).inv()).as_matrix()
+    return (rot * Rotation.from_quat(twist / n).inv()).as_matrix()

@@ -151,7 +151,7 @@ class MaterialMap:
             ):
                 continue
             T_now = _T_world_geom(data, int(g))
-            local = invert_T(T_now)[:3, :3] @ (out[k] - T_now[:3, 3])
+            local = T_now[:3, :3].T @ (out[k] - T_now[:3, 3])
             R_ref = R_world_geom_ref[k]
             R = R_ref @ swing_of(R_ref.T @ T_now[:3, :3], np.array([0.0, 0.0, 1.0]))  # the geom's axis is its z
             out[k] = T_now[:3, 3] + R @ local
