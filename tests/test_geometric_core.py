@@ -64,7 +64,8 @@ def _perfect(n: int = 64):
         A, A.sum(2), P.clone(), torch.eye(3)[None], torch.zeros(1, 3), torch.zeros_like(P), P.clone(), P.clone()
     )
     kp = torch.arange(0, n, 8)
-    view = View(P, P.clone(), K, T, uv, torch.zeros(1, 240, 320), uv.clone(), 320.0, kp, uv[:, kp].clone())
+    normals = torch.nn.functional.normalize(torch.randn_like(P), dim=2)
+    view = View(P, P.clone(), K, T, uv, torch.zeros(1, 240, 320), uv.clone(), 320.0, kp, uv[:, kp].clone(), normals)
     pairs = torch.stack([torch.arange(n), torch.arange(n)], 1).unsqueeze(0)
     return out, view, pairs, P, template_edges(P[0], k=4)
 
@@ -242,4 +243,7 @@ def test_local_rigid_transfer_follows_a_rigid_motion_exactly(seed):
     # A contact whose neighbourhood is unseen gets zero confidence and is not moved.
     moved, conf = transfer_contacts_local(fits_s, P_s[c], [fits_t[0], None])  # type: ignore[arg-type]
     assert conf[1] == 0.0 and np.allclose(moved[1], P_s[c[1]])
+    # So does one that had no neighbourhood fit at the source.
+    moved, conf = transfer_contacts_local([fits_s[0], None], P_s[c], fits_t)  # type: ignore[arg-type]
+    assert conf[1] == 0.0 and np.allclose(moved[1], P_s[c[1]]) and conf[0] == 1.0
     assert local_fit(Z, P_t, mass, np.array([1.0, 1.0, 1.0]), 0.03) is None  # nothing near: no fit

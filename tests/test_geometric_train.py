@@ -57,6 +57,13 @@ def test_resuming_with_another_config_is_refused(tmp_path, data_root):
 
     with pytest.raises(ConfigError, match="another config"):
         train("block-placement", tmp_path / "c.pt", replace(TINY, steps=3), data_root=data_root)
+    with pytest.raises(ConfigError, match="another config"):  # e.g. resumed with --normals
+        train(
+            "block-placement",
+            tmp_path / "c.pt",
+            replace(TINY, net=replace(TINY.net, normals=True)),
+            data_root=data_root,
+        )
 
 
 def test_corrupt_truncated_and_mismatched_checkpoints_are_refused(tmp_path, data_root):
@@ -86,3 +93,17 @@ def test_corrupt_truncated_and_mismatched_checkpoints_are_refused(tmp_path, data
     torch.save(payload, other)
     with pytest.raises(CheckpointError, match="not a"):
         load_checkpoint(other)
+
+
+def test_a_network_with_normals_trains_and_reloads(tmp_path, data_root):
+    cfg = replace(TINY, net=replace(TINY.net, normals=True))
+    ck = train("block-placement", tmp_path / "n.pt", cfg, data_root=data_root)
+    assert ck.step == 2 and all(v == v for v in ck.metrics.values())
+    loaded = load_checkpoint(tmp_path / "n.pt")
+    assert loaded.net.cfg.normals and loaded.net.encoder.stem[0].in_features == 6
+    # Its weights do not load into a network without normals: the mismatch is named, not a crash.
+    payload = torch.load(tmp_path / "n.pt", weights_only=True)
+    payload["net_config"]["normals"] = False
+    torch.save(payload, tmp_path / "m.pt")
+    with pytest.raises(CheckpointError, match="does not match"):
+        load_checkpoint(tmp_path / "m.pt")

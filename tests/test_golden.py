@@ -37,9 +37,14 @@ def test_shipped_checkpoint_reproduces_its_golden_output(path):
 # frame to frame, so transfer stays consistent, but a cold start cannot tell the two apart. Known weakness.
 # The graphics card (1500 steps): from the upper half of a flat board the recovered pose slides 20 mm
 # along the board (3.3 deg) — measured, a known weakness of that checkpoint.
+# The soft snake (3000 steps, normals as input): this input keeps the tube's underside (points down to 3.7 cm
+# below the template's centre), which no camera above sees and no training view holds; turned toward the
+# camera above, those points' normals point inward. Measured 7.5 deg / 10.6 mm. On the points whose surface
+# faces that camera (back faces culled) it recovers the motion within 2.6 deg / 1.8 mm.
 KNOWN_BAD = {
     "ultraman_toy": "180-degree front/back ambiguity from a cold start",
     "graphics_card": "flat board: the pose from its upper half slides ~20 mm along the board",
+    "soft_snake": "the input's unseeable underside has inward normals: the pose slides ~11 mm",
 }
 RIGID_CASES = [
     pytest.param(p, marks=pytest.mark.xfail(strict=True, reason=KNOWN_BAD[p.stem])) if p.stem in KNOWN_BAD else p
@@ -49,9 +54,30 @@ RIGID_CASES = [
 
 @pytest.mark.parametrize("path", RIGID_CASES, ids=lambda p: p.stem)
 def test_shipped_checkpoint_recovers_a_known_rigid_motion_of_its_template(path):
-    # Measured (seen from above, 512 points): block fish 1.5 deg / 0.9 mm, soft snake 5.1 deg / 0.2 mm.
+    # Measured (seen from above, 512 points): block fish 1.5 deg / 0.9 mm (the soft snake's 1200-step checkpoint
+    # without normals: 5.1 deg / 0.2 mm).
     # The issue's target is 1 deg / 1 mm; these bounds guard against regressions, not that target.
     T = run_golden(load_checkpoint(path))["T_world_tmpl"]
+    assert np.rad2deg(rotation_angle_rad(T[:3, :3], T_KNOWN[:3, :3])) < 8.0
+    assert np.linalg.norm(T[:3, 3] - T_KNOWN[:3, 3]) < 0.003
+
+
+NORMALS = [p for p in SHIPPED if load_checkpoint(p).net.cfg.normals]
+
+
+@pytest.mark.parametrize("path", NORMALS, ids=lambda p: p.stem)
+def test_a_normals_checkpoint_recovers_a_known_rigid_motion_from_what_a_camera_sees(path):
+    """What a camera above sees: the moved template's points whose surface faces it (back faces culled), so
+    every normal is an outward one (soft snake: measured 2.6 deg / 1.8 mm)."""
+    from dualmanip.geometric.golden import CAMERA_M
+    from dualmanip.geometric.preprocess import PreprocessConfig
+    from dualmanip.geometric.samples import normalizer
+
+    ck = load_checkpoint(path)
+    pts = transform_points(T_KNOWN, ck.template.points_m)
+    seen = pts[np.einsum("ni,ni->n", ck.template.normals @ T_KNOWN[:3, :3].T, CAMERA_M - pts) > 0]
+    path_ = GeometricPath(ck, TrackerConfig(preprocess=PreprocessConfig(n_points=512)), seed=0)
+    T = path_.correspond(seen, CAMERA_M)[0].T_world_norm @ np.linalg.inv(normalizer(ck.template))
     assert np.rad2deg(rotation_angle_rad(T[:3, :3], T_KNOWN[:3, :3])) < 8.0
     assert np.linalg.norm(T[:3, 3] - T_KNOWN[:3, 3]) < 0.003
 
@@ -110,7 +136,7 @@ def test_rigid_readout_carries_the_contacts_by_the_template_pose(refine):
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
-def test_auto_readout_is_rigid_part_rigid_or_canonical_by_the_objects_kind(path):
+def test_auto_readout_is_rigid_part_rigid_or_local_rigid_by_the_objects_kind(path):
     from dataclasses import replace
 
     from dualmanip.sim.tasks.registry import get_task
@@ -118,7 +144,7 @@ def test_auto_readout_is_rigid_part_rigid_or_canonical_by_the_objects_kind(path)
     ck = load_checkpoint(path)
     task = get_task(ck.extra["task"])
     kind = task.catalogue().get(ck.object).kind
-    assert GeometricPath(ck).transfer == {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "canonical")
+    assert GeometricPath(ck).transfer == {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "local-rigid")
     assert GeometricPath(replace(ck, extra={})).transfer == "rigid"  # a checkpoint that names no task
     assert GeometricPath(ck, TrackerConfig(transfer="affinity")).transfer == "affinity"
 

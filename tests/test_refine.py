@@ -1,6 +1,7 @@
 """The template-pose refinement (trimmed ICP from the network's estimate): properties on synthetic clouds."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -122,3 +123,18 @@ def test_a_hidden_part_leaves_the_whole_templates_pose():
     cloud = transform_points(T, tmpl[tmpl[:, 0] < 0.0])  # only the -x half is seen
     whole = refiner.fit(T, cloud)
     assert PartRefiner(refiner, part_mask, margin_m=0.005).fit(whole, cloud) is whole
+
+
+def test_a_flat_patch_gives_the_minimum_norm_step():
+    """A plane constrains three of the six directions (its normal's translation, two tilts): the step moves the
+    patch onto the plane and not at all along the three it leaves free (in-plane slides, spin about the
+    normal)."""
+    from dualmanip.geometric.refine import _point_to_plane_step
+
+    rng = np.random.default_rng(0)
+    src = np.column_stack([rng.uniform(-1, 1, (300, 2)), np.full(300, 0.01)])
+    dst = src + np.array([0.3, -0.2, -0.01])  # slid in the plane and dropped onto it
+    n = np.tile([0.0, 0.0, 1.0], (300, 1))
+    step, size = _point_to_plane_step(src, dst, n)
+    np.testing.assert_allclose(step, make_T(np.eye(3), np.array([0.0, 0.0, -0.01])), atol=1e-12)
+    assert size == pytest.approx(0.01)

@@ -40,17 +40,23 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0),
         out: Path | None = typer.Option(None, help="Checkpoint path (default: the shipped one for this object)."),
         data_root: Path = typer.Option(Path("outputs/data"), help="Where the rendered dataset is cached."),
+        normals: bool = typer.Option(
+            False, "--normals", help="Oriented surface normals as input beside the coordinates (NetConfig.normals)."
+        ),
     ) -> None:
         """Train (or resume) the correspondence network for one object; writes an atomic checkpoint."""
         from dualmanip.geometric.checkpoint import default_path
         from dualmanip.geometric.dataset import DatasetConfig, object_of_task
+        from dualmanip.geometric.network import NetConfig
         from dualmanip.geometric.train import TrainConfig
         from dualmanip.geometric.train import train as run_train
 
         task = _task_for_object(object)
         obj = object_of_task(task)
         path = out or default_path(obj)
-        cfg = TrainConfig(steps=steps, seed=seed, dataset=DatasetConfig(frames=frames, seed=seed))
+        cfg = TrainConfig(
+            steps=steps, seed=seed, dataset=DatasetConfig(frames=frames, seed=seed), net=NetConfig(normals=normals)
+        )
         cols = (
             TextColumn("{task.description}"),
             BarColumn(),

@@ -36,6 +36,7 @@ TARGET_TIMES_S = {"static": (1.0, 2.0), "single-change": (8.0, 9.5), "continuous
 class Frame:
     noisy_m: np.ndarray  # (N, 3) observed object points
     clean_m: np.ndarray  # (N, 3) the same pixels without sensor noise
+    viewpoints_m: np.ndarray  # (N, 3) the position of the camera that saw each point (a robot knows its cameras)
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,7 @@ def _observe(
     rig: CameraRig, env: TaskEnv, mat: MaterialMap, noise: StereoDepthNoise, rng: np.random.Generator
 ) -> tuple[Frame, np.ndarray]:
     assert env.sim is not None  # called after env.reset()
-    noisy, clean, geoms = [], [], []
+    noisy, clean, geoms, views = [], [], [], []
     for cam in CAMERAS:
         f = rig.render(env.sim.data, cam, rgb=False)
         nz = noise.apply(f.depth_m, f.intrinsics.fx, rng)
@@ -67,7 +68,8 @@ def _observe(
         clean.append(transform_points(f.T_world_cam, rays * f.depth_m[v, u, None]))
         noisy.append(transform_points(f.T_world_cam, rays * nz[v, u, None]))
         geoms.append(f.segmentation[v, u])
-    return Frame(np.concatenate(noisy), np.concatenate(clean)), np.concatenate(geoms)
+        views.append(np.broadcast_to(f.T_world_cam[:3, 3], (len(u), 3)))
+    return Frame(np.concatenate(noisy), np.concatenate(clean), np.concatenate(views)), np.concatenate(geoms)
 
 
 def surface_contacts(
@@ -222,13 +224,13 @@ def evaluate(
     for seq in seqs:
         for path in paths.values():
             path.reset()
-            path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m)
+            path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m)
         icp_T = np.eye(4)
         icp_prev = seq.source.noisy_m
         for frame, truth, truth_u, between in zip(seq.targets, seq.truth_m, seq.untwisted_m, seq.between, strict=True):
             for mid in between:  # the tracker sees every frame; only the target frames are scored
                 for path in paths.values():
-                    path.update(mid.noisy_m)
+                    path.update(mid.noisy_m, mid.viewpoints_m)
                 if baselines:
                     icp_T = _icp_step(icp_prev, mid.noisy_m, icp_T)
                     icp_prev = mid.noisy_m
@@ -236,7 +238,7 @@ def evaluate(
             floor_untwisted += list(np.linalg.norm(_snap(frame, truth_u) - truth_u, axis=1))
             for name, path in paths.items():
                 t0 = time.perf_counter()
-                res = path.update(frame.noisy_m)
+                res = path.update(frame.noisy_m, frame.viewpoints_m)
                 times[name].append(time.perf_counter() - t0)
                 pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
                 score(name, pred, frame, truth, truth_u)

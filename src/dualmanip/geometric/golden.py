@@ -25,6 +25,7 @@ from dualmanip.sim.tasks.common import yaw_matrix
 
 GOLDEN_DIR = Path(__file__).resolve().parents[3] / "tests" / "golden"
 T_KNOWN = make_T(yaw_matrix(0.6), np.array([0.55, -0.1, 0.02]))
+CAMERA_M = T_KNOWN[:3, 3] + np.array([0.0, 0.0, 1.0])  # the camera above (a checkpoint that takes normals)
 
 
 def golden_input(ck: Checkpoint) -> np.ndarray:
@@ -36,7 +37,7 @@ def golden_input(ck: Checkpoint) -> np.ndarray:
 
 def run_golden(ck: Checkpoint) -> dict[str, np.ndarray]:
     path = GeometricPath(ck, TrackerConfig(preprocess=PreprocessConfig(n_points=512)), seed=0)
-    corr, _, _ = path.correspond(golden_input(ck))
+    corr, _, _ = path.correspond(golden_input(ck), CAMERA_M)
     T_world_tmpl = corr.T_world_norm @ np.linalg.inv(normalizer(ck.template))  # a similarity: not rigid
     return {"argmax": corr.A.argmax(axis=1), "T_world_tmpl": T_world_tmpl, "points": corr.points_m}
 

@@ -50,7 +50,8 @@ class View(NamedTuple):
     pixels of the points (NaN rows where a point came from the other camera); ``mask_dist`` (B, H, W)
     distance (px) to the object mask, 0 inside; ``mask_uv`` (B, S, 2) sampled mask pixels (for fill);
     ``image_width`` pixels; ``kp_idx`` (K,) template keypoint indices with ``kp_uv`` (B, K, 2) their
-    true pixels (NaN when occluded).
+    true pixels (NaN when occluded); ``normals`` (B, N, 3) the observed points' estimated normals, turned toward
+    their cameras (:mod:`.normals`), for a network that takes them.
     """
 
     P: torch.Tensor
@@ -63,6 +64,7 @@ class View(NamedTuple):
     image_width: float
     kp_idx: torch.Tensor
     kp_uv: torch.Tensor
+    normals: torch.Tensor
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

@@ -34,6 +34,9 @@ class NetConfig:
     train_iterations: int = 10
     train_grad_iterations: int = 3  # backpropagate through the last 3 Sinkhorn iterations only
     infer_iterations: int = 15
+    # Oriented surface normals as input beside the coordinates (see :mod:`.normals`): the template's own, the
+    # observation's estimated and turned toward the camera that saw each point. Off: coordinates only.
+    normals: bool = False
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -79,19 +82,32 @@ class PointEncoder(nn.Module):
         super().__init__()
         w = cfg.width
         self.k = cfg.knn
-        self.stem = _mlp(3, w, w)
+        self.normals = cfg.normals
+        self.stem = _mlp(6 if cfg.normals else 3, w, w)
         self.mix1 = _mlp(2 * w, w)
         self.mix2 = _mlp(2 * w, 2 * w)
         self.head = _mlp(2 * w + 2 * w + w, 2 * w, cfg.feature_dim, last_act=False)
 
-    def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, N, 3) → (features (B, N, d) unit-norm, global (B, 2w)).
+    def neighbourhood(self, n_points: int) -> int:
+        """The k-NN size for a cloud of ``n_points``: it scales with the point count (``knn`` is for 1024
+        points) so a cloud of any density sees the same physical neighbourhood — training runs on 512-point
+        subsets."""
+        return max(4, round(self.k * n_points / 1024))
 
-        The neighbourhood size scales with the point count (``knn`` is for 1024 points) so a cloud of
-        any density sees the same physical neighbourhood — training runs on 512-point subsets."""
-        k = max(4, round(self.k * points.shape[1] / 1024))
-        idx = knn_indices(points, k)
-        h1 = self.stem(points)
+    def forward(
+        self, points: torch.Tensor, normals: torch.Tensor | None = None, neighbours: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, N, 3) points (and their (B, N, 3) unit normals when the config asks for them) → (features
+        (B, N, d) unit-norm, global (B, 2w)). ``neighbours``: the points' (B or 1, N, ≥ k) nearest-neighbour
+        indices, nearest first (k: :meth:`neighbourhood`), when the caller has them — a similarity transform keeps them, so the
+        tracker queries them once per frame in the world, not once per warm-start hypothesis."""
+        if neighbours is None:
+            idx = knn_indices(points, self.neighbourhood(points.shape[1]))
+        else:
+            idx = neighbours[..., : self.neighbourhood(points.shape[1])].expand(points.shape[0], -1, -1)
+        if self.normals != (normals is not None):
+            raise ValueError(f"this encoder {'needs' if self.normals else 'takes no'} normals")
+        h1 = self.stem(points if normals is None else torch.cat([points, normals], dim=2))
         h2 = self.mix1(torch.cat([h1, _local_max(h1, idx)], dim=2))
         h3 = self.mix2(torch.cat([h2, _local_max(h2, idx)], dim=2))
         g = h3.amax(dim=1)
@@ -143,8 +159,10 @@ class CorrespondenceNet(nn.Module):
         nn.init.zeros_(cast(nn.Linear, self.deform[-1]).weight)  # last_act=False: the last layer is the Linear
         nn.init.zeros_(cast(nn.Linear, self.deform[-1]).bias)
 
-    def encode(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.encoder(points)
+    def encode(
+        self, points: torch.Tensor, normals: torch.Tensor | None = None, neighbours: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.encoder(points, normals, neighbours)
 
     def assign(
         self, F_obs: torch.Tensor, F_ref: torch.Tensor, *, log_domain: bool, iterations: int, balanced: bool = False
@@ -163,14 +181,17 @@ class CorrespondenceNet(nn.Module):
         P_obs: torch.Tensor,
         *,
         ref_features: tuple[torch.Tensor, torch.Tensor] | None = None,
+        ref_normals: torch.Tensor | None = None,
+        obs_normals: torch.Tensor | None = None,
         log_domain: bool = True,
         iterations: int | None = None,
         balanced: bool = False,
         with_deformation: bool = True,
     ) -> CorrOutput:
-        """``P_ref`` (B, M, 3) and ``P_obs`` (B, N, 3), normalised; ``ref_features`` = cached encode(P_ref)."""
-        F_ref, _ = ref_features if ref_features is not None else self.encode(P_ref)
-        F_obs, g_obs = self.encode(P_obs)
+        """``P_ref`` (B, M, 3) and ``P_obs`` (B, N, 3), normalised; ``ref_features`` = cached encode(P_ref); the
+        normals (same shapes, same frame) when ``cfg.normals``."""
+        F_ref, _ = ref_features if ref_features is not None else self.encode(P_ref, ref_normals)
+        F_obs, g_obs = self.encode(P_obs, obs_normals)
         it = iterations or (self.cfg.train_iterations if self.training else self.cfg.infer_iterations)
         A = self.assign(F_obs, F_ref, log_domain=log_domain, iterations=it, balanced=balanced)
         conf = A.sum(dim=2)

@@ -39,16 +39,18 @@ class RefineConfig:
 
 def _point_to_plane_step(src: FloatArray, dst: FloatArray, n: FloatArray) -> tuple[FloatArray, float]:
     """The small rigid motion (4, 4) minimising Σ ((R src + t − dst) · n)², linearised in the rotation, and
-    the step's size (the larger of its rotation, rad, and its translation). Least squares, not the normal
-    equations: a view of two faces of a box leaves a direction unconstrained, and the minimum-norm step
-    does not move along it."""
+    the step's size (the larger of its rotation, rad, and its translation). The minimum-norm solution: a
+    view of two faces of a box leaves a direction unconstrained, and the minimum-norm step does not move along
+    it. It is solved on the 6 x 6 normal equations (a third of the cost of least squares on the N x 6 system
+    here), with directions whose singular value is under 1e-6 of the largest — 1e-12 of the normal matrix's —
+    left unconstrained."""
     A = np.empty((len(src), 6))  # d/d(ω, t) of the signed plane distance: [src × n, n]
     A[:, 0] = src[:, 1] * n[:, 2] - src[:, 2] * n[:, 1]
     A[:, 1] = src[:, 2] * n[:, 0] - src[:, 0] * n[:, 2]
     A[:, 2] = src[:, 0] * n[:, 1] - src[:, 1] * n[:, 0]
     A[:, 3:] = n
     b = ((dst - src) * n).sum(axis=1)
-    x, *_ = np.linalg.lstsq(A, b, rcond=None)
+    x, *_ = np.linalg.lstsq(A.T @ A, A.T @ b, rcond=1e-12)
     size = max(float(np.linalg.norm(x[:3])), float(np.linalg.norm(x[3:])))
     return make_T(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]), size
 

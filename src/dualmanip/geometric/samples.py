@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from dualmanip.geometric.losses import View
+from dualmanip.geometric.normals import estimate_normals
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
 from dualmanip.geometric.template import Template
 from dualmanip.sim.geometry import invert_T, make_T
@@ -78,6 +79,7 @@ class ViewSampler:
         # Keypoint indices re-expressed in the subset.
         self.kp_idx = torch.as_tensor(np.searchsorted(sub, arrays["kp_idx"]), dtype=torch.long)
         self.P_ref = torch.as_tensor(self.template.normalized[sub], dtype=torch.float32)
+        self.N_ref = torch.as_tensor(self.template.normals[sub], dtype=torch.float32)  # the normalised frame's too
 
     def _mask_dist(self, obs: int) -> np.ndarray:
         if obs not in self._mask_cache:
@@ -115,6 +117,9 @@ class ViewSampler:
         Pn = P @ T_norm_world[:3, :3].T + T_norm_world[:3, 3]
         Zn = (Z - self.template.center_m) / self.template.scale_m
         obs = 2 * frame + main
+        cams_sel = self.a["cam"][sel].astype(int)
+        normals = estimate_normals(P, self.a["T_world_cam"][2 * frame + cams_sel][:, :3, 3])
+        Nn = normals @ (T_norm_world[:3, :3] * self.template.scale_m).T  # rotated only: the scale divided out
         T_cam_norm = invert_T(self.a["T_world_cam"][obs]) @ T_world_norm
         uv = self.a["uv"][sel].astype(np.float32)
         uv[self.a["cam"][sel] != main] = np.nan
@@ -137,6 +142,7 @@ class ViewSampler:
             float(self.w),
             self.kp_idx,
             t(self.a["kp_uv"][obs]),
+            t(Nn),
         )
         return v, Z
 

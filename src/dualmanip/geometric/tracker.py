@@ -17,10 +17,12 @@ from typing import Literal, cast
 
 import numpy as np
 import torch
+from pykdtree.kdtree import KDTree
 from torch import nn
 
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import Checkpoint
+from dualmanip.geometric.normals import estimate_normals, normal_neighbours
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
 from dualmanip.geometric.refine import PartRefiner, RefineConfig, TemplateRefiner
 from dualmanip.geometric.samples import normalizer
@@ -57,7 +59,7 @@ class TrackerConfig:
     # of their geoms; `PartRefiner`) — for an articulated object, whose whole-template fit compromises between
     # parts that moved differently;
     # "auto": "rigid" for a rigid object (or when the checkpoint names no task), "part-rigid" for an
-    # articulated one, "canonical" for a deformable one.
+    # articulated one, "local-rigid" for a deformable one.
     # Chosen by `dualmanip corr-eval` measurements (see the closing notes / README).
     transfer: Literal["auto", "canonical", "affinity", "local-rigid", "rigid", "part-rigid"] = "auto"
     # "rigid": trimmed point-to-plane ICP of the observation onto the template from the network's pose (None:
@@ -87,6 +89,17 @@ class TrackerConfig:
     # whole object, unseen parts included — with a confidence from the fit's residual. None: never (the
     # contact's nearest observed point is used, and its canonical mismatch lowers confidence).
     hidden_contact_m: float | None = 0.015
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """One frame's observation as the network takes it: the cleaned cloud (world), its k-NN graph and its
+    normals (world, None for a network without them)."""
+
+    points_m: FloatArray  # (N, 3)
+    n_visible: int
+    neighbours: torch.Tensor  # (1, N, k) nearest first, the point itself included
+    normals_m: FloatArray | None
 
 
 @dataclass(frozen=True)
@@ -134,7 +147,9 @@ class GeometricPath:
         self.T_tmpl_norm = normalizer(self.template)
         self.P_ref = torch.as_tensor(self.template.normalized, dtype=torch.float32).unsqueeze(0)
         with torch.no_grad():
-            self.F_ref = self.net.encode(self.P_ref)  # once per object: the template never changes
+            N_ref = torch.as_tensor(self.template.normals, dtype=torch.float32).unsqueeze(0)
+            # Once per object: the template never changes.
+            self.F_ref = self.net.encode(self.P_ref, N_ref if self.net.cfg.normals else None)
             # The deformation head's first layer on [F_ref, g_obs, P_ref]: the template's share, once per object.
             first = cast(nn.Linear, self.net.deform[0])
             fd = self.F_ref[0].shape[2]
@@ -154,21 +169,26 @@ class GeometricPath:
         self.rows_s: FloatArray | None = None
         self.m_s = np.zeros(0, int)  # the template points of the contacts (once per grasp)
         self.z_s: FloatArray | None = None  # the contacts' canonical coordinates (once per grasp)
-        self.fits_s: list[LocalFit] = []  # "local-rigid": the contacts' neighbourhood fits at the source
+        self.fits_s: list[LocalFit | None] = []  # "local-rigid": the contacts' neighbourhood fits at the source
         self.last_canonical: FloatArray | None = None  # the latest frame's Â_t P_ref (computed once per frame)
         self.last: Correspondence | None = None  # the latest frame's correspondence (for recordings)
 
     # -- correspondence --------------------------------------------------------------------------------
-    def _run(self, P_world: FloatArray, T_world_norm: np.ndarray) -> tuple[list[Correspondence], dict[str, float]]:
+    def _run(self, obs: _Prepared, T_world_norm: np.ndarray) -> tuple[list[Correspondence], dict[str, float]]:
         """Correspondence under each warm start in ``T_world_norm`` (K, 4, 4), batched."""
         t0 = time.perf_counter()
+        P_world = obs.points_m
         Tn = np.linalg.inv(T_world_norm)  # similarity transforms (template scale): not rigid inverses
         Pn = np.einsum("kij,nj->kni", Tn[:, :3, :3], P_world) + Tn[:, None, :3, 3]
         x = torch.as_tensor(Pn, dtype=torch.float32)
+        n_obs = None
+        if obs.normals_m is not None:  # turned with the points: the rotations of the similarities
+            R = Tn[:, :3, :3] / np.cbrt(np.linalg.det(Tn[:, :3, :3]))[:, None, None]
+            n_obs = torch.as_tensor(np.einsum("kij,nj->kni", R, obs.normals_m), dtype=torch.float32)
         k = len(T_world_norm)
         with torch.no_grad():
             t1 = time.perf_counter()
-            F_obs, g_obs = self.net.encode(x)
+            F_obs, g_obs = self.net.encode(x, n_obs, obs.neighbours)
             t2 = time.perf_counter()
             A = self.net.assign(
                 F_obs,
@@ -252,29 +272,57 @@ class GeometricPath:
             ),
         )
 
-    def correspond(self, cloud_world_m: FloatArray) -> tuple[Correspondence, dict[str, float], int]:
-        """Correspondence for one frame (warm-started from the last; a hypothesis search at the first)."""
-        t0 = time.perf_counter()
+    def _prepare(self, cloud_world_m: FloatArray, viewpoints_world_m: FloatArray | None) -> _Prepared:
+        """The cleaned, resampled cloud with its k-NN graph (queried once, here, for the encoder and the
+        normals) and, for a network that takes them, its normals turned toward ``viewpoints_world_m``."""
         prep = prepare_cloud(cloud_world_m, self.rng, self.cfg.preprocess)
+        pts = prep.points_m
+        k = self.net.encoder.neighbourhood(len(pts))
+        if self.net.cfg.normals:
+            k = max(k, normal_neighbours(len(pts)))
+        nb = KDTree(pts).query(pts, k=k)[1].reshape(len(pts), k)
+        normals = None
+        if self.net.cfg.normals:
+            if viewpoints_world_m is None:
+                raise InvalidInputError(
+                    f"the {self.template.name} checkpoint takes surface normals: pass the camera position of "
+                    "every point (viewpoints_world_m)"
+                )
+            vp = np.asarray(viewpoints_world_m, dtype=np.float64)
+            if vp.shape != (3,) and vp.shape != np.shape(cloud_world_m):
+                raise InvalidInputError(
+                    f"viewpoints must be (3,) or one per point {np.shape(cloud_world_m)}, got {vp.shape}"
+                )
+            normals = estimate_normals(pts, vp if vp.ndim == 1 else vp[prep.source_index], neighbours=nb)
+        return _Prepared(pts, prep.n_visible, torch.as_tensor(nb.astype(np.int64)).unsqueeze(0), normals)
+
+    def correspond(
+        self, cloud_world_m: FloatArray, viewpoints_world_m: FloatArray | None = None
+    ) -> tuple[Correspondence, dict[str, float], int]:
+        """Correspondence for one frame (warm-started from the last; a hypothesis search at the first).
+        ``viewpoints_world_m``: the position (3,) of the camera that saw each point ((N, 3), or (3,) for all) —
+        needed by a checkpoint that takes normals (``NetConfig.normals``), ignored by the others."""
+        t0 = time.perf_counter()
+        obs = self._prepare(cloud_world_m, viewpoints_world_m)
         t_prep = 1e3 * (time.perf_counter() - t0)
         corr = None
         if self.T_world_norm is not None:
-            warm, timing = self._run(prep.points_m, self.T_world_norm[None])
+            warm, timing = self._run(obs, self.T_world_norm[None])
             corr = warm[0]
         if corr is None or corr.residual_m > self.cfg.reinit_residual_m:
             # No warm start, or the object moved too far since the last trusted frame: search headings.
-            cands, timing = self._run(prep.points_m, self._hypotheses(prep.points_m))
+            cands, timing = self._run(obs, self._hypotheses(obs.points_m))
             best = self._pick(cands)
             for _ in range(self.cfg.refine_passes):
-                best = self._run(prep.points_m, best.T_world_norm[None])[0][0]
+                best = self._run(obs, best.T_world_norm[None])[0][0]
             if corr is None or best.residual_m < corr.residual_m:
                 corr = best
             timing["reinitialised"] = 1.0
         else:
             for _ in range(self.cfg.refine_passes - 1):
-                corr = self._run(prep.points_m, corr.T_world_norm[None])[0][0]
+                corr = self._run(obs, corr.T_world_norm[None])[0][0]
         timing["preprocess"] = t_prep
-        return corr, timing, prep.n_visible
+        return corr, timing, obs.n_visible
 
     def reset(self) -> None:
         """Forget the warm start and the grasp (a new object or a new episode)."""
@@ -283,10 +331,15 @@ class GeometricPath:
 
     # -- grasp -------------------------------------------------------------------------------------------
     def set_grasp(
-        self, cloud_world_m: FloatArray, T_world_grasp: FloatArray, contacts_world_m: FloatArray
+        self,
+        cloud_world_m: FloatArray,
+        T_world_grasp: FloatArray,
+        contacts_world_m: FloatArray,
+        viewpoints_world_m: FloatArray | None = None,
     ) -> Correspondence:
-        """Anchor a grasp at time s: computes A_s once and keeps the contacts' assignment rows."""
-        corr, _, _ = self.correspond(cloud_world_m)
+        """Anchor a grasp at time s: computes A_s once and keeps the contacts' assignment rows.
+        ``viewpoints_world_m``: as for :meth:`correspond`."""
+        corr, _, _ = self.correspond(cloud_world_m, viewpoints_world_m)
         self.T_world_norm = corr.T_world_norm
         self._R_world_norm_s = _rotation_of(corr.T_world_norm)
         self.part = None
@@ -301,10 +354,8 @@ class GeometricPath:
         self.m_s = transfer_contacts_canonical(self.z_s, self.template.points_m)[0]
         if self.transfer == "local-rigid":
             Z_s = canonical_coords(corr, self.template.points_m)
-            fits = [self._local_fit(corr, Z_s, z) for z in self.z_s]
-            if any(f is None for f in fits):
-                raise InvalidInputError("the grasp's contacts have no correspondence support in the source frame")
-            self.fits_s = [f for f in fits if f is not None]
+            # A contact without correspondence support here (None) is never transferred: confidence 0, fallback.
+            self.fits_s = [self._local_fit(corr, Z_s, z) for z in self.z_s]
         return corr
 
     def _grasped_part(self, T_world_norm: FloatArray, contacts_world_m: FloatArray) -> PartRefiner | None:
@@ -345,14 +396,15 @@ class GeometricPath:
                 return fit
         return None
 
-    def update(self, cloud_world_m: FloatArray) -> TransferResult:
-        """Transfer the anchored grasp to this frame's cloud. Never raises for bad clouds: the result's
-        ``ok`` is False with the reason (empty/too few points, NaN, low confidence, large residual)."""
+    def update(self, cloud_world_m: FloatArray, viewpoints_world_m: FloatArray | None = None) -> TransferResult:
+        """Transfer the anchored grasp to this frame's cloud (``viewpoints_world_m``: as for
+        :meth:`correspond`). Never raises for bad clouds: the result's ``ok`` is False with the reason
+        (empty/too few points, NaN, low confidence, large residual, missing viewpoints)."""
         if self.source is None or self.rows_s is None:
             raise InvalidInputError("set_grasp() must anchor a grasp before update()")
         t0 = time.perf_counter()
         try:
-            corr, timing, n_vis = self.correspond(cloud_world_m)
+            corr, timing, n_vis = self.correspond(cloud_world_m, viewpoints_world_m)
         except InvalidInputError as exc:
             return TransferResult(
                 False, str(exc), None, None, 0.0, float("inf"), 0, {"total": 1e3 * (time.perf_counter() - t0)}
@@ -367,7 +419,8 @@ class GeometricPath:
             # A neighbourhood that fits worse than it did at the source is deforming inside the radius, or
             # its correspondences are wrong: confidence halves per `canonical_tol_m` of extra RMS residual.
             worse = [
-                0.0 if ft is None else max(0.0, ft.rms_m - fs.rms_m) for fs, ft in zip(self.fits_s, fits_t, strict=True)
+                0.0 if ft is None or fs is None else max(0.0, ft.rms_m - fs.rms_m)
+                for fs, ft in zip(self.fits_s, fits_t, strict=True)
             ]
             cos = seen * 0.5 ** (np.asarray(worse) / self.cfg.canonical_tol_m)
             mass = 1.0
@@ -448,7 +501,7 @@ class GeometricPath:
 
 def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
     """The read-out "auto" stands for: "rigid" for a rigid object, "part-rigid" for an articulated one,
-    "canonical" for a deformable one — as `dualmanip corr-eval` and the benchmark measured (README,
+    "local-rigid" for a deformable one — as `dualmanip corr-eval` and the benchmark measured (README,
     "Correspondence read-outs")."""
     if mode != "auto":
         return mode
@@ -462,7 +515,7 @@ def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
         kind = get_task(task).catalogue().get(ck.object).kind
     except DualManipError:
         return "rigid"
-    return {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "canonical")
+    return {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "local-rigid")
 
 
 def _rotation_of(T_similarity: FloatArray) -> FloatArray:

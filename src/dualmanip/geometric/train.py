@@ -68,6 +68,7 @@ def train(
     # save() returns its path (truthy), so either branch gives load()'s dict.
     sampler = ViewSampler(cast(dict[str, np.ndarray], arrays), cfg.samples)
     P_ref = sampler.P_ref.unsqueeze(0)
+    N_ref = sampler.N_ref.unsqueeze(0) if cfg.net.normals else None
     edges = template_edges(sampler.P_ref)
     torch.manual_seed(cfg.seed)
     net = CorrespondenceNet(cfg.net)
@@ -77,7 +78,11 @@ def train(
     rng = np.random.default_rng(cfg.seed)
     if ckpt_path.exists():
         ck = load_checkpoint(ckpt_path, expect_object=obj)
-        if ck.train_config.get("steps") != cfg.steps or ck.train_config.get("seed") != cfg.seed:
+        if (
+            ck.train_config.get("steps") != cfg.steps
+            or ck.train_config.get("seed") != cfg.seed
+            or ck.net.cfg != cfg.net
+        ):
             from dualmanip.errors import ConfigError
 
             raise ConfigError(
@@ -110,9 +115,11 @@ def train(
         vs, vt = stack_views([b[0] for b in batch]), stack_views([b[1] for b in batch])
         pairs = torch.cat([b[2] for b in batch])
         P = P_ref.expand(cfg.batch_pairs, -1, -1)
-        F_ref, g_ref = net.encode(P_ref)  # the template is shared by the whole batch: encode it once
+        # The template is shared by the whole batch: encode it once.
+        F_ref, g_ref = net.encode(P_ref, N_ref)
         ref = (F_ref.expand(cfg.batch_pairs, -1, -1), g_ref.expand(cfg.batch_pairs, -1))
-        out_s, out_t = net(P, vs.P, ref_features=ref), net(P, vt.P, ref_features=ref)
+        out_s = net(P, vs.P, ref_features=ref, obs_normals=vs.normals if cfg.net.normals else None)
+        out_t = net(P, vt.P, ref_features=ref, obs_normals=vt.normals if cfg.net.normals else None)
         loss, logs = total_loss(out_s, out_t, vs, vt, pairs, P, edges, cfg.weights)
         opt.zero_grad()
         loss.backward()

@@ -183,17 +183,17 @@ def local_fit(
 
 
 def transfer_contacts_local(
-    fits_s: list[LocalFit], contacts_s_world_m: FloatArray, fits_t: list[LocalFit | None]
+    fits_s: list[LocalFit | None], contacts_s_world_m: FloatArray, fits_t: list[LocalFit | None]
 ) -> tuple[FloatArray, FloatArray]:
     """Contacts (2, 3) moved by their neighbourhoods' motion ``T_t T_s⁻¹`` (source fit → target fit), and a
     confidence (2,) in [0, 1]: the share of the source's support seen again at the target. Going through the
     *relative* motion cancels the canonical coordinates' systematic bias (a blurry assignment's mean lies
-    inside the surface), which is the same in both frames. A contact whose neighbourhood is not seen gets
-    confidence 0 and stays where the source had it."""
+    inside the surface), which is the same in both frames. A contact whose neighbourhood is not seen (in either
+    frame) gets confidence 0 and stays where the source had it."""
     out = np.array(contacts_s_world_m, float).copy()
     conf = np.zeros(len(out))
     for k, (fs, ft) in enumerate(zip(fits_s, fits_t, strict=True)):
-        if ft is None:
+        if ft is None or fs is None:
             continue
         u = fs.R.T @ (out[k] - fs.t)  # the contact in template coordinates, through the source's own fit
         out[k] = ft.R @ u + ft.t

@@ -35,12 +35,13 @@ class ObjectView:
     points_m: FloatArray  # (N, 3)
     in_region: np.ndarray  # (N,) bool
     time_s: float
+    viewpoints_m: FloatArray  # (N, 3) the position of the camera that saw each point (the rig's calibration)
 
 
 def object_view(
     frames: Mapping[str, CameraFrame], segmenter: object, object_prompt: str, region_prompt: str | None
 ) -> ObjectView:
-    pts, flags = [], []
+    pts, flags, views = [], [], []
     t = 0.0
     for f in frames.values():
         m = segmenter.segment(f, object_prompt).mask  # type: ignore[attr-defined]
@@ -49,9 +50,13 @@ def object_view(
         c = backproject(f, valid)
         pts.append(c.points_world_m)
         flags.append(r[valid])
+        views.append(np.broadcast_to(f.T_world_cam[:3, 3], c.points_world_m.shape))
         t = max(t, f.time_s)
     return ObjectView(
-        np.concatenate(pts) if pts else np.zeros((0, 3)), np.concatenate(flags) if flags else np.zeros(0, bool), t
+        np.concatenate(pts) if pts else np.zeros((0, 3)),
+        np.concatenate(flags) if flags else np.zeros(0, bool),
+        t,
+        np.concatenate(views) if views else np.zeros((0, 3)),
     )
 
 

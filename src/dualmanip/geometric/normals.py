@@ -1,0 +1,71 @@
+"""Oriented surface normals of an observed cloud, for the encoder's orientation-aware input (``NetConfig.normals``).
+
+A point's normal is the least-variance direction of its ``k`` nearest neighbours (PCA), turned toward the
+camera that saw the point: a visible surface faces its camera, so that sign is the outward one, on a partial
+view as on a thin part. (A viewpoint-free rule, away from a wider neighbourhood's centroid, got the sign
+right for only 60-70 % of the snake's and the toy's points: a narrow strip of visible surface has its centroid
+beside the point, not inside the object.) ``k`` is for 1024 points and scales with the point count, so a
+512-point training view and a 1024-point run-time cloud look at the same patch of surface. The template's
+normals are its own (exact, outward).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dualmanip.errors import InvalidInputError
+from dualmanip.types import FloatArray
+
+K_NORMAL = 12  # neighbours for 1024 points
+
+
+def normal_neighbours(n_points: int) -> int:
+    """How many nearest neighbours (the point itself included) a cloud of ``n_points`` fits its normals to."""
+    return int(min(n_points, max(4, round(K_NORMAL * n_points / 1024))))
+
+
+def smallest_eigenvectors(C: FloatArray) -> FloatArray:
+    """(N, 3) unit eigenvectors of the smallest eigenvalues of symmetric (N, 3, 3) matrices, in closed form:
+    the eigenvalue from the trigonometric solution of the characteristic cubic, the vector as the largest
+    cross product of two rows of ``C − λI`` (3-4x faster here than batched ``numpy.linalg.eigh``)."""
+    a, b, c = C[:, 0, 0], C[:, 1, 1], C[:, 2, 2]
+    d, e, f = C[:, 0, 1], C[:, 1, 2], C[:, 0, 2]
+    q = (a + b + c) / 3
+    p = np.sqrt(np.maximum(((a - q) ** 2 + (b - q) ** 2 + (c - q) ** 2 + 2 * (d * d + e * e + f * f)) / 6, 1e-300))
+    A, B, Cc = (a - q) / p, (b - q) / p, (c - q) / p
+    D, E, F = d / p, e / p, f / p
+    det = A * (B * Cc - E * E) - D * (D * Cc - E * F) + F * (D * E - B * F)
+    lam = q + 2 * p * np.cos(np.arccos(np.clip(det / 2, -1.0, 1.0)) / 3 + 2 * np.pi / 3)
+    M = C - lam[:, None, None] * np.eye(3)
+    cands = np.stack([np.cross(M[:, 0], M[:, 1]), np.cross(M[:, 0], M[:, 2]), np.cross(M[:, 1], M[:, 2])], 1)
+    size = np.linalg.norm(cands, axis=2)
+    best = size.argmax(axis=1)
+    rows = np.arange(len(C))
+    return cands[rows, best] / np.maximum(size[rows, best], 1e-300)[:, None]
+
+
+def estimate_normals(
+    points_m: FloatArray, viewpoints_m: FloatArray, *, neighbours: np.ndarray | None = None
+) -> FloatArray:
+    """(N, 3) unit normals of ``points_m`` (N, 3), each turned toward its viewpoint (``viewpoints_m``: (N, 3)
+    per point, or (3,) for all). ``neighbours``: (N, ≥ k) nearest-neighbour indices, nearest first, when the
+    caller has them already (the encoder's); else they are queried here."""
+    pts = np.ascontiguousarray(points_m, dtype=np.float64)
+    n = len(pts)
+    if pts.ndim != 2 or pts.shape[1] != 3 or n < 4:
+        raise InvalidInputError(f"normals need an (N >= 4, 3) cloud, got {pts.shape}")
+    vp = np.asarray(viewpoints_m, dtype=np.float64)
+    if vp.shape not in ((3,), pts.shape) or not np.isfinite(vp).all():
+        raise InvalidInputError(f"viewpoints must be (3,) or {pts.shape} and finite, got {vp.shape}")
+    k = normal_neighbours(n)
+    if neighbours is None:
+        from pykdtree.kdtree import KDTree
+
+        neighbours = KDTree(pts).query(pts, k=k)[1].reshape(n, k)
+    elif np.shape(neighbours)[1] < k:
+        raise InvalidInputError(f"normals of {n} points fit {k} neighbours; {np.shape(neighbours)[1]} given")
+    near = pts[np.asarray(neighbours)[:, :k].astype(np.int64)]  # (N, k, 3)
+    dev = near - near.mean(axis=1, keepdims=True)
+    normal = smallest_eigenvectors(dev.transpose(0, 2, 1) @ dev)
+    normal[np.einsum("ni,ni->n", normal, vp - pts) < 0] *= -1
+    return normal
