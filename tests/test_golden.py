@@ -173,3 +173,10 @@ def test_part_rigid_readout_refines_on_the_grasped_part_only():
     assert np.linalg.norm(res.contacts_world_m - transform_points(motion, contacts), axis=1).max() < 1e-4
     path.reset()
     assert path.part is None
+
+
+def test_part_rigid_seeds_the_part_fit_with_a_shorter_whole_fit():
+    toy, block = (load_checkpoint(CHECKPOINT_DIR / f"{n}.pt") for n in ("ultraman_toy", "block_fish"))
+    assert GeometricPath(toy).transfer == "part-rigid" and GeometricPath(toy).refiner.cfg.iterations == 3
+    assert GeometricPath(toy, TrackerConfig(part_whole_iterations=None)).refiner.cfg.iterations == 5
+    assert GeometricPath(block).refiner.cfg.iterations == RefineConfig().iterations  # "rigid": the whole fit is all

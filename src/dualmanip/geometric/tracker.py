@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal, cast
 
 import numpy as np
@@ -69,6 +69,11 @@ class TrackerConfig:
     # must be to the part's template points to count as the part's
     part_refine: RefineConfig = field(default_factory=RefineConfig)
     part_margin_m: float = 0.02
+    # "part-rigid": iterations of the whole template's refinement, which only seeds the part's (None: those of
+    # `refine`). Three, measured on corr-eval's toy frames (8 seeds; median / p90 mm): single-change 3.7 / 16.5
+    # against 4.0 / 16.5 with five, continuous 4.6 / 22.0 against 4.8 / 22.4 — within noise — for about 0.6 ms
+    # less per frame.
+    part_whole_iterations: int | None = 3
     local_radius_m: float = 0.03  # "local-rigid": the neighbourhood (canonical distance) of each contact
     canonical_tol_m: float = 0.01  # canonical-coordinate mismatch at which confidence halves
     # Contacts closer than this (a thin part's two faces) give no closing direction: the source's closing
@@ -158,9 +163,12 @@ class GeometricPath:
             self._W_global = W[:, fd:-3]  # (2w, 2w): the observation's global feature
         self.rng = np.random.default_rng(seed)
         self.transfer = _resolve_transfer(config.transfer, checkpoint)
+        whole = config.refine
+        if self.transfer == "part-rigid" and whole is not None and config.part_whole_iterations is not None:
+            whole = replace(whole, iterations=config.part_whole_iterations)
         self.refiner = (
-            TemplateRefiner(self.template.normalized, self.template.normals, self.template.scale_m, config.refine)
-            if self.transfer in ("rigid", "part-rigid") and config.refine is not None
+            TemplateRefiner(self.template.normalized, self.template.normals, self.template.scale_m, whole)
+            if self.transfer in ("rigid", "part-rigid") and whole is not None
             else None
         )
         self.part: PartRefiner | None = None  # "part-rigid": the grasped part's refinement (once per grasp)
