@@ -76,9 +76,9 @@ def test_the_encoder_takes_normals_only_when_configured_and_reuses_given_neighbo
     plain = CorrespondenceNet(NetConfig(width=16, feature_dim=16, knn=8)).eval()
     oriented = CorrespondenceNet(NetConfig(width=16, feature_dim=16, knn=8, normals=True)).eval()
     with torch.no_grad():
-        with pytest.raises(ValueError, match="needs normals"):
+        with pytest.raises(InvalidInputError, match="needs normals"):
             oriented.encode(P)
-        with pytest.raises(ValueError, match="takes no normals"):
+        with pytest.raises(InvalidInputError, match="takes no normals"):
             plain.encode(P, N)
         nb = knn_indices(P, plain.encoder.neighbourhood(200))
         F, g = plain.encode(P)

@@ -64,7 +64,7 @@ class View(NamedTuple):
     image_width: float
     kp_idx: torch.Tensor
     kp_uv: torch.Tensor
-    normals: torch.Tensor
+    normals: torch.Tensor | None = None
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

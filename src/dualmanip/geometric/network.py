@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.sinkhorn import log_sinkhorn, scaling_sinkhorn
 
 
@@ -98,15 +99,17 @@ class PointEncoder(nn.Module):
         self, points: torch.Tensor, normals: torch.Tensor | None = None, neighbours: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, N, 3) points (and their (B, N, 3) unit normals when the config asks for them) → (features
-        (B, N, d) unit-norm, global (B, 2w)). ``neighbours``: the points' (B or 1, N, ≥ k) nearest-neighbour
-        indices, nearest first (k: :meth:`neighbourhood`), when the caller has them — a similarity transform keeps them, so the
-        tracker queries them once per frame in the world, not once per warm-start hypothesis."""
+        (B, N, d) unit-norm, global (B, 2w)).
+
+        ``neighbours``: the points' (B or 1, N, ≥ k) nearest-neighbour indices, nearest first (k:
+        :meth:`neighbourhood`), when the caller has them. A similarity transform keeps them, so the tracker
+        queries them once per frame in the world, not once per warm-start hypothesis."""
         if neighbours is None:
             idx = knn_indices(points, self.neighbourhood(points.shape[1]))
         else:
             idx = neighbours[..., : self.neighbourhood(points.shape[1])].expand(points.shape[0], -1, -1)
         if self.normals != (normals is not None):
-            raise ValueError(f"this encoder {'needs' if self.normals else 'takes no'} normals")
+            raise InvalidInputError(f"this encoder {'needs' if self.normals else 'takes no'} normals")
         h1 = self.stem(points if normals is None else torch.cat([points, normals], dim=2))
         h2 = self.mix1(torch.cat([h1, _local_max(h1, idx)], dim=2))
         h3 = self.mix2(torch.cat([h2, _local_max(h2, idx)], dim=2))

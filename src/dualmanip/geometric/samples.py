@@ -58,10 +58,13 @@ def normalizer(template: Template) -> np.ndarray:
 
 
 class ViewSampler:
-    def __init__(self, arrays: dict[str, np.ndarray], cfg: SampleConfig = SampleConfig()) -> None:
+    def __init__(
+        self, arrays: dict[str, np.ndarray], cfg: SampleConfig = SampleConfig(), *, normals: bool = False
+    ) -> None:
+        """``normals``: give each view its points' normals (for a network that takes them; else ``None``)."""
         from dualmanip.geometric.dataset import template_of
 
-        self.a, self.cfg = arrays, cfg
+        self.a, self.cfg, self.normals = arrays, cfg, normals
         self.template = template_of(arrays)
         self.T_tmpl_norm = normalizer(self.template)
         self.h, self.w = (int(x) for x in arrays["image_hw"])
@@ -117,9 +120,11 @@ class ViewSampler:
         Pn = P @ T_norm_world[:3, :3].T + T_norm_world[:3, 3]
         Zn = (Z - self.template.center_m) / self.template.scale_m
         obs = 2 * frame + main
-        cams_sel = self.a["cam"][sel].astype(int)
-        normals = estimate_normals(P, self.a["T_world_cam"][2 * frame + cams_sel][:, :3, 3])
-        Nn = normals @ (T_norm_world[:3, :3] * self.template.scale_m).T  # rotated only: the scale divided out
+        Nn = None
+        if self.normals:  # each point's own camera; rotated only into the normalised frame: the scale divided out
+            cams_sel = self.a["cam"][sel].astype(int)
+            normals = estimate_normals(P, self.a["T_world_cam"][2 * frame + cams_sel][:, :3, 3])
+            Nn = normals @ (T_norm_world[:3, :3] * self.template.scale_m).T
         T_cam_norm = invert_T(self.a["T_world_cam"][obs]) @ T_world_norm
         uv = self.a["uv"][sel].astype(np.float32)
         uv[self.a["cam"][sel] != main] = np.nan
@@ -142,7 +147,7 @@ class ViewSampler:
             float(self.w),
             self.kp_idx,
             t(self.a["kp_uv"][obs]),
-            t(Nn),
+            None if Nn is None else t(Nn),
         )
         return v, Z
 
@@ -158,8 +163,10 @@ class ViewSampler:
 
 
 def stack_views(views: list[View]) -> View:
-    fields: Iterator[Any] = (  # tensors, and image_width (a float) and kp_idx taken from the first view
-        torch.cat([getattr(v, f) for v in views]) if f not in ("image_width", "kp_idx") else getattr(views[0], f)
+    fields: Iterator[Any] = (  # tensors, and image_width (a float), kp_idx and absent normals from the first view
+        getattr(views[0], f)
+        if f in ("image_width", "kp_idx") or getattr(views[0], f) is None
+        else torch.cat([getattr(v, f) for v in views])
         for f in View._fields
     )
     return View(*fields)

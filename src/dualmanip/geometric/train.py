@@ -66,7 +66,7 @@ def train(
         ds.load(dpath) if dpath.exists() else ds.save(ds.generate(task, cfg.dataset, on_data), dpath) and ds.load(dpath)
     )
     # save() returns its path (truthy), so either branch gives load()'s dict.
-    sampler = ViewSampler(cast(dict[str, np.ndarray], arrays), cfg.samples)
+    sampler = ViewSampler(cast(dict[str, np.ndarray], arrays), cfg.samples, normals=cfg.net.normals)
     P_ref = sampler.P_ref.unsqueeze(0)
     N_ref = sampler.N_ref.unsqueeze(0) if cfg.net.normals else None
     edges = template_edges(sampler.P_ref)
@@ -118,8 +118,8 @@ def train(
         # The template is shared by the whole batch: encode it once.
         F_ref, g_ref = net.encode(P_ref, N_ref)
         ref = (F_ref.expand(cfg.batch_pairs, -1, -1), g_ref.expand(cfg.batch_pairs, -1))
-        out_s = net(P, vs.P, ref_features=ref, obs_normals=vs.normals if cfg.net.normals else None)
-        out_t = net(P, vt.P, ref_features=ref, obs_normals=vt.normals if cfg.net.normals else None)
+        out_s = net(P, vs.P, ref_features=ref, obs_normals=vs.normals)
+        out_t = net(P, vt.P, ref_features=ref, obs_normals=vt.normals)
         loss, logs = total_loss(out_s, out_t, vs, vt, pairs, P, edges, cfg.weights)
         opt.zero_grad()
         loss.backward()
