@@ -27,7 +27,7 @@ def normal_neighbours(n_points: int) -> int:
 def smallest_eigenvectors(C: FloatArray) -> FloatArray:
     """(N, 3) unit eigenvectors of the smallest eigenvalues of symmetric (N, 3, 3) matrices, in closed form:
     the eigenvalue from the trigonometric solution of the characteristic cubic, the vector as the largest
-    cross product of two rows of ``C − λI`` (written out: about 5x faster here than batched
+    cross product of two rows of ``C − λI`` (written out: 3-5x faster here than batched
     ``numpy.linalg.eigh``)."""
     a, b, c = C[:, 0, 0], C[:, 1, 1], C[:, 2, 2]
     d, e, f = C[:, 0, 1], C[:, 1, 2], C[:, 0, 2]
