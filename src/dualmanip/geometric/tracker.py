@@ -191,8 +191,7 @@ class GeometricPath:
         x = torch.as_tensor(Pn, dtype=torch.float32)
         n_obs = None
         if obs.normals_m is not None:  # turned with the points: the rotations of the similarities
-            R = Tn[:, :3, :3] / np.cbrt(np.linalg.det(Tn[:, :3, :3]))[:, None, None]
-            n_obs = torch.as_tensor(np.einsum("kij,nj->kni", R, obs.normals_m), dtype=torch.float32)
+            n_obs = torch.as_tensor(np.einsum("kij,nj->kni", _rotation_of(Tn), obs.normals_m), dtype=torch.float32)
         k = len(T_world_norm)
         with torch.no_grad():
             t1 = time.perf_counter()
@@ -272,12 +271,10 @@ class GeometricPath:
         if self.T_world_norm is None:
             return best
         ties = [c for c in cands if c.residual_m <= 1.25 * best.residual_m + 0.001]
-        R_last = self.T_world_norm[:3, :3] / np.cbrt(np.linalg.det(self.T_world_norm[:3, :3]))
+        R_last = _rotation_of(self.T_world_norm)
         return max(
             ties,
-            key=lambda c: float(
-                np.trace(R_last.T @ (c.T_world_norm[:3, :3] / np.cbrt(np.linalg.det(c.T_world_norm[:3, :3]))))
-            ),
+            key=lambda c: float(np.trace(R_last.T @ _rotation_of(c.T_world_norm))),
         )
 
     def _prepare(self, cloud_world_m: FloatArray, viewpoints_world_m: FloatArray | None) -> _Prepared:
@@ -527,9 +524,10 @@ def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
 
 
 def _rotation_of(T_similarity: FloatArray) -> FloatArray:
-    """The rotation (3, 3) of a similarity transform (4, 4): its linear part with the scale divided out."""
-    M = T_similarity[:3, :3]
-    return M / np.cbrt(np.linalg.det(M))
+    """The rotation (..., 3, 3) of similarity transforms (..., 4, 4): the linear part with the scale divided
+    out."""
+    M = T_similarity[..., :3, :3]
+    return M / np.cbrt(np.linalg.det(M))[..., None, None]
 
 
 def canonical_coords(corr: Correspondence, template_points_m: FloatArray) -> FloatArray:
