@@ -136,7 +136,7 @@ def test_rigid_readout_carries_the_contacts_by_the_template_pose(refine):
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
-def test_auto_readout_is_rigid_part_rigid_or_local_rigid_by_the_objects_kind(path):
+def test_auto_readout_is_rigid_part_rigid_or_deform_by_the_objects_kind(path):
     from dataclasses import replace
 
     from dualmanip.sim.tasks.registry import get_task
@@ -144,7 +144,7 @@ def test_auto_readout_is_rigid_part_rigid_or_local_rigid_by_the_objects_kind(pat
     ck = load_checkpoint(path)
     task = get_task(ck.extra["task"])
     kind = task.catalogue().get(ck.object).kind
-    assert GeometricPath(ck).transfer == {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "local-rigid")
+    assert GeometricPath(ck).transfer == {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "deform")
     assert GeometricPath(replace(ck, extra={})).transfer == "rigid"  # a checkpoint that names no task
     assert GeometricPath(ck, TrackerConfig(transfer="affinity")).transfer == "affinity"
 

@@ -93,7 +93,7 @@ def register(app: typer.Typer) -> None:
         transfer: list[str] = typer.Option(
             [],
             "--transfer",
-            help="Also score these contact read-outs on the same frames: canonical | affinity | local-rigid | rigid | part-rigid.",
+            help="Also score these contact read-outs on the same frames: canonical | affinity | local-rigid | rigid | part-rigid | deform.",
         ),
         json_out: bool = typer.Option(False, "--json"),
     ) -> None:

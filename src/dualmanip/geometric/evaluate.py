@@ -37,6 +37,7 @@ class Frame:
     noisy_m: np.ndarray  # (N, 3) observed object points
     clean_m: np.ndarray  # (N, 3) the same pixels without sensor noise
     viewpoints_m: np.ndarray  # (N, 3) the position of the camera that saw each point (a robot knows its cameras)
+    rgb: np.ndarray | None = None  # (N, 3) uint8 each point's colour (its pixel in the colour image)
 
 
 @dataclass(frozen=True)
@@ -57,9 +58,9 @@ def _observe(
     rig: CameraRig, env: TaskEnv, mat: MaterialMap, noise: StereoDepthNoise, rng: np.random.Generator
 ) -> tuple[Frame, np.ndarray]:
     assert env.sim is not None  # called after env.reset()
-    noisy, clean, geoms, views = [], [], [], []
+    noisy, clean, geoms, views, colours = [], [], [], [], []
     for cam in CAMERAS:
-        f = rig.render(env.sim.data, cam, rgb=False)
+        f = rig.render(env.sim.data, cam)
         nz = noise.apply(f.depth_m, f.intrinsics.fx, rng)
         v, u = np.nonzero(mat.is_object(f.segmentation) & (nz > 0))
         rays = np.stack(
@@ -69,7 +70,10 @@ def _observe(
         noisy.append(transform_points(f.T_world_cam, rays * nz[v, u, None]))
         geoms.append(f.segmentation[v, u])
         views.append(np.broadcast_to(f.T_world_cam[:3, 3], (len(u), 3)))
-    return Frame(np.concatenate(noisy), np.concatenate(clean), np.concatenate(views)), np.concatenate(geoms)
+        assert f.rgb is not None  # rendered with colour
+        colours.append(f.rgb[v, u])
+    frame = Frame(np.concatenate(noisy), np.concatenate(clean), np.concatenate(views), np.concatenate(colours))
+    return frame, np.concatenate(geoms)
 
 
 def surface_contacts(
@@ -205,6 +209,11 @@ def evaluate(
     )
     for mode in transfers:
         paths[f"network[{mode}]"] = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn, transfer=mode))  # type: ignore[arg-type]
+    # The "deform" read-out uses colour when it has it: the same read-out without colour, to show what it adds.
+    depth_only = {n for n, p in paths.items() if p.transfer == "deform"}
+    for name in sorted(depth_only):
+        paths[f"{name}[depth-only]"] = GeometricPath(ck, paths[name].cfg)
+    colour = {n: n not in {f"{d}[depth-only]" for d in depth_only} for n in paths}
     errors: dict[str, list[float]] = {**{k: [] for k in paths}, "icp": [], "cpd": []}
     untwisted: dict[str, list[float]] = {k: [] for k in errors}  # the same predictions against `untwisted_m`
     floor: list[float] = []  # the truth's distance to the nearest observed point (see the report's key)
@@ -222,15 +231,16 @@ def evaluate(
         untwisted[name] += list(np.linalg.norm(at - truth_u, axis=1))
 
     for seq in seqs:
-        for path in paths.values():
+        for name, path in paths.items():
             path.reset()
-            path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m)
+            rgb = seq.source.rgb if colour[name] else None
+            path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m, rgb)
         icp_T = np.eye(4)
         icp_prev = seq.source.noisy_m
         for frame, truth, truth_u, between in zip(seq.targets, seq.truth_m, seq.untwisted_m, seq.between, strict=True):
             for mid in between:  # the tracker sees every frame; only the target frames are scored
-                for path in paths.values():
-                    path.update(mid.noisy_m, mid.viewpoints_m)
+                for name, path in paths.items():
+                    path.update(mid.noisy_m, mid.viewpoints_m, mid.rgb if colour[name] else None)
                 if baselines:
                     icp_T = _icp_step(icp_prev, mid.noisy_m, icp_T)
                     icp_prev = mid.noisy_m
@@ -238,7 +248,7 @@ def evaluate(
             floor_untwisted += list(np.linalg.norm(_snap(frame, truth_u) - truth_u, axis=1))
             for name, path in paths.items():
                 t0 = time.perf_counter()
-                res = path.update(frame.noisy_m, frame.viewpoints_m)
+                res = path.update(frame.noisy_m, frame.viewpoints_m, frame.rgb if colour[name] else None)
                 times[name].append(time.perf_counter() - t0)
                 pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
                 score(name, pred, frame, truth, truth_u)

@@ -31,15 +31,15 @@ def measure(
         if len(wall) >= updates:
             break
         path.reset()
-        path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m)
+        path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m, seq.source.rgb)
         frames = [f for between, target in zip(seq.between, seq.targets, strict=True) for f in [*between, target]]
         for f in frames[:3]:  # warm-up: allocator, thread pools and the warm start
-            path.update(f.noisy_m, f.viewpoints_m)
+            path.update(f.noisy_m, f.viewpoints_m, f.rgb)
         for f in frames[3:]:
             if len(wall) >= updates:
                 break
             t0 = time.perf_counter()
-            res = path.update(f.noisy_m, f.viewpoints_m)
+            res = path.update(f.noisy_m, f.viewpoints_m, f.rgb)
             wall.append(1e3 * (time.perf_counter() - t0))
             reinitialised += int("reinitialised" in res.timings_ms)
             for k in STAGES:

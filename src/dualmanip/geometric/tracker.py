@@ -22,6 +22,7 @@ from torch import nn
 
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import Checkpoint
+from dualmanip.geometric.deform import Anchors, DeformationGraph, DeformConfig, chromaticity
 from dualmanip.geometric.normals import estimate_normals, normal_neighbours
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
 from dualmanip.geometric.refine import PartRefiner, RefineConfig, TemplateRefiner
@@ -58,10 +59,14 @@ class TrackerConfig:
     # "part-rigid": "rigid", then the pose refined again on the part the contacts lie on (the template points
     # of their geoms; `PartRefiner`) — for an articulated object, whose whole-template fit compromises between
     # parts that moved differently;
+    # "deform": the template fitted frame to frame as an embedded deformation graph (`deform.py`) — bent onto the
+    # network's correspondences, the observed surface and, given colours, the grasp frame's colours — and the
+    # contacts moved with it, seen or not;
     # "auto": "rigid" for a rigid object (or when the checkpoint names no task), "part-rigid" for an
-    # articulated one, "local-rigid" for a deformable one.
+    # articulated one, "deform" for a deformable one.
     # Chosen by `dualmanip corr-eval` measurements (see the closing notes / README).
-    transfer: Literal["auto", "canonical", "affinity", "local-rigid", "rigid", "part-rigid"] = "auto"
+    transfer: Literal["auto", "canonical", "affinity", "local-rigid", "rigid", "part-rigid", "deform"] = "auto"
+    deform: DeformConfig = field(default_factory=DeformConfig)  # "deform": the graph and its fit
     # "rigid": trimmed point-to-plane ICP of the observation onto the template from the network's pose (None:
     # the network's pose as it is)
     refine: RefineConfig | None = field(default_factory=RefineConfig)
@@ -105,6 +110,7 @@ class _Prepared:
     n_visible: int
     neighbours: torch.Tensor  # (1, N, k) nearest first, the point itself included
     normals_m: FloatArray | None
+    chroma: FloatArray | None  # (N, 2) the points' chromaticity (`deform.chromaticity`), None without colours
 
 
 @dataclass(frozen=True)
@@ -120,6 +126,10 @@ class Correspondence:
     # (M, 3) P_ref + ΔP_ref in the template's normalised frame (the deformation head's output, float32): see
     # `adapted_m`. None for a correspondence built elsewhere.
     deformed_norm: FloatArray | None = None
+    # The prepared observation's normals (N, 3; a network without normals: None) and chromaticity (N, 2; no
+    # colours given: None), for the "deform" read-out's fit.
+    normals_m: FloatArray | None = None
+    chroma: FloatArray | None = None
 
     @property
     def adapted_m(self) -> FloatArray | None:
@@ -172,6 +182,15 @@ class GeometricPath:
             else None
         )
         self.part: PartRefiner | None = None  # "part-rigid": the grasped part's refinement (once per grasp)
+        # "deform": the template's deformation graph (built once per object, fitted once per grasp and then per
+        # frame) and the contacts fixed in it
+        self.graph = (
+            DeformationGraph(self.template.points_m, self.template.normals, config.deform)
+            if self.transfer == "deform"
+            else None
+        )
+        self.anchors: Anchors | None = None
+        self._T_norm_tmpl = np.linalg.inv(self.T_tmpl_norm)
         self.T_world_norm: FloatArray | None = None
         self.source: SourceGrasp | None = None
         self.rows_s: FloatArray | None = None
@@ -238,6 +257,8 @@ class GeometricPath:
                     float(resid[i]) * self.template.scale_m,
                     Z[i].numpy().astype(float) * self.template.scale_m + self.template.center_m,
                     None if deformed is None else deformed[i].numpy(),
+                    obs.normals_m,
+                    obs.chroma,
                 )
             )
         t4 = time.perf_counter()
@@ -277,9 +298,12 @@ class GeometricPath:
             key=lambda c: float(np.trace(R_last.T @ _rotation_of(c.T_world_norm))),
         )
 
-    def _prepare(self, cloud_world_m: FloatArray, viewpoints_world_m: FloatArray | None) -> _Prepared:
+    def _prepare(
+        self, cloud_world_m: FloatArray, viewpoints_world_m: FloatArray | None, colors_rgb: np.ndarray | None = None
+    ) -> _Prepared:
         """The cleaned, resampled cloud with its k-NN graph (queried once, here, for the encoder and the
-        normals) and, for a network that takes them, its normals turned toward ``viewpoints_world_m``."""
+        normals), for a network that takes them its normals turned toward ``viewpoints_world_m``, and the
+        points' chromaticity when ``colors_rgb`` (one colour per input point) is given."""
         prep = prepare_cloud(cloud_world_m, self.rng, self.cfg.preprocess)
         pts = prep.points_m
         k = self.net.encoder.neighbourhood(len(pts))
@@ -299,16 +323,27 @@ class GeometricPath:
                     f"viewpoints must be (3,) or one per point {np.shape(cloud_world_m)}, got {vp.shape}"
                 )
             normals = estimate_normals(pts, vp if vp.ndim == 1 else vp[prep.source_index], neighbours=nb)
-        return _Prepared(pts, prep.n_visible, torch.as_tensor(nb.astype(np.int64)).unsqueeze(0), normals)
+        chroma = None
+        if colors_rgb is not None:
+            rgb = np.asarray(colors_rgb)
+            if rgb.shape != np.shape(cloud_world_m):
+                raise InvalidInputError(f"colours must be one (r, g, b) per point {np.shape(cloud_world_m)}, got {rgb.shape}")
+            chroma = chromaticity(rgb[prep.source_index])
+        return _Prepared(pts, prep.n_visible, torch.as_tensor(nb.astype(np.int64)).unsqueeze(0), normals, chroma)
 
     def correspond(
-        self, cloud_world_m: FloatArray, viewpoints_world_m: FloatArray | None = None
+        self,
+        cloud_world_m: FloatArray,
+        viewpoints_world_m: FloatArray | None = None,
+        colors_rgb: np.ndarray | None = None,
     ) -> tuple[Correspondence, dict[str, float], int]:
         """Correspondence for one frame (warm-started from the last; a hypothesis search at the first).
         ``viewpoints_world_m``: the position (3,) of the camera that saw each point ((N, 3), or (3,) for all) —
-        needed by a checkpoint that takes normals (``NetConfig.normals``), ignored by the others."""
+        needed by a checkpoint that takes normals (``NetConfig.normals``), ignored by the others.
+        ``colors_rgb``: (N, 3) each point's colour — used by the "deform" read-out (optional: without it that
+        fit is depth-only), ignored by the others."""
         t0 = time.perf_counter()
-        obs = self._prepare(cloud_world_m, viewpoints_world_m)
+        obs = self._prepare(cloud_world_m, viewpoints_world_m, colors_rgb)
         t_prep = 1e3 * (time.perf_counter() - t0)
         corr = None
         if self.T_world_norm is not None:
@@ -333,6 +368,7 @@ class GeometricPath:
         """Forget the warm start and the grasp (a new object or a new episode)."""
         self.T_world_norm, self.source, self.rows_s, self.last = None, None, None, None
         self.z_s, self.last_canonical, self.fits_s, self.part = None, None, [], None
+        self.anchors = None
 
     # -- grasp -------------------------------------------------------------------------------------------
     def set_grasp(
@@ -341,10 +377,11 @@ class GeometricPath:
         T_world_grasp: FloatArray,
         contacts_world_m: FloatArray,
         viewpoints_world_m: FloatArray | None = None,
+        colors_rgb: np.ndarray | None = None,
     ) -> Correspondence:
         """Anchor a grasp at time s: computes A_s once and keeps the contacts' assignment rows.
-        ``viewpoints_world_m``: as for :meth:`correspond`."""
-        corr, _, _ = self.correspond(cloud_world_m, viewpoints_world_m)
+        ``viewpoints_world_m``, ``colors_rgb``: as for :meth:`correspond`."""
+        corr, _, _ = self.correspond(cloud_world_m, viewpoints_world_m, colors_rgb)
         self.T_world_norm = corr.T_world_norm
         self._R_world_norm_s = _rotation_of(corr.T_world_norm)
         self.part = None
@@ -361,6 +398,13 @@ class GeometricPath:
             Z_s = canonical_coords(corr, self.template.points_m)
             # A contact without correspondence support here (None) is never transferred: confidence 0, fallback.
             self.fits_s = [self._local_fit(corr, Z_s, z) for z in self.z_s]
+        if self.graph is not None:
+            # The grasp's fit starts from the network's rigid estimate (its rotation: the similarity's scale is the
+            # template's own) and the contacts are fixed in the template's frame under it.
+            T = corr.T_world_norm @ self._T_norm_tmpl
+            T[:3, :3] = _rotation_of(T)
+            self.graph.fit_grasp(T, corr.points_m, corr.normals_m, canonical_coords(corr, self.template.points_m), corr.row_mass, corr.chroma)
+            self.anchors = self.graph.anchor(contacts_world_m)
         return corr
 
     def _grasped_part(self, T_world_norm: FloatArray, contacts_world_m: FloatArray) -> PartRefiner | None:
@@ -401,15 +445,20 @@ class GeometricPath:
                 return fit
         return None
 
-    def update(self, cloud_world_m: FloatArray, viewpoints_world_m: FloatArray | None = None) -> TransferResult:
-        """Transfer the anchored grasp to this frame's cloud (``viewpoints_world_m``: as for
+    def update(
+        self,
+        cloud_world_m: FloatArray,
+        viewpoints_world_m: FloatArray | None = None,
+        colors_rgb: np.ndarray | None = None,
+    ) -> TransferResult:
+        """Transfer the anchored grasp to this frame's cloud (``viewpoints_world_m``, ``colors_rgb``: as for
         :meth:`correspond`). Never raises for bad clouds: the result's ``ok`` is False with the reason
         (empty/too few points, NaN, low confidence, large residual, missing viewpoints)."""
         if self.source is None or self.rows_s is None:
             raise InvalidInputError("set_grasp() must anchor a grasp before update()")
         t0 = time.perf_counter()
         try:
-            corr, timing, n_vis = self.correspond(cloud_world_m, viewpoints_world_m)
+            corr, timing, n_vis = self.correspond(cloud_world_m, viewpoints_world_m, colors_rgb)
         except InvalidInputError as exc:
             return TransferResult(
                 False, str(exc), None, None, 0.0, float("inf"), 0, {"total": 1e3 * (time.perf_counter() - t0)}
@@ -430,6 +479,18 @@ class GeometricPath:
             cos = seen * 0.5 ** (np.asarray(worse) / self.cfg.canonical_tol_m)
             mass = 1.0
             from_template = np.zeros(len(contacts), bool)
+        elif self.transfer == "deform":
+            assert self.graph is not None and self.anchors is not None
+            try:
+                self.graph.track(corr.points_m, corr.normals_m, self.last_canonical, corr.row_mass, corr.chroma)
+            except InvalidInputError as exc:
+                return TransferResult(False, str(exc), None, None, 0.0, corr.residual_m, n_vis, timing)
+            contacts = self.graph.place(self.anchors)
+            # Trusted as far as the fit is: the median distance of the observed points to the bent template (at the
+            # last step's start: its own query, no extra one).
+            cos = np.full(len(contacts), self._fit_confidence(self.graph.last_residual_m))
+            mass = 1.0
+            from_template = np.ones(len(contacts), bool)
         elif self.transfer in ("rigid", "part-rigid"):
             # Source contacts → template frame (source estimate) → world (this frame's estimate); trusted as
             # far as the fit is, like an unseen contact read from the adapted template.
@@ -506,7 +567,7 @@ class GeometricPath:
 
 def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
     """The read-out "auto" stands for: "rigid" for a rigid object, "part-rigid" for an articulated one,
-    "local-rigid" for a deformable one — as `dualmanip corr-eval` and the benchmark measured (README,
+    "deform" for a deformable one — as `dualmanip corr-eval` and the benchmark measured (README,
     "Correspondence read-outs")."""
     if mode != "auto":
         return mode
@@ -520,7 +581,7 @@ def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
         kind = get_task(task).catalogue().get(ck.object).kind
     except DualManipError:
         return "rigid"
-    return {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "local-rigid")
+    return {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "deform")
 
 
 def _rotation_of(T_similarity: FloatArray) -> FloatArray:

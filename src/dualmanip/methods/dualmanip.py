@@ -270,7 +270,9 @@ class DualManip:
             snap = result.snapshot
             src = result.verdict.T_world_grasp
             self.path.reset()
-            corr = self.path.set_grasp(snap.view.points_m, src, result.grasp.contacts_world_m, snap.view.viewpoints_m)
+            corr = self.path.set_grasp(
+                snap.view.points_m, src, result.grasp.contacts_world_m, snap.view.viewpoints_m, snap.view.colors_rgb
+            )
             # The grounded region in template coordinates (once per grasp): later frames carry it through A_t.
             near = cKDTree(snap.view.points_m).query(corr.points_m)[1]
             region_ref = canonical_coords(corr, self.path.template.points_m)[snap.view.in_region[near]]
@@ -399,7 +401,7 @@ class DualManip:
             if approved is None:
                 self._stats.rejected_grasps += 1
             return approved, time.perf_counter() - t0
-        res = self.path.update(view.points_m, view.viewpoints_m)
+        res = self.path.update(view.points_m, view.viewpoints_m, view.colors_rgb)
         self._stats.geometric_updates += 1
         approved = None
         if (

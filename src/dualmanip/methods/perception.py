@@ -36,12 +36,13 @@ class ObjectView:
     in_region: np.ndarray  # (N,) bool
     time_s: float
     viewpoints_m: FloatArray  # (N, 3) the position of the camera that saw each point (the rig's calibration)
+    colors_rgb: np.ndarray | None = None  # (N, 3) uint8 each point's pixel colour; None when a frame has no colour
 
 
 def object_view(
     frames: Mapping[str, CameraFrame], segmenter: object, object_prompt: str, region_prompt: str | None
 ) -> ObjectView:
-    pts, flags, views = [], [], []
+    pts, flags, views, colours = [], [], [], []
     t = 0.0
     for f in frames.values():
         m = segmenter.segment(f, object_prompt).mask  # type: ignore[attr-defined]
@@ -51,12 +52,14 @@ def object_view(
         pts.append(c.points_world_m)
         flags.append(r[valid])
         views.append(np.broadcast_to(f.T_world_cam[:3, 3], c.points_world_m.shape))
+        colours.append(c.colors)  # the same pixels (None without a colour image)
         t = max(t, f.time_s)
     return ObjectView(
         np.concatenate(pts) if pts else np.zeros((0, 3)),
         np.concatenate(flags) if flags else np.zeros(0, bool),
         t,
         np.concatenate(views) if views else np.zeros((0, 3)),
+        np.concatenate(colours) if colours and all(c is not None for c in colours) else None,
     )
 
 

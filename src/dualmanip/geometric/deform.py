@@ -1,0 +1,343 @@
+"""Non-rigid tracking of the template: an embedded deformation graph fitted frame to frame.
+
+The correspondence network places every observed point on the template, but on a long, uniform body (the
+snake's tube) its soft assignment slides along the body by a centimetre or more, and the slide changes as the
+body bends (measured in session 10). Geometry cannot pin a slide along a tube; the ARAP stiffness of a whole
+template and the object's colour can. This module fits the template to each frame as an embedded deformation
+graph (Sumner et al., 2007): ``K`` nodes spread over the template by farthest-point sampling, each with a rigid
+motion; every template point moves by the weighted blend of its nearest nodes' motions. Each Gauss-Newton step
+minimises
+
+* point-to-plane distances of the observed points to the deformed template (normals must agree),
+* point-to-point distances of the observed points to the network's estimate of where they lie on the template
+  (its canonical coordinates, weighted by assignment mass): the coarse correspondence, which keeps the fit
+  from drifting and settles it at the grasp,
+* point-to-point distances in colour-augmented space to the template points whose colour was captured at the
+  grasp (``[x, colour_scale_m · chroma]``): a colour band can only match the same band, which pins the slide,
+* the rigidity term: neighbouring nodes must agree on where each other's centre goes (as rigid as possible).
+
+The template's colours are not part of the checkpoint: they are read off the grasp's own frame, from the
+observed points next to the fitted template (a robot has that frame's RGB). So the colour term measures
+consistency with the grasp's frame, which is what transfer needs. Without colour (``chroma=None``) the
+colour term is dropped and the fit is depth-only.
+
+Contacts are anchored once per grasp (their template-frame position under the grasp's fit) and then moved
+with the graph every frame, seen or not. The normal equations have 6K unknowns; each observed point's rows touch
+four nodes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from pykdtree.kdtree import KDTree
+from scipy.spatial.transform import Rotation
+
+from dualmanip.errors import InvalidInputError
+from dualmanip.geometric.template import farthest_point_indices
+from dualmanip.types import FloatArray
+
+
+@dataclass(frozen=True)
+class DeformConfig:
+    nodes: int = 24  # graph nodes over the template (the snake's 40 cm: one per 1.7 cm)
+    skin_neighbours: int = 4  # nodes that move each template point
+    graph_neighbours: int = 4  # rigidity edges per node
+    grasp_correspondence_iterations: int = 5  # at the grasp: the network's correspondences and rigidity only …
+    grasp_iterations: int = 5  # … then with the surface term too
+    iterations: int = 2  # per frame, from the last frame's fit (one: 10.0 / 49.2 mm on the dev episodes above)
+    # The terms' weights, chosen on six dev episodes of the snake (continuous change, seeds 100-105, not corr-eval's;
+    # contact error median / p90 mm): correspondence 1.0 / colour 0 (depth only) 11.2 / 30.7; with colour 3.0:
+    # 7.9 / 16.0; correspondence 0.2: 6.3 / 13.1 (0.05: 6.7 / 12.6); colour 10: 5.8 / 12.5; rigidity 30 instead
+    # of 10: 6.9 / 13.5. The network's own read-out (local-rigid) on those frames: 14.2 / 35.4.
+    w_plane: float = 1.0
+    w_correspondence: float = 0.2
+    w_colour: float = 10.0
+    w_rigidity: float = 10.0
+    colour_scale_m: float = 0.15  # metres per unit of chromaticity in the colour term's nearest-point search
+    trim_m: float = 0.02  # surface term: observed points farther than this from the template are left out
+    colour_trim_m: float = 0.04  # colour term: matches farther apart than this are left out
+    min_normal_cos: float = 0.3  # surface term: normals must agree this well (no matches to the far side)
+    capture_m: float = 0.005  # a template point takes the colour of an observed point this close at the grasp
+    damping: float = 1e-4
+    # The fit uses every `stride`-th observed point (a 1024-point cloud: 256): the graph has a few dozen nodes,
+    # and a quarter of the points constrain them as well at a quarter of the cost.
+    stride: int = 4
+
+
+def chromaticity(rgb: np.ndarray) -> FloatArray:
+    """(N, 2) red and green chromaticity r/(r+g+b), g/(r+g+b) of (N, 3) colours: brightness (shading) divided
+    out, so one band reads the same lit or in shadow."""
+    c = np.asarray(rgb, np.float64) + 1.0
+    return (c / c.sum(axis=1, keepdims=True))[:, :2]
+
+
+def _skin(x: FloatArray, nodes: FloatArray, k: int) -> tuple[np.ndarray, FloatArray]:
+    """The ``k`` nodes nearest to each point (N, k) and their weights (N, k), (1 − d/d_{k+1})² normalised.
+    Brute force: a few dozen nodes (a k-d tree's set-up costs more than the distances)."""
+    D = np.linalg.norm(np.asarray(x, np.float64)[:, None, :] - nodes[None], axis=2)
+    i = np.argpartition(D, k, axis=1)[:, : k + 1]
+    d = np.take_along_axis(D, i, axis=1)
+    o = np.argsort(d, axis=1)
+    i, d = np.take_along_axis(i, o, axis=1), np.take_along_axis(d, o, axis=1)
+    w = np.maximum(0.0, 1.0 - d[:, :k] / np.maximum(d[:, k:], 1e-12)) ** 2 + 1e-9
+    return i[:, :k].astype(np.int64), w / w.sum(axis=1, keepdims=True)
+
+
+@dataclass(frozen=True)
+class Anchors:
+    """Points (e.g. the grasp's contacts) fixed in the template's frame, moved with the graph."""
+
+    x_tmpl_m: FloatArray  # (P, 3)
+    nodes: np.ndarray  # (P, k)
+    weights: FloatArray  # (P, k)
+
+
+class DeformationGraph:
+    """The graph of one template (built once per object) and its current fit (one per grasp)."""
+
+    def __init__(self, points_m: FloatArray, normals: FloatArray, cfg: DeformConfig = DeformConfig()) -> None:
+        self.cfg = cfg
+        self.V = np.asarray(points_m, np.float64)
+        self.N = np.asarray(normals, np.float64)
+        k = min(cfg.nodes, len(self.V))
+        self.g = self.V[farthest_point_indices(self.V, k)]
+        self.K = k
+        self.skin_nodes, self.skin_w = _skin(self.V, self.g, min(cfg.skin_neighbours, k - 1))
+        self.W = np.zeros((len(self.V), k))  # dense blend weights (M, K): the blend is one matrix product
+        np.put_along_axis(self.W, self.skin_nodes, self.skin_w, axis=1)
+        _, i = KDTree(self.g).query(self.g, k=min(cfg.graph_neighbours, k - 1) + 1)
+        i = i.reshape(k, -1)[:, 1:]
+        self.edges = np.stack([np.repeat(np.arange(k), i.shape[1]), i.ravel()], axis=1).astype(np.int64)
+        self.R = np.repeat(np.eye(3)[None], k, 0)
+        self.t = np.zeros((k, 3))
+        self.colour: FloatArray | None = None  # (M, 2) chromaticity captured at the grasp, NaN where unseen
+        # Median distance (m) of the (strided) observed points to the template at the start of the last step
+        # with a surface term: the fit's residual, measured by the step's own query.
+        self.last_residual_m = float("inf")
+
+    # -- the deformation ---------------------------------------------------------------------------------
+    def set_rigid(self, T_world_tmpl: FloatArray) -> None:
+        """Every node at one rigid pose (the network's estimate): the start of a grasp's fit."""
+        self.R = np.repeat(np.asarray(T_world_tmpl[:3, :3], np.float64)[None], self.K, 0)
+        self.t = np.repeat(np.asarray(T_world_tmpl[:3, 3], np.float64)[None], self.K, 0)
+        self.colour = None
+
+    def centres(self) -> FloatArray:
+        return np.einsum("kij,kj->ki", self.R, self.g) + self.t
+
+    def deformed(self) -> tuple[FloatArray, FloatArray]:
+        """The template's points (M, 3) and normals (M, 3) under the current fit (world)."""
+        A = (self.W @ self.R.reshape(self.K, 9)).reshape(-1, 3, 3)
+        V = np.einsum("nij,nj->ni", A, self.V) + self.W @ self.t
+        n = np.einsum("nij,nj->ni", A, self.N)
+        return V, n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+    def _place(self, x: FloatArray, nodes: np.ndarray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Blended positions (n, 3) of template-frame points ``x`` and their per-node lever arms (n, k, 3)
+        about the nodes' centres, R_k (x − g_k)."""
+        arm = np.einsum("nkij,nkj->nki", self.R[nodes], x[:, None, :] - self.g[nodes])
+        y = arm + (self.centres())[nodes]
+        return (w[..., None] * y).sum(axis=1), arm
+
+    def anchor(self, points_world_m: FloatArray) -> Anchors:
+        """Fix world points (P, 3) in the template's frame under the current fit: each takes the blend of its
+        nearest deformed template point, inverted exactly at the point."""
+        V, _ = self.deformed()
+        _, m = KDTree(V).query(np.ascontiguousarray(points_world_m, np.float64), k=1)
+        nodes, w = self.skin_nodes[m], self.skin_w[m]
+        Rb = (w[..., None, None] * self.R[nodes]).sum(axis=1)
+        tb = (w[..., None] * self.t[nodes]).sum(axis=1)
+        x = np.linalg.solve(Rb, (np.asarray(points_world_m, np.float64) - tb)[..., None])[..., 0]
+        return Anchors(x, nodes, w)
+
+    def place(self, anchors: Anchors) -> FloatArray:
+        """Where the anchored points are under the current fit (P, 3), world."""
+        return self._place(anchors.x_tmpl_m, anchors.nodes, anchors.weights)[0]
+
+    def capture_colour(self, points_m: FloatArray, chroma: FloatArray) -> None:
+        """Give each template point the colour of the observed point next to it (within ``capture_m``)."""
+        V, _ = self.deformed()
+        d, i = KDTree(np.ascontiguousarray(points_m, np.float64)).query(V, k=1)
+        self.colour = np.where((d < self.cfg.capture_m)[:, None], chroma[i], np.nan)
+
+    def residual_m(self, points_m: FloatArray) -> float:
+        """Median distance of the observed points to the deformed template (m)."""
+        V, _ = self.deformed()
+        return float(np.median(KDTree(V).query(np.ascontiguousarray(points_m, np.float64), k=1)[0]))
+
+    # -- fitting -----------------------------------------------------------------------------------------
+    def fit_grasp(
+        self,
+        T_world_tmpl: FloatArray,
+        points_m: FloatArray,
+        normals: FloatArray | None,
+        canonical_m: FloatArray,
+        mass: FloatArray,
+        chroma: FloatArray | None,
+    ) -> None:
+        """The grasp's fit: from the network's rigid pose, bent onto its correspondences, then onto the
+        surface; the template's colours are captured from this frame."""
+        _check(points_m)
+        self.set_rigid(T_world_tmpl)
+        for _ in range(self.cfg.grasp_correspondence_iterations):
+            self.step(points_m, normals, canonical_m, mass, None, surface=False)
+        for _ in range(self.cfg.grasp_iterations):
+            self.step(points_m, normals, canonical_m, mass, None)
+        if chroma is not None:
+            self.capture_colour(points_m, chroma)
+
+    def track(
+        self,
+        points_m: FloatArray,
+        normals: FloatArray | None,
+        canonical_m: FloatArray,
+        mass: FloatArray,
+        chroma: FloatArray | None,
+    ) -> None:
+        """This frame's fit, from the last frame's."""
+        _check(points_m)
+        for _ in range(self.cfg.iterations):
+            self.step(points_m, normals, canonical_m, mass, chroma)
+
+    def step(
+        self,
+        points_m: FloatArray,
+        normals: FloatArray | None,
+        canonical_m: FloatArray,
+        mass: FloatArray,
+        chroma: FloatArray | None,
+        *,
+        surface: bool = True,
+    ) -> float:
+        """One Gauss-Newton step over every node's rotation (about its centre) and translation; returns the
+        step's size (the largest rotation, rad, or translation, m)."""
+        cfg, K = self.cfg, self.K
+        sub = slice(None, None, cfg.stride)
+        P = np.asarray(points_m, np.float64)[sub]
+        canonical_m, mass = np.asarray(canonical_m, np.float64)[sub], np.asarray(mass, np.float64)[sub]
+        normals = None if normals is None else np.asarray(normals)[sub]
+        chroma = None if chroma is None else np.asarray(chroma)[sub]
+        c = self.centres()
+        blocks: list[_Block] = []
+        V, Nd = self.deformed()
+        if surface and cfg.w_plane > 0:
+            dist, m = KDTree(V).query(P, k=1)
+            self.last_residual_m = float(np.median(dist))  # before this step: the fit's residual, for free
+            keep = dist < cfg.trim_m
+            if normals is not None:
+                keep &= (normals * Nd[m]).sum(axis=1) > cfg.min_normal_cos
+            m, p = m[keep], P[keep]
+            if len(m):
+                nodes, w = self.skin_nodes[m], self.skin_w[m]
+                _, arm = self._place(self.V[m], nodes, w)
+                n = Nd[m][:, None, :]
+                vals = np.concatenate([_cross(arm, n), np.broadcast_to(n, arm.shape)], axis=2) * w[..., None]
+                r = ((V[m] - p) * Nd[m]).sum(axis=1)
+                blocks.append(_Block(nodes, vals[:, None], r[:, None], cfg.w_plane))
+        if cfg.w_correspondence > 0:
+            nodes, w = _skin(canonical_m, self.g, self.skin_nodes.shape[1])
+            blocks.append(self._point_block(canonical_m, nodes, w, P, mass, cfg.w_correspondence))
+        if surface and cfg.w_colour > 0 and chroma is not None and self.colour is not None:
+            idx = np.nonzero(np.isfinite(self.colour[:, 0]))[0]
+            if len(idx):
+                tree = KDTree(np.hstack([V[idx], cfg.colour_scale_m * self.colour[idx]]))
+                _, j = tree.query(np.hstack([P, cfg.colour_scale_m * chroma]), k=1)
+                m = idx[j]
+                keep = np.linalg.norm(V[m] - P, axis=1) < cfg.colour_trim_m
+                m = m[keep]
+                if len(m):
+                    blocks.append(
+                        self._point_block(
+                            self.V[m], self.skin_nodes[m], self.skin_w[m], P[keep], np.ones(len(m)), cfg.w_colour
+                        )
+                    )
+        blocks.append(self._rigidity_block(c))
+        H, g = _normal_equations(blocks, K)
+        H[np.diag_indices_from(H)] += cfg.damping
+        # Solved in torch: NumPy's OpenBLAS leaves its threads spinning after each call, which then slow the next
+        # k-d tree query (OpenMP) several-fold on two cores; torch's pool is the one the network already uses.
+        Ht = torch.from_numpy(H)
+        L, info = torch.linalg.cholesky_ex(Ht)  # positive definite (damped) unless the rows are not finite
+        x = -torch.cholesky_solve(torch.from_numpy(g)[:, None], L).numpy().reshape(K, 6)
+        if int(info) != 0 or not np.isfinite(x).all():
+            raise InvalidInputError("the deformation fit's normal equations are singular or not finite")
+        dR = Rotation.from_rotvec(x[:, :3]).as_matrix()
+        self.R = dR @ self.R
+        self.t = np.einsum("kij,kj->ki", dR, self.t - c) + c + x[:, 3:]
+        return float(np.abs(x).max())
+
+    def _point_block(
+        self, x: FloatArray, nodes: np.ndarray, w: FloatArray, target: FloatArray, weight: FloatArray, term: float
+    ) -> _Block:
+        """Three rows per point: its blended position minus ``target``, weighted by ``weight`` (n,)."""
+        y, arm = self._place(x, nodes, w)
+        sw = np.sqrt(np.maximum(weight, 0.0))
+        vals = np.zeros((len(x), 3, nodes.shape[1], 6))
+        ax, ay, az = arm[..., 0], arm[..., 1], arm[..., 2]
+        # d(ω × arm)/dω, row by row: arm × e_x = (0, a_z, −a_y), arm × e_y = (−a_z, 0, a_x), arm × e_z = (a_y, −a_x, 0)
+        vals[:, 0, :, 1], vals[:, 0, :, 2] = az, -ay
+        vals[:, 1, :, 0], vals[:, 1, :, 2] = -az, ax
+        vals[:, 2, :, 0], vals[:, 2, :, 1] = ay, -ax
+        vals[:, 0, :, 3] = vals[:, 1, :, 4] = vals[:, 2, :, 5] = 1.0
+        vals *= (w * sw[:, None])[:, None, :, None]
+        return _Block(nodes, vals, (y - target) * sw[:, None], term)
+
+    def _rigidity_block(self, c: FloatArray) -> _Block:
+        """Three rows per edge (j, k): where node j's motion puts node k's centre, minus where k's puts it."""
+        j, k = self.edges.T
+        arm = np.einsum("nij,nj->ni", self.R[j], self.g[k] - self.g[j])
+        e = arm + c[j] - c[k]
+        vals = np.zeros((len(j), 3, 2, 6))
+        ax, ay, az = arm[:, 0], arm[:, 1], arm[:, 2]
+        vals[:, 0, 0, 1], vals[:, 0, 0, 2] = az, -ay  # as in `_point_block`
+        vals[:, 1, 0, 0], vals[:, 1, 0, 2] = -az, ax
+        vals[:, 2, 0, 0], vals[:, 2, 0, 1] = ay, -ax
+        for a in range(3):
+            vals[:, a, 0, 3 + a], vals[:, a, 1, 3 + a] = 1.0, -1.0
+        return _Block(self.edges, vals, e, self.cfg.w_rigidity)
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """a × b over the last axis, broadcast (np.cross's axis handling costs more than the product here)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+@dataclass(frozen=True)
+class _Block:
+    """Residual rows in groups that share their nodes (a point's three coordinates, an edge's): group i's rows
+    ``vals[i, a]`` have the 6-vector ``vals[i, a, q]`` at node ``nodes[i, q]``'s columns and residual ``r[i, a]``."""
+
+    nodes: np.ndarray  # (G, q) distinct within a group
+    vals: FloatArray  # (G, a, q, 6)
+    r: FloatArray  # (G, a)
+    weight: float
+
+
+def _normal_equations(blocks: list[_Block], K: int) -> tuple[FloatArray, FloatArray]:
+    """JᵀJ (6K, 6K) and Jᵀr (6K,) of the weighted rows, assembled group by group: each group's (6q, 6q) outer
+    product is scattered into its nodes' blocks. A few hundred thousand multiply-adds, where the dense product
+    of the ~2,000 x 150 Jacobian is 40 million — measured 1 ms against 1-6 ms (the dense product slows most
+    right after the network's pass)."""
+    h_idx, h_val, g_idx, g_val = [], [], [], []
+    for b in blocks:
+        G, a, q, _ = b.vals.shape
+        v = b.vals.reshape(G, a, 6 * q)
+        cols = ((6 * b.nodes)[..., None] + np.arange(6)).reshape(G, 6 * q)
+        h_val.append((b.weight * np.matmul(v.transpose(0, 2, 1), v)).ravel())
+        h_idx.append((cols[:, :, None] * (6 * K) + cols[:, None, :]).ravel())
+        g_val.append((b.weight * np.einsum("gai,ga->gi", v, b.r)).ravel())
+        g_idx.append(cols.ravel())
+    n = 6 * K
+    H = np.bincount(np.concatenate(h_idx), np.concatenate(h_val), minlength=n * n).reshape(n, n)
+    return H, np.bincount(np.concatenate(g_idx), np.concatenate(g_val), minlength=n)
+
+
+def _check(points_m: FloatArray) -> None:
+    P = np.asarray(points_m)
+    if P.ndim != 2 or P.shape[1] != 3 or len(P) == 0 or not np.isfinite(P).all():
+        raise InvalidInputError(f"the deformation fit needs a finite (N, 3) cloud, got shape {P.shape}")
