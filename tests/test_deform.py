@@ -104,3 +104,53 @@ def test_bad_clouds_are_typed_errors(cloud):
     graph.set_rigid(np.eye(4))
     with pytest.raises(InvalidInputError):
         graph.track(cloud, None, V[: len(cloud)], np.ones(len(cloud)), None)
+
+
+def _snake_scene():
+    """The shipped snake checkpoint, its template moved by the golden pose as a camera above sees it, band
+    colours by segment (the template's geoms alternate green and yellow) and two contacts on the seen surface."""
+    from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
+    from dualmanip.geometric.golden import CAMERA_M, T_KNOWN
+
+    ck = load_checkpoint(CHECKPOINT_DIR / "soft_snake.pt")
+    pts = transform_points(T_KNOWN, ck.template.points_m)
+    seen = np.einsum("ni,ni->n", ck.template.normals @ T_KNOWN[:3, :3].T, CAMERA_M - pts) > 0
+    geoms = ck.template.geom_ids[seen]
+    colours = np.where((np.unique(geoms, return_inverse=True)[1] % 2 == 0)[:, None], [50, 150, 40], [240, 215, 50])
+    P = pts[seen]
+    contacts = P[np.argsort(np.linalg.norm(P - P.mean(axis=0), axis=1))[[0, 40]]]
+    return ck, P, colours.astype(np.uint8), contacts, CAMERA_M
+
+
+@pytest.mark.parametrize("with_colour", [True, False], ids=["colour", "depth-only"])
+def test_the_deform_readout_carries_the_contacts_through_a_rigid_motion(with_colour):
+    from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+    from dualmanip.sim.tasks.common import yaw_matrix
+
+    ck, P, colours, contacts, camera = _snake_scene()
+    path = GeometricPath(ck, TrackerConfig(transfer="deform"), seed=0)
+    assert path.transfer == "deform" and path.graph is not None
+    rgb = colours if with_colour else None
+    path.set_grasp(P, make_T(np.eye(3), contacts.mean(axis=0)), contacts, camera, rgb)
+    centre = P.mean(axis=0)
+    moved = np.eye(4)
+    for _ in range(3):  # 0.05 rad and 5 mm a frame, as at 10 Hz
+        step = make_T(yaw_matrix(0.05), centre - yaw_matrix(0.05) @ centre + np.array([0.005, 0.0, 0.0]))
+        moved, centre = step @ moved, centre + np.array([0.005, 0.0, 0.0])
+        res = path.update(transform_points(moved, P), camera, rgb)
+    assert res.ok and res.contacts_world_m is not None and res.from_template is not None and res.from_template.all()
+    err = np.linalg.norm(res.contacts_world_m - transform_points(moved, contacts), axis=1)
+    assert err.max() < 0.005, err  # measured 1.5 / 2.0 mm with colour, 0.8 / 0.9 mm depth-only
+
+
+def test_the_deform_readout_routes_bad_frames_to_fallback():
+    from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+
+    ck, P, colours, contacts, camera = _snake_scene()
+    path = GeometricPath(ck, TrackerConfig(transfer="deform"), seed=0)
+    path.set_grasp(P, make_T(np.eye(3), contacts.mean(axis=0)), contacts, camera, colours)
+    for cloud, rgb in [(np.full_like(P, np.nan), colours), (P, colours[:10]), (np.zeros((0, 3)), None)]:
+        res = path.update(cloud, camera, rgb)
+        assert not res.ok and res.confidence == 0.0 and res.reason
+    res = path.update(P, camera, colours)  # and the next good frame is fine again
+    assert res.ok

@@ -47,9 +47,17 @@ class DeformConfig:
     graph_neighbours: int = 4  # rigidity edges per node
     grasp_correspondence_iterations: int = 5  # at the grasp: the network's correspondences and rigidity only …
     grasp_iterations: int = 5  # … then with the surface term too
-    iterations: int = 2  # per frame, from the last frame's fit (one: 10.0 / 49.2 mm on the dev episodes above)
+    # Per frame, from the last frame's fit: `iterations` steps, and up to `max_iterations` while a step still moves
+    # a node's centre more than `converged_m` (a fast drag would otherwise outrun the fit, and the colour bands
+    # then lock one period off). Dev episodes as above, single-change / continuous (median / p90 mm): 2 steps
+    # 6.2 / 57.6 (one episode slid 6 cm) and 6.1 / 12.7 (one step, continuous: 10.0 / 49.2); up to 6 while > 5 mm:
+    # 4.7 / 12.0 and 5.8 / 12.8, 10-11 ms a frame; up to 6 while > 2 mm: 5.4 / 12.4 and 6.6 / 12.8, 25-27 ms.
+    iterations: int = 2
+    max_iterations: int = 6
+    converged_m: float = 0.005
     # The terms' weights, chosen on six dev episodes of the snake (continuous change, seeds 100-105, not corr-eval's;
-    # contact error median / p90 mm): correspondence 1.0 / colour 0 (depth only) 11.2 / 30.7; with colour 3.0:
+    # contact error median / p90 mm; before the colour term was limited to mismatched points and the iterations made
+    # adaptive): correspondence 1.0 / colour 0 (depth only) 11.2 / 30.7; with colour 3.0:
     # 7.9 / 16.0; correspondence 0.2: 6.3 / 13.1 (0.05: 6.7 / 12.6); colour 10: 5.8 / 12.5; rigidity 30 instead
     # of 10: 6.9 / 13.5. The network's own read-out (local-rigid) on those frames: 14.2 / 35.4.
     w_plane: float = 1.0
@@ -59,6 +67,7 @@ class DeformConfig:
     colour_scale_m: float = 0.15  # metres per unit of chromaticity in the colour term's nearest-point search
     trim_m: float = 0.02  # surface term: observed points farther than this from the template are left out
     colour_trim_m: float = 0.04  # colour term: matches farther apart than this are left out
+    colour_mismatch: float = 0.1  # colour term: chromaticity distance at which two colours differ (green-yellow: 0.33)
     min_normal_cos: float = 0.3  # surface term: normals must agree this well (no matches to the far side)
     capture_m: float = 0.005  # a template point takes the colour of an observed point this close at the grasp
     damping: float = 1e-4
@@ -120,10 +129,9 @@ class DeformationGraph:
 
     # -- the deformation ---------------------------------------------------------------------------------
     def set_rigid(self, T_world_tmpl: FloatArray) -> None:
-        """Every node at one rigid pose (the network's estimate): the start of a grasp's fit."""
+        """Every node at one rigid pose (the network's estimate): the start of a fit."""
         self.R = np.repeat(np.asarray(T_world_tmpl[:3, :3], np.float64)[None], self.K, 0)
         self.t = np.repeat(np.asarray(T_world_tmpl[:3, 3], np.float64)[None], self.K, 0)
-        self.colour = None
 
     def centres(self) -> FloatArray:
         return np.einsum("kij,kj->ki", self.R, self.g) + self.t
@@ -180,14 +188,31 @@ class DeformationGraph:
     ) -> None:
         """The grasp's fit: from the network's rigid pose, bent onto its correspondences, then onto the
         surface; the template's colours are captured from this frame."""
+        self.refit(T_world_tmpl, points_m, normals, canonical_m, mass, None)
+        self.colour = None
+        if chroma is not None:
+            self.capture_colour(points_m, chroma)
+
+    def refit(
+        self,
+        T_world_tmpl: FloatArray,
+        points_m: FloatArray,
+        normals: FloatArray | None,
+        canonical_m: FloatArray,
+        mass: FloatArray,
+        chroma: FloatArray | None,
+    ) -> None:
+        """A fit from scratch (the network's rigid pose, its correspondences, then the surface and, when the
+        grasp captured them, its colours) for a frame the last fit no longer explains. The anchors and the
+        captured colours live in the template's frame, so they stay valid."""
         _check(points_m)
+        colour = self.colour
         self.set_rigid(T_world_tmpl)
+        self.colour = colour
         for _ in range(self.cfg.grasp_correspondence_iterations):
             self.step(points_m, normals, canonical_m, mass, None, surface=False)
         for _ in range(self.cfg.grasp_iterations):
-            self.step(points_m, normals, canonical_m, mass, None)
-        if chroma is not None:
-            self.capture_colour(points_m, chroma)
+            self.step(points_m, normals, canonical_m, mass, chroma)
 
     def track(
         self,
@@ -197,10 +222,13 @@ class DeformationGraph:
         mass: FloatArray,
         chroma: FloatArray | None,
     ) -> None:
-        """This frame's fit, from the last frame's."""
+        """This frame's fit, from the last frame's: ``iterations`` steps, and more (up to ``max_iterations``)
+        while a step still moves the template more than ``converged_m`` — a fast motion."""
         _check(points_m)
-        for _ in range(self.cfg.iterations):
-            self.step(points_m, normals, canonical_m, mass, chroma)
+        for k in range(max(self.cfg.iterations, self.cfg.max_iterations)):
+            size = self.step(points_m, normals, canonical_m, mass, chroma)
+            if k + 1 >= self.cfg.iterations and size < self.cfg.converged_m:
+                break
 
     def step(
         self,
@@ -213,7 +241,7 @@ class DeformationGraph:
         surface: bool = True,
     ) -> float:
         """One Gauss-Newton step over every node's rotation (about its centre) and translation; returns the
-        step's size (the largest rotation, rad, or translation, m)."""
+        step's size: the largest distance a node's centre moved (m)."""
         cfg, K = self.cfg, self.K
         sub = slice(None, None, cfg.stride)
         P = np.asarray(points_m, np.float64)[sub]
@@ -223,13 +251,14 @@ class DeformationGraph:
         c = self.centres()
         blocks: list[_Block] = []
         V, Nd = self.deformed()
+        nearest = None  # each observed point's nearest template point (the surface term's query)
         if surface and cfg.w_plane > 0:
-            dist, m = KDTree(V).query(P, k=1)
+            dist, nearest = KDTree(V).query(P, k=1)
             self.last_residual_m = float(np.median(dist))  # before this step: the fit's residual, for free
             keep = dist < cfg.trim_m
             if normals is not None:
-                keep &= (normals * Nd[m]).sum(axis=1) > cfg.min_normal_cos
-            m, p = m[keep], P[keep]
+                keep &= (normals * Nd[nearest]).sum(axis=1) > cfg.min_normal_cos
+            m, p = nearest[keep], P[keep]
             if len(m):
                 nodes, w = self.skin_nodes[m], self.skin_w[m]
                 _, arm = self._place(self.V[m], nodes, w)
@@ -240,20 +269,8 @@ class DeformationGraph:
         if cfg.w_correspondence > 0:
             nodes, w = _skin(canonical_m, self.g, self.skin_nodes.shape[1])
             blocks.append(self._point_block(canonical_m, nodes, w, P, mass, cfg.w_correspondence))
-        if surface and cfg.w_colour > 0 and chroma is not None and self.colour is not None:
-            idx = np.nonzero(np.isfinite(self.colour[:, 0]))[0]
-            if len(idx):
-                tree = KDTree(np.hstack([V[idx], cfg.colour_scale_m * self.colour[idx]]))
-                _, j = tree.query(np.hstack([P, cfg.colour_scale_m * chroma]), k=1)
-                m = idx[j]
-                keep = np.linalg.norm(V[m] - P, axis=1) < cfg.colour_trim_m
-                m = m[keep]
-                if len(m):
-                    blocks.append(
-                        self._point_block(
-                            self.V[m], self.skin_nodes[m], self.skin_w[m], P[keep], np.ones(len(m)), cfg.w_colour
-                        )
-                    )
+        if nearest is not None and cfg.w_colour > 0 and chroma is not None and self.colour is not None:
+            blocks += self._colour_blocks(P, chroma, V, nearest)
         blocks.append(self._rigidity_block(c))
         H, g = _normal_equations(blocks, K)
         H[np.diag_indices_from(H)] += cfg.damping
@@ -267,7 +284,29 @@ class DeformationGraph:
         dR = Rotation.from_rotvec(x[:, :3]).as_matrix()
         self.R = dR @ self.R
         self.t = np.einsum("kij,kj->ki", dR, self.t - c) + c + x[:, 3:]
-        return float(np.abs(x).max())
+        return float(np.linalg.norm(x[:, 3:], axis=1).max())
+
+    def _colour_blocks(self, P: FloatArray, chroma: FloatArray, V: FloatArray, nearest: np.ndarray) -> list[_Block]:
+        """The colour term: an observed point whose colour differs from its nearest template point's (a band edge
+        the fit has not lined up) is pulled to the nearest template point of its own colour. Points whose
+        colour already agrees add nothing: inside a band, colour says nothing, and their nearest-point rows would
+        only hold the fit where it is (measured: tangential creep of ~1 mm an iteration)."""
+        cfg = self.cfg
+        known = np.isfinite(self.colour[:, 0])  # type: ignore[index]
+        col = self.colour[nearest]  # type: ignore[index]
+        off = known[nearest] & (np.linalg.norm(col - chroma, axis=1) > cfg.colour_mismatch)
+        idx = np.nonzero(known)[0]
+        if not off.any() or not len(idx):
+            return []
+        tree = KDTree(np.hstack([V[idx], cfg.colour_scale_m * self.colour[idx]]))  # type: ignore[index]
+        _, j = tree.query(np.hstack([P[off], cfg.colour_scale_m * chroma[off]]), k=1)
+        m = idx[j]
+        keep = np.linalg.norm(V[m] - P[off], axis=1) < cfg.colour_trim_m
+        m = m[keep]
+        if not len(m):
+            return []
+        target = P[off][keep]
+        return [self._point_block(self.V[m], self.skin_nodes[m], self.skin_w[m], target, np.ones(len(m)), cfg.w_colour)]
 
     def _point_block(
         self, x: FloatArray, nodes: np.ndarray, w: FloatArray, target: FloatArray, weight: FloatArray, term: float

@@ -327,7 +327,9 @@ class GeometricPath:
         if colors_rgb is not None:
             rgb = np.asarray(colors_rgb)
             if rgb.shape != np.shape(cloud_world_m):
-                raise InvalidInputError(f"colours must be one (r, g, b) per point {np.shape(cloud_world_m)}, got {rgb.shape}")
+                raise InvalidInputError(
+                    f"colours must be one (r, g, b) per point {np.shape(cloud_world_m)}, got {rgb.shape}"
+                )
             chroma = chromaticity(rgb[prep.source_index])
         return _Prepared(pts, prep.n_visible, torch.as_tensor(nb.astype(np.int64)).unsqueeze(0), normals, chroma)
 
@@ -399,13 +401,19 @@ class GeometricPath:
             # A contact without correspondence support here (None) is never transferred: confidence 0, fallback.
             self.fits_s = [self._local_fit(corr, Z_s, z) for z in self.z_s]
         if self.graph is not None:
-            # The grasp's fit starts from the network's rigid estimate (its rotation: the similarity's scale is the
-            # template's own) and the contacts are fixed in the template's frame under it.
-            T = corr.T_world_norm @ self._T_norm_tmpl
-            T[:3, :3] = _rotation_of(T)
-            self.graph.fit_grasp(T, corr.points_m, corr.normals_m, canonical_coords(corr, self.template.points_m), corr.row_mass, corr.chroma)
+            # The grasp's fit starts from the network's rigid estimate and the contacts are fixed in the
+            # template's frame under it.
+            Z = canonical_coords(corr, self.template.points_m)
+            self.graph.fit_grasp(self._T_world_tmpl(corr), corr.points_m, corr.normals_m, Z, corr.row_mass, corr.chroma)
             self.anchors = self.graph.anchor(contacts_world_m)
         return corr
+
+    def _T_world_tmpl(self, corr: Correspondence) -> FloatArray:
+        """The network's rigid estimate of the template's pose (template frame → world): the similarity's scale is
+        the template's own, divided out."""
+        T = corr.T_world_norm @ self._T_norm_tmpl
+        T[:3, :3] = _rotation_of(T)
+        return T
 
     def _grasped_part(self, T_world_norm: FloatArray, contacts_world_m: FloatArray) -> PartRefiner | None:
         """The refinement of the part the contacts lie on: the template points of the geoms of the contacts'
@@ -483,6 +491,20 @@ class GeometricPath:
             assert self.graph is not None and self.anchors is not None
             try:
                 self.graph.track(corr.points_m, corr.normals_m, self.last_canonical, corr.row_mass, corr.chroma)
+                if self.graph.last_residual_m > self.cfg.reinit_residual_m:
+                    # The last fit no longer explains the cloud (a lost track): start again from the network's
+                    # estimate of this frame, as the warm start does for the rigid pose. (Also refitting when the
+                    # fit and the network disagree by 3.5 cm, a slide, was tried: it rescued one dev episode and
+                    # spoiled two, where the network had slid instead.)
+                    self.graph.refit(
+                        self._T_world_tmpl(corr),
+                        corr.points_m,
+                        corr.normals_m,
+                        self.last_canonical,
+                        corr.row_mass,
+                        corr.chroma,
+                    )
+                    timing["deform_refit"] = 1.0
             except InvalidInputError as exc:
                 return TransferResult(False, str(exc), None, None, 0.0, corr.residual_m, n_vis, timing)
             contacts = self.graph.place(self.anchors)
