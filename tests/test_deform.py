@@ -154,3 +154,27 @@ def test_the_deform_readout_routes_bad_frames_to_fallback():
         assert not res.ok and res.confidence == 0.0 and res.reason
     res = path.update(P, camera, colours)  # and the next good frame is fine again
     assert res.ok
+
+
+def test_the_object_view_carries_each_points_colour_when_every_frame_has_one():
+    from types import SimpleNamespace
+
+    from dualmanip.methods.perception import object_view
+    from dualmanip.types import CameraFrame, CameraIntrinsics
+
+    rng = np.random.default_rng(0)
+    K = CameraIntrinsics(8, 6, 10.0, 10.0, 4.0, 3.0)
+    depth = np.where(rng.uniform(size=(6, 8)) < 0.2, 0.0, 1.0).astype(np.float32)  # some pixels without depth
+    rgb = rng.integers(0, 255, (6, 8, 3), dtype=np.uint8)
+    mask = np.zeros((6, 8), bool)
+    mask[1:5, 2:7] = True
+
+    def frame(colour: np.ndarray | None) -> CameraFrame:
+        return CameraFrame("c", 0.0, colour, depth, np.zeros((6, 8), np.int32), K, np.eye(4))
+
+    segmenter = SimpleNamespace(segment=lambda f, prompt: SimpleNamespace(mask=mask))
+    view = object_view({"a": frame(rgb), "b": frame(rgb)}, segmenter, "obj", None)
+    want = rgb[mask & (depth > 0)]
+    assert view.colors_rgb is not None and len(view.colors_rgb) == len(view.points_m) == 2 * len(want)
+    np.testing.assert_array_equal(view.colors_rgb[: len(want)], want)
+    assert object_view({"a": frame(rgb), "b": frame(None)}, segmenter, "obj", None).colors_rgb is None

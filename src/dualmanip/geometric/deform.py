@@ -373,7 +373,8 @@ def _normal_equations(blocks: list[_Block], K: int) -> tuple[FloatArray, FloatAr
         g_idx.append(cols.ravel())
     n = 6 * K
     H = np.bincount(np.concatenate(h_idx), np.concatenate(h_val), minlength=n * n).reshape(n, n)
-    return H, np.bincount(np.concatenate(g_idx), np.concatenate(g_val), minlength=n)
+    g = np.bincount(np.concatenate(g_idx), np.concatenate(g_val), minlength=n)
+    return H.astype(np.float64), g.astype(np.float64)
 
 
 def _check(points_m: FloatArray) -> None:

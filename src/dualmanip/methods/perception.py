@@ -59,8 +59,14 @@ def object_view(
         np.concatenate(flags) if flags else np.zeros(0, bool),
         t,
         np.concatenate(views) if views else np.zeros((0, 3)),
-        np.concatenate(colours) if colours and all(c is not None for c in colours) else None,
+        _all_or_none(colours),
     )
+
+
+def _all_or_none(colours: list[np.ndarray | None]) -> np.ndarray | None:
+    """The frames' point colours in one array, or None when any frame had no colour image (or none came)."""
+    have = [c for c in colours if c is not None]
+    return np.concatenate(have) if have and len(have) == len(colours) else None
 
 
 def scene_cloud(
