@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from dualmanip.errors import InvalidInputError
-from dualmanip.geometric.deform import DeformationGraph, DeformConfig, chromaticity
+from dualmanip.geometric.deform import DeformationGraph, DeformConfig, Observation, chromaticity
 from dualmanip.sim.geometry import make_T, transform_points
 
 LENGTH_M, RADIUS_M = 0.4, 0.0135  # the snake's
@@ -49,7 +49,7 @@ def test_a_rigid_motion_is_followed_exactly_from_perfect_correspondences(seed):
     rng = np.random.default_rng(seed)
     T = make_T(Rotation.from_rotvec(rng.uniform(-0.15, 0.15, 3)).as_matrix(), rng.uniform(-0.02, 0.02, 3))
     P = transform_points(T, V)
-    graph.track(P, N @ T[:3, :3].T, V, np.ones(len(V)), None)
+    graph.track(Observation(P, N @ T[:3, :3].T, V, np.ones(len(V)), None))
     assert np.linalg.norm(graph.place(anchors) - P[:2], axis=1).max() < 1e-3
     assert graph.residual_m(P) < 1e-3
 
@@ -62,7 +62,7 @@ def test_a_bend_is_followed_with_the_arc_length_kept():
     probes = np.argsort(np.abs(s - np.array([[-0.15], [0.0], [0.15]])), axis=1)[:, 0]
     anchors = graph.anchor(V[probes])
     for _ in range(4):  # the bend arrives over a few frames, as at 10 Hz
-        graph.track(bent, None, V, np.ones(len(V)), None)
+        graph.track(Observation(bent, None, V, np.ones(len(V)), None))
     err = np.linalg.norm(graph.place(anchors) - bent[probes], axis=1)
     assert err.max() < 0.005, err  # measured 0.1, 0.9 and 1.1 mm
 
@@ -82,7 +82,7 @@ def test_colour_pins_a_slide_that_the_correspondences_and_the_surface_cannot():
         graph.set_rigid(np.eye(4))
         graph.capture_colour(V, chromaticity(colours))  # the grasp frame: the template where it is
         anchors = graph.anchor(V[:50])
-        graph.track(moved, N, canonical, np.ones(len(V)), chromaticity(colours) if use_colour else None)
+        graph.track(Observation(moved, N, canonical, np.ones(len(V)), chromaticity(colours) if use_colour else None))
         errors[use_colour] = float(np.median(np.linalg.norm(graph.place(anchors) - moved[:50], axis=1)))
     assert errors[False] > 0.015  # depth only: the slide stays
     assert errors[True] < 0.5 * errors[False], errors  # measured 6.1 mm against 20.0
@@ -103,7 +103,7 @@ def test_bad_clouds_are_typed_errors(cloud):
     graph = DeformationGraph(V, N, replace(DeformConfig(), nodes=12))
     graph.set_rigid(np.eye(4))
     with pytest.raises(InvalidInputError):
-        graph.track(cloud, None, V[: len(cloud)], np.ones(len(cloud)), None)
+        graph.track(Observation(cloud, None, V[: len(cloud)], np.ones(len(cloud)), None))
 
 
 def _snake_scene():

@@ -96,6 +96,17 @@ def _skin(x: FloatArray, nodes: FloatArray, k: int) -> tuple[np.ndarray, FloatAr
 
 
 @dataclass(frozen=True)
+class Observation:
+    """One frame as the fit takes it: the prepared cloud with what the network and the cameras give per point."""
+
+    points_m: FloatArray  # (N, 3) world
+    normals: FloatArray | None  # (N, 3) unit, world (None: no normal check in the surface term)
+    canonical_m: FloatArray  # (N, 3) the network's template-frame coordinates of the points
+    mass: FloatArray  # (N,) their assignment mass (the correspondence term's weights)
+    chroma: FloatArray | None  # (N, 2) their chromaticity (None: no colour term)
+
+
+@dataclass(frozen=True)
 class Anchors:
     """Points (e.g. the grasp's contacts) fixed in the template's frame, moved with the graph."""
 
@@ -177,77 +188,44 @@ class DeformationGraph:
         return float(np.median(KDTree(V).query(np.ascontiguousarray(points_m, np.float64), k=1)[0]))
 
     # -- fitting -----------------------------------------------------------------------------------------
-    def fit_grasp(
-        self,
-        T_world_tmpl: FloatArray,
-        points_m: FloatArray,
-        normals: FloatArray | None,
-        canonical_m: FloatArray,
-        mass: FloatArray,
-        chroma: FloatArray | None,
-    ) -> None:
+    def fit_grasp(self, T_world_tmpl: FloatArray, obs: Observation) -> None:
         """The grasp's fit: from the network's rigid pose, bent onto its correspondences, then onto the
         surface; the template's colours are captured from this frame."""
-        self.refit(T_world_tmpl, points_m, normals, canonical_m, mass, None)
         self.colour = None
-        if chroma is not None:
-            self.capture_colour(points_m, chroma)
+        self.refit(T_world_tmpl, obs)
+        if obs.chroma is not None:
+            self.capture_colour(obs.points_m, obs.chroma)
 
-    def refit(
-        self,
-        T_world_tmpl: FloatArray,
-        points_m: FloatArray,
-        normals: FloatArray | None,
-        canonical_m: FloatArray,
-        mass: FloatArray,
-        chroma: FloatArray | None,
-    ) -> None:
+    def refit(self, T_world_tmpl: FloatArray, obs: Observation) -> None:
         """A fit from scratch (the network's rigid pose, its correspondences, then the surface and, when the
         grasp captured them, its colours) for a frame the last fit no longer explains. The anchors and the
         captured colours live in the template's frame, so they stay valid."""
-        _check(points_m)
-        colour = self.colour
+        _check(obs.points_m)
         self.set_rigid(T_world_tmpl)
-        self.colour = colour
         for _ in range(self.cfg.grasp_correspondence_iterations):
-            self.step(points_m, normals, canonical_m, mass, None, surface=False)
+            self.step(obs, surface=False)
         for _ in range(self.cfg.grasp_iterations):
-            self.step(points_m, normals, canonical_m, mass, chroma)
+            self.step(obs)
 
-    def track(
-        self,
-        points_m: FloatArray,
-        normals: FloatArray | None,
-        canonical_m: FloatArray,
-        mass: FloatArray,
-        chroma: FloatArray | None,
-    ) -> None:
+    def track(self, obs: Observation) -> None:
         """This frame's fit, from the last frame's: ``iterations`` steps, and more (up to ``max_iterations``)
         while a step still moves the template more than ``converged_m`` — a fast motion."""
-        _check(points_m)
+        _check(obs.points_m)
         for k in range(max(self.cfg.iterations, self.cfg.max_iterations)):
-            size = self.step(points_m, normals, canonical_m, mass, chroma)
+            size = self.step(obs)
             if k + 1 >= self.cfg.iterations and size < self.cfg.converged_m:
                 break
 
-    def step(
-        self,
-        points_m: FloatArray,
-        normals: FloatArray | None,
-        canonical_m: FloatArray,
-        mass: FloatArray,
-        chroma: FloatArray | None,
-        *,
-        surface: bool = True,
-    ) -> float:
+    def step(self, obs: Observation, *, surface: bool = True) -> float:
         """One Gauss-Newton step over every node's rotation (about its centre) and translation; returns the
-        step's size: the largest distance a node's centre moved (m)."""
+        step's size: the largest distance a node's centre moved (m). ``surface=False``: the correspondences and
+        the stiffness only (no surface or colour term)."""
         cfg, K = self.cfg, self.K
         sub = slice(None, None, cfg.stride)
-        P = np.asarray(points_m, np.float64)[sub]
-        canonical_m, mass = np.asarray(canonical_m, np.float64)[sub], np.asarray(mass, np.float64)[sub]
-        normals = None if normals is None else np.asarray(normals)[sub]
-        chroma = None if chroma is None else np.asarray(chroma)[sub]
+        P = np.asarray(obs.points_m, np.float64)[sub]
+        canonical_m, mass = np.asarray(obs.canonical_m, np.float64)[sub], np.asarray(obs.mass, np.float64)[sub]
+        normals = None if obs.normals is None else np.asarray(obs.normals)[sub]
+        chroma = None if obs.chroma is None else np.asarray(obs.chroma)[sub]
         c = self.centres()
         blocks: list[_Block] = []
         V, Nd = self.deformed()

@@ -22,7 +22,7 @@ from torch import nn
 
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import Checkpoint
-from dualmanip.geometric.deform import Anchors, DeformationGraph, DeformConfig, chromaticity
+from dualmanip.geometric.deform import Anchors, DeformationGraph, DeformConfig, Observation, chromaticity
 from dualmanip.geometric.normals import estimate_normals, normal_neighbours
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
 from dualmanip.geometric.refine import PartRefiner, RefineConfig, TemplateRefiner
@@ -404,7 +404,7 @@ class GeometricPath:
             # The grasp's fit starts from the network's rigid estimate and the contacts are fixed in the
             # template's frame under it.
             Z = canonical_coords(corr, self.template.points_m)
-            self.graph.fit_grasp(self._T_world_tmpl(corr), corr.points_m, corr.normals_m, Z, corr.row_mass, corr.chroma)
+            self.graph.fit_grasp(self._T_world_tmpl(corr), _observation(corr, Z))
             self.anchors = self.graph.anchor(contacts_world_m)
         return corr
 
@@ -490,20 +490,14 @@ class GeometricPath:
         elif self.transfer == "deform":
             assert self.graph is not None and self.anchors is not None
             try:
-                self.graph.track(corr.points_m, corr.normals_m, self.last_canonical, corr.row_mass, corr.chroma)
+                obs = _observation(corr, self.last_canonical)
+                self.graph.track(obs)
                 if self.graph.last_residual_m > self.cfg.reinit_residual_m:
                     # The last fit no longer explains the cloud (a lost track): start again from the network's
                     # estimate of this frame, as the warm start does for the rigid pose. (Also refitting when the
                     # fit and the network disagree by 3.5 cm, a slide, was tried: it rescued one dev episode and
                     # spoiled two, where the network had slid instead.)
-                    self.graph.refit(
-                        self._T_world_tmpl(corr),
-                        corr.points_m,
-                        corr.normals_m,
-                        self.last_canonical,
-                        corr.row_mass,
-                        corr.chroma,
-                    )
+                    self.graph.refit(self._T_world_tmpl(corr), obs)
                     timing["deform_refit"] = 1.0
             except InvalidInputError as exc:
                 return TransferResult(False, str(exc), None, None, 0.0, corr.residual_m, n_vis, timing)
@@ -604,6 +598,11 @@ def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
     except DualManipError:
         return "rigid"
     return {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "deform")
+
+
+def _observation(corr: Correspondence, canonical_m: FloatArray) -> Observation:
+    """The frame as the deformation graph's fit takes it."""
+    return Observation(corr.points_m, corr.normals_m, canonical_m, corr.row_mass, corr.chroma)
 
 
 def _rotation_of(T_similarity: FloatArray) -> FloatArray:
