@@ -324,7 +324,7 @@ class GeometricPath:
                 )
             normals = estimate_normals(pts, vp if vp.ndim == 1 else vp[prep.source_index], neighbours=nb)
         chroma = None
-        if colors_rgb is not None:
+        if colors_rgb is not None and self.graph is not None:  # only the "deform" read-out uses colour
             rgb = np.asarray(colors_rgb)
             if rgb.shape != np.shape(cloud_world_m):
                 raise InvalidInputError(
