@@ -106,3 +106,18 @@ def test_a_normals_checkpoint_needs_viewpoints_and_routes_to_fallback_without_th
         assert not res.ok and "viewpoints" in res.reason and res.confidence == 0.0
     res = path.update(cloud, np.broadcast_to(camera, cloud.shape))
     assert res.contacts_world_m is not None and np.isfinite(res.contacts_world_m).all()
+
+
+def test_a_neighbourhood_of_one_repeated_point_faces_its_camera():
+    """A sparse cloud resampled with repeats to the network's point count: some points' neighbours are all
+    copies of the point, which has no normal. Found as a NaN warning in the snake's loop (seen from above while
+    lifted, a few dozen points)."""
+    rng = np.random.default_rng(0)
+    pts = np.repeat(rng.uniform(-0.05, 0.05, (8, 3)), 16, axis=0)
+    camera = np.array([0.0, 0.0, 1.0])
+    with np.errstate(all="raise"):
+        n = estimate_normals(pts, camera)
+    assert np.isfinite(n).all()
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-9)
+    toward = (camera - pts) / np.linalg.norm(camera - pts, axis=1, keepdims=True)
+    np.testing.assert_allclose(n, toward, atol=1e-9)

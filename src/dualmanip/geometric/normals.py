@@ -33,7 +33,9 @@ def smallest_eigenvectors(C: FloatArray) -> FloatArray:
     d, e, f = C[:, 0, 1], C[:, 1, 2], C[:, 0, 2]
     q = (a + b + c) / 3
     aq, bq, cq = a - q, b - q, c - q
-    p = np.sqrt(np.maximum((aq * aq + bq * bq + cq * cq + 2 * (d * d + e * e + f * f)) / 6, 1e-300))
+    # Clamped so that p³ below stays a normal float: a zero matrix (a neighbourhood of one repeated point) then
+    # gives a zero vector, not NaN.
+    p = np.sqrt(np.maximum((aq * aq + bq * bq + cq * cq + 2 * (d * d + e * e + f * f)) / 6, 1e-200))
     det = (aq * (bq * cq - e * e) - d * (d * cq - e * f) + f * (d * e - bq * f)) / (p * p * p)
     lam = q + 2 * p * np.cos(np.arccos(np.clip(det / 2, -1.0, 1.0)) / 3 + 2 * np.pi / 3)
     A, B, Cc = a - lam, b - lam, c - lam  # C − λI has rows (A, d, f), (d, B, e), (f, e, Cc)
@@ -74,5 +76,10 @@ def estimate_normals(
     rel = pts[np.asarray(neighbours)[:, :k]] - pts[:, None, :]  # (N, k, 3) about the point itself
     s = rel.sum(axis=1)
     normal = smallest_eigenvectors(rel.transpose(0, 2, 1) @ rel - s[:, :, None] * s[:, None, :] / k)  # scatter
-    normal[np.einsum("ni,ni->n", normal, vp - pts) < 0] *= -1
+    to_view = vp - pts
+    # A neighbourhood with no spread (a sparse cloud resampled with repeats to the network's point count) has no
+    # normal: it faces its camera.
+    flat = np.einsum("ni,ni->n", normal, normal) < 0.25
+    normal[flat] = (to_view / np.maximum(np.linalg.norm(to_view, axis=-1, keepdims=True), 1e-12))[flat]
+    normal[np.einsum("ni,ni->n", normal, to_view) < 0] *= -1
     return normal
