@@ -247,3 +247,23 @@ def test_local_rigid_transfer_follows_a_rigid_motion_exactly(seed):
     moved, conf = transfer_contacts_local([fits_s[0], None], P_s[c], fits_t)  # type: ignore[arg-type]
     assert conf[1] == 0.0 and np.allclose(moved[1], P_s[c[1]]) and conf[0] == 1.0
     assert local_fit(Z, P_t, mass, np.array([1.0, 1.0, 1.0]), 0.03) is None  # nothing near: no fit
+
+
+@pytest.mark.parametrize("transfer", ["rigid", "canonical", "local-rigid", "deform"])
+def test_a_network_that_outputs_nan_never_gives_a_grasp(transfer):
+    """Every gate compares numbers, and a comparison with NaN is False: a non-finite correspondence must be
+    refused explicitly, whatever the read-out."""
+    from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
+    from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+    from dualmanip.geometric.transfer import contacts_from_grasp
+    from dualmanip.sim.geometry import make_T, transform_points
+
+    ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
+    cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), ck.template.points_m)
+    T_grasp = make_T(np.diag([1.0, -1.0, -1.0]), cloud.mean(axis=0))
+    path = GeometricPath(ck, TrackerConfig(transfer=transfer), seed=0)  # type: ignore[arg-type]
+    path.set_grasp(cloud, T_grasp, contacts_from_grasp(T_grasp, cloud))
+    with torch.no_grad():  # this checkpoint object only (the loader returns a new one each call)
+        next(path.net.parameters()).fill_(float("nan"))
+    res = path.update(cloud)
+    assert not res.ok and res.confidence == 0.0 and res.T_world_grasp is None and "finite" in res.reason

@@ -225,6 +225,8 @@ class GeometricPath:
             )
             t3 = time.perf_counter()
             mass = A.sum(2)
+            if not bool(torch.isfinite(mass).all()):  # a NaN anywhere in a row reaches its sum
+                raise InvalidInputError("the network's correspondence is not finite (non-finite input or weights)")
             inv_mass = 1.0 / mass.clamp_min(1e-12).unsqueeze(2)  # rows renormalised: the dustbin share dropped
             # The paper's adapted template P̂_ref = (P_ref + ΔP_ref) Rᵀ + τ and X = Â P̂_ref: a bending or
             # re-posed object is explained by the deformation head, not only by the rigid fit. It serves the
@@ -552,6 +554,11 @@ class GeometricPath:
             total=1e3 * (time.perf_counter() - t0),
         )
         confidence = float(min(cos) * mass)
+        if not (np.isfinite(corr.residual_m) and np.isfinite(confidence) and np.isfinite(T).all()):
+            # Never a grasp from numbers that are not numbers (every comparison below is False for NaN).
+            return TransferResult(
+                False, "correspondence is not finite", None, None, 0.0, float("inf"), n_vis, timing, from_template
+            )
         if corr.residual_m <= self.cfg.max_residual_m:
             self.T_world_norm = corr.T_world_norm  # the pose is trusted even when a contact is not
         if corr.residual_m > self.cfg.max_residual_m:
