@@ -107,6 +107,19 @@ class Observation:
 
 
 @dataclass(frozen=True)
+class _Strided:
+    """A frame's strided points (`DeformConfig.stride`) with their canonical coordinates' skinning."""
+
+    points_m: FloatArray
+    normals: FloatArray | None
+    canonical_m: FloatArray
+    mass: FloatArray
+    chroma: FloatArray | None
+    nodes: np.ndarray  # (n, k) the canonical coordinates' nearest nodes
+    weights: FloatArray  # (n, k) and their blend weights
+
+
+@dataclass(frozen=True)
 class Anchors:
     """Points (e.g. the grasp's contacts) fixed in the template's frame, moved with the graph."""
 
@@ -202,30 +215,43 @@ class DeformationGraph:
         captured colours live in the template's frame, so they stay valid."""
         _check(obs.points_m)
         self.set_rigid(T_world_tmpl)
+        f = self._strided(obs)
         for _ in range(self.cfg.grasp_correspondence_iterations):
-            self.step(obs, surface=False)
+            self.step(f, surface=False)
         for _ in range(self.cfg.grasp_iterations):
-            self.step(obs)
+            self.step(f)
 
     def track(self, obs: Observation) -> None:
         """This frame's fit, from the last frame's: ``iterations`` steps, and more (up to ``max_iterations``)
         while a step still moves the template more than ``converged_m`` — a fast motion."""
         _check(obs.points_m)
+        f = self._strided(obs)
         for k in range(max(self.cfg.iterations, self.cfg.max_iterations)):
-            size = self.step(obs)
+            size = self.step(f)
             if k + 1 >= self.cfg.iterations and size < self.cfg.converged_m:
                 break
 
-    def step(self, obs: Observation, *, surface: bool = True) -> float:
+    def _strided(self, obs: Observation) -> _Strided:
+        """Every ``stride``-th point of a frame, and the skinning of their canonical coordinates: once per frame,
+        not once per step."""
+        sub = slice(None, None, self.cfg.stride)
+        canonical = np.asarray(obs.canonical_m, np.float64)[sub]
+        return _Strided(
+            np.asarray(obs.points_m, np.float64)[sub],
+            None if obs.normals is None else np.asarray(obs.normals)[sub],
+            canonical,
+            np.asarray(obs.mass, np.float64)[sub],
+            None if obs.chroma is None else np.asarray(obs.chroma)[sub],
+            *_skin(canonical, self.g, self.skin_nodes.shape[1]),
+        )
+
+    def step(self, obs: Observation | _Strided, *, surface: bool = True) -> float:
         """One Gauss-Newton step over every node's rotation (about its centre) and translation; returns the
         step's size: the largest distance a node's centre moved (m). ``surface=False``: the correspondences and
         the stiffness only (no surface or colour term)."""
         cfg, K = self.cfg, self.K
-        sub = slice(None, None, cfg.stride)
-        P = np.asarray(obs.points_m, np.float64)[sub]
-        canonical_m, mass = np.asarray(obs.canonical_m, np.float64)[sub], np.asarray(obs.mass, np.float64)[sub]
-        normals = None if obs.normals is None else np.asarray(obs.normals)[sub]
-        chroma = None if obs.chroma is None else np.asarray(obs.chroma)[sub]
+        f = obs if isinstance(obs, _Strided) else self._strided(obs)
+        P, normals, canonical_m, mass, chroma = f.points_m, f.normals, f.canonical_m, f.mass, f.chroma
         c = self.centres()
         blocks: list[_Block] = []
         V, Nd = self.deformed()
@@ -245,8 +271,7 @@ class DeformationGraph:
                 r = ((V[m] - p) * Nd[m]).sum(axis=1)
                 blocks.append(_Block(nodes, vals[:, None], r[:, None], cfg.w_plane))
         if cfg.w_correspondence > 0:
-            nodes, w = _skin(canonical_m, self.g, self.skin_nodes.shape[1])
-            blocks.append(self._point_block(canonical_m, nodes, w, P, mass, cfg.w_correspondence))
+            blocks.append(self._point_block(canonical_m, f.nodes, f.weights, P, mass, cfg.w_correspondence))
         if nearest is not None and cfg.w_colour > 0 and chroma is not None and self.colour is not None:
             blocks += self._colour_blocks(P, chroma, V, nearest)
         blocks.append(self._rigidity_block(c))
