@@ -42,7 +42,9 @@ from dualmanip.types import FloatArray
 
 @dataclass(frozen=True)
 class DeformConfig:
-    nodes: int = 24  # graph nodes over the template (the snake's 40 cm: one per 1.7 cm)
+    # Graph nodes over the template (the snake's 40 cm: one per 1.7 cm). 16 nodes on the dev episodes below
+    # (single-change / continuous, median / p90 mm): 5.7 / 13.7 and 6.1 / 14.0, against 4.7 / 12.0 and 5.8 / 12.8.
+    nodes: int = 24
     skin_neighbours: int = 4  # nodes that move each template point
     graph_neighbours: int = 4  # rigidity edges per node
     grasp_correspondence_iterations: int = 5  # at the grasp: the network's correspondences and rigidity only …
@@ -72,7 +74,9 @@ class DeformConfig:
     capture_m: float = 0.005  # a template point takes the colour of an observed point this close at the grasp
     damping: float = 1e-4
     # The fit uses every `stride`-th observed point (a 1024-point cloud: 256): the graph has a few dozen nodes,
-    # and a quarter of the points constrain them as well at a quarter of the cost.
+    # and a quarter of the points constrain them about as well at a quarter of the cost (all points, continuous
+    # dev episodes: 6.3 / 12.0 mm, against 6.3 / 13.1 with every 4th, at the time of that comparison). Every
+    # 8th: 5.9 / 13.8 and 6.8 / 13.8 mm (as for `nodes`).
     stride: int = 4
 
 
