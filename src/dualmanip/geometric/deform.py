@@ -366,9 +366,10 @@ class _Block:
 
 def _normal_equations(blocks: list[_Block], K: int) -> tuple[FloatArray, FloatArray]:
     """JᵀJ (6K, 6K) and Jᵀr (6K,) of the weighted rows, assembled group by group: each group's (6q, 6q) outer
-    product is scattered into its nodes' blocks. A few hundred thousand multiply-adds, where the dense product
-    of the ~2,000 x 150 Jacobian is 40 million — measured 1 ms against 1-6 ms (the dense product slows most
-    right after the network's pass)."""
+    product is scattered into its nodes' blocks (`bincount`). A few hundred thousand multiply-adds, where the
+    dense product of the ~2,000 x 150 Jacobian is 40 million, and no BLAS call. Measured: the dense product
+    took 1-6 ms (most right after the network's pass); in one line profile of the loop's step both forms took
+    about 4 ms, so the gain on this machine is smaller than the operation count suggests."""
     h_idx, h_val, g_idx, g_val = [], [], [], []
     for b in blocks:
         G, a, q, _ = b.vals.shape
