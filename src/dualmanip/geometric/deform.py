@@ -112,13 +112,9 @@ class Observation:
 
 @dataclass(frozen=True)
 class _Strided:
-    """A frame's strided points (`DeformConfig.stride`) with their canonical coordinates' skinning."""
+    """A frame's every `DeformConfig.stride`-th point, with its canonical coordinates' skinning."""
 
-    points_m: FloatArray
-    normals: FloatArray | None
-    canonical_m: FloatArray
-    mass: FloatArray
-    chroma: FloatArray | None
+    obs: Observation
     nodes: np.ndarray  # (n, k) the canonical coordinates' nearest nodes
     weights: FloatArray  # (n, k) and their blend weights
 
@@ -171,11 +167,13 @@ class DeformationGraph:
         n = np.einsum("nij,nj->ni", A, self.N)
         return V, n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
-    def _place(self, x: FloatArray, nodes: np.ndarray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def _place(
+        self, x: FloatArray, nodes: np.ndarray, w: FloatArray, centres: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
         """Blended positions (n, 3) of template-frame points ``x`` and their per-node lever arms (n, k, 3)
-        about the nodes' centres, R_k (x − g_k)."""
+        about the nodes' ``centres`` (:meth:`centres`), R_k (x − g_k)."""
         arm = np.einsum("nkij,nkj->nki", self.R[nodes], x[:, None, :] - self.g[nodes])
-        y = arm + (self.centres())[nodes]
+        y = arm + centres[nodes]
         return (w[..., None] * y).sum(axis=1), arm
 
     def anchor(self, points_world_m: FloatArray) -> Anchors:
@@ -191,7 +189,7 @@ class DeformationGraph:
 
     def place(self, anchors: Anchors) -> FloatArray:
         """Where the anchored points are under the current fit (P, 3), world."""
-        return self._place(anchors.x_tmpl_m, anchors.nodes, anchors.weights)[0]
+        return self._place(anchors.x_tmpl_m, anchors.nodes, anchors.weights, self.centres())[0]
 
     def capture_colour(self, points_m: FloatArray, chroma: FloatArray) -> None:
         """Give each template point the colour of the observed point next to it (within ``capture_m``)."""
@@ -221,9 +219,9 @@ class DeformationGraph:
         self.set_rigid(T_world_tmpl)
         f = self._strided(obs)
         for _ in range(self.cfg.grasp_correspondence_iterations):
-            self.step(f, surface=False)
+            self._step(f, surface=False)
         for _ in range(self.cfg.grasp_iterations):
-            self.step(f)
+            self._step(f)
 
     def track(self, obs: Observation) -> None:
         """This frame's fit, from the last frame's: ``iterations`` steps, and more (up to ``max_iterations``)
@@ -231,7 +229,7 @@ class DeformationGraph:
         _check(obs.points_m)
         f = self._strided(obs)
         for k in range(max(self.cfg.iterations, self.cfg.max_iterations)):
-            size = self.step(f)
+            size = self._step(f)
             if k + 1 >= self.cfg.iterations and size < self.cfg.converged_m:
                 break
 
@@ -239,23 +237,32 @@ class DeformationGraph:
         """Every ``stride``-th point of a frame, and the skinning of their canonical coordinates: once per frame,
         not once per step."""
         sub = slice(None, None, self.cfg.stride)
-        canonical = np.asarray(obs.canonical_m, np.float64)[sub]
-        return _Strided(
-            np.asarray(obs.points_m, np.float64)[sub],
-            None if obs.normals is None else np.asarray(obs.normals)[sub],
-            canonical,
-            np.asarray(obs.mass, np.float64)[sub],
-            None if obs.chroma is None else np.asarray(obs.chroma)[sub],
-            *_skin(canonical, self.g, self.skin_nodes.shape[1]),
-        )
 
-    def step(self, obs: Observation | _Strided, *, surface: bool = True) -> float:
+        def every(a: FloatArray) -> FloatArray:
+            return np.asarray(a, np.float64)[sub]
+
+        canonical = every(obs.canonical_m)
+        strided = Observation(
+            every(obs.points_m),
+            None if obs.normals is None else every(obs.normals),
+            canonical,
+            every(obs.mass),
+            None if obs.chroma is None else every(obs.chroma),
+        )
+        return _Strided(strided, *_skin(canonical, self.g, self.skin_nodes.shape[1]))
+
+    def _step(self, f: _Strided, *, surface: bool = True) -> float:
         """One Gauss-Newton step over every node's rotation (about its centre) and translation; returns the
         step's size: the largest distance a node's centre moved (m). ``surface=False``: the correspondences and
         the stiffness only (no surface or colour term)."""
         cfg, K = self.cfg, self.K
-        f = obs if isinstance(obs, _Strided) else self._strided(obs)
-        P, normals, canonical_m, mass, chroma = f.points_m, f.normals, f.canonical_m, f.mass, f.chroma
+        P, normals, canonical_m, mass, chroma = (
+            f.obs.points_m,
+            f.obs.normals,
+            f.obs.canonical_m,
+            f.obs.mass,
+            f.obs.chroma,
+        )
         c = self.centres()
         blocks: list[_Block] = []
         V, Nd = self.deformed()
@@ -269,15 +276,15 @@ class DeformationGraph:
             m, p = nearest[keep], P[keep]
             if len(m):
                 nodes, w = self.skin_nodes[m], self.skin_w[m]
-                _, arm = self._place(self.V[m], nodes, w)
+                _, arm = self._place(self.V[m], nodes, w, c)
                 n = Nd[m][:, None, :]
                 vals = np.concatenate([_cross(arm, n), np.broadcast_to(n, arm.shape)], axis=2) * w[..., None]
                 r = ((V[m] - p) * Nd[m]).sum(axis=1)
                 blocks.append(_Block(nodes, vals[:, None], r[:, None], cfg.w_plane))
         if cfg.w_correspondence > 0:
-            blocks.append(self._point_block(canonical_m, f.nodes, f.weights, P, mass, cfg.w_correspondence))
+            blocks.append(self._point_block(canonical_m, f.nodes, f.weights, c, P, mass, cfg.w_correspondence))
         if nearest is not None and cfg.w_colour > 0 and chroma is not None and self.colour is not None:
-            blocks += self._colour_blocks(P, chroma, V, nearest)
+            blocks += self._colour_blocks(P, chroma, V, nearest, c)
         blocks.append(self._rigidity_block(c))
         H, g = _normal_equations(blocks, K)
         H[np.diag_indices_from(H)] += cfg.damping
@@ -293,7 +300,9 @@ class DeformationGraph:
         self.t = np.einsum("kij,kj->ki", dR, self.t - c) + c + x[:, 3:]
         return float(np.linalg.norm(x[:, 3:], axis=1).max())
 
-    def _colour_blocks(self, P: FloatArray, chroma: FloatArray, V: FloatArray, nearest: np.ndarray) -> list[_Block]:
+    def _colour_blocks(
+        self, P: FloatArray, chroma: FloatArray, V: FloatArray, nearest: np.ndarray, centres: FloatArray
+    ) -> list[_Block]:
         """The colour term: an observed point whose colour differs from its nearest template point's (a band edge
         the fit has not lined up) is pulled to the nearest template point of its own colour. Points whose
         colour already agrees add nothing: inside a band, colour says nothing, and their nearest-point rows would
@@ -313,13 +322,21 @@ class DeformationGraph:
         if not len(m):
             return []
         target = P[off][keep]
-        return [self._point_block(self.V[m], self.skin_nodes[m], self.skin_w[m], target, np.ones(len(m)), cfg.w_colour)]
+        nodes, w = self.skin_nodes[m], self.skin_w[m]
+        return [self._point_block(self.V[m], nodes, w, centres, target, np.ones(len(m)), cfg.w_colour)]
 
     def _point_block(
-        self, x: FloatArray, nodes: np.ndarray, w: FloatArray, target: FloatArray, weight: FloatArray, term: float
+        self,
+        x: FloatArray,
+        nodes: np.ndarray,
+        w: FloatArray,
+        centres: FloatArray,
+        target: FloatArray,
+        weight: FloatArray,
+        term: float,
     ) -> _Block:
         """Three rows per point: its blended position minus ``target``, weighted by ``weight`` (n,)."""
-        y, arm = self._place(x, nodes, w)
+        y, arm = self._place(x, nodes, w, centres)
         sw = np.sqrt(np.maximum(weight, 0.0))
         vals = np.zeros((len(x), 3, nodes.shape[1], 6))
         ax, ay, az = arm[..., 0], arm[..., 1], arm[..., 2]

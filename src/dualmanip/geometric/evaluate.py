@@ -210,10 +210,9 @@ def evaluate(
     for mode in transfers:
         paths[f"network[{mode}]"] = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn, transfer=mode))  # type: ignore[arg-type]
     # The "deform" read-out uses colour when it has it: the same read-out without colour, to show what it adds.
-    depth_only = {n for n, p in paths.items() if p.transfer == "deform"}
-    for name in sorted(depth_only):
-        paths[f"{name}[depth-only]"] = GeometricPath(ck, paths[name].cfg)
-    colour = {n: n not in {f"{d}[depth-only]" for d in depth_only} for n in paths}
+    depth_only = {f"{n}[depth-only]": p.cfg for n, p in paths.items() if p.transfer == "deform"}
+    paths.update({n: GeometricPath(ck, cfg) for n, cfg in depth_only.items()})
+    colour = {n: n not in depth_only for n in paths}
     errors: dict[str, list[float]] = {**{k: [] for k in paths}, "icp": [], "cpd": []}
     untwisted: dict[str, list[float]] = {k: [] for k in errors}  # the same predictions against `untwisted_m`
     floor: list[float] = []  # the truth's distance to the nearest observed point (see the report's key)

@@ -320,19 +320,12 @@ class GeometricPath:
                     "every point (viewpoints_world_m)"
                 )
             vp = np.asarray(viewpoints_world_m, dtype=np.float64)
-            if vp.shape != (3,) and vp.shape != np.shape(cloud_world_m):
-                raise InvalidInputError(
-                    f"viewpoints must be (3,) or one per point {np.shape(cloud_world_m)}, got {vp.shape}"
-                )
-            normals = estimate_normals(pts, vp if vp.ndim == 1 else vp[prep.source_index], neighbours=nb)
+            if vp.shape != (3,):  # one for all points, or one per point
+                vp = _per_point(vp, cloud_world_m, prep.source_index, "viewpoints (or one (3,) for all)")
+            normals = estimate_normals(pts, vp, neighbours=nb)
         chroma = None
         if colors_rgb is not None and self.graph is not None:  # only the "deform" read-out uses colour
-            rgb = np.asarray(colors_rgb)
-            if rgb.shape != np.shape(cloud_world_m):
-                raise InvalidInputError(
-                    f"colours must be one (r, g, b) per point {np.shape(cloud_world_m)}, got {rgb.shape}"
-                )
-            chroma = chromaticity(rgb[prep.source_index])
+            chroma = chromaticity(_per_point(np.asarray(colors_rgb), cloud_world_m, prep.source_index, "colours"))
         return _Prepared(pts, prep.n_visible, torch.as_tensor(nb.astype(np.int64)).unsqueeze(0), normals, chroma)
 
     def correspond(
@@ -605,6 +598,13 @@ def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
     except DualManipError:
         return "rigid"
     return {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "deform")
+
+
+def _per_point(values: np.ndarray, cloud_world_m: FloatArray, index: np.ndarray, what: str) -> np.ndarray:
+    """``values`` given one per input point (the cloud's shape), at the prepared cloud's points ``index``."""
+    if values.shape != np.shape(cloud_world_m):
+        raise InvalidInputError(f"{what} must be one per point {np.shape(cloud_world_m)}, got {values.shape}")
+    return values[index]
 
 
 def _observation(corr: Correspondence, canonical_m: FloatArray) -> Observation:

@@ -42,31 +42,25 @@ class ObjectView:
 def object_view(
     frames: Mapping[str, CameraFrame], segmenter: object, object_prompt: str, region_prompt: str | None
 ) -> ObjectView:
-    pts, flags, views, colours = [], [], [], []
+    clouds, flags, views = [], [], []
     t = 0.0
     for f in frames.values():
         m = segmenter.segment(f, object_prompt).mask  # type: ignore[attr-defined]
         r = segmenter.segment(f, region_prompt).mask if region_prompt else m  # type: ignore[attr-defined]
         valid = m & (f.depth_m > 0)
         c = backproject(f, valid)
-        pts.append(c.points_world_m)
+        clouds.append(c)
         flags.append(r[valid])
         views.append(np.broadcast_to(f.T_world_cam[:3, 3], c.points_world_m.shape))
-        colours.append(c.colors)  # the same pixels (None without a colour image)
         t = max(t, f.time_s)
+    cloud = fuse(clouds)  # the pixels' colours too, when every frame has a colour image
     return ObjectView(
-        np.concatenate(pts) if pts else np.zeros((0, 3)),
+        cloud.points_world_m,
         np.concatenate(flags) if flags else np.zeros(0, bool),
         t,
         np.concatenate(views) if views else np.zeros((0, 3)),
-        _all_or_none(colours),
+        cloud.colors if clouds else None,
     )
-
-
-def _all_or_none(colours: list[np.ndarray | None]) -> np.ndarray | None:
-    """The frames' point colours in one array, or None when any frame had no colour image (or none came)."""
-    have = [c for c in colours if c is not None]
-    return np.concatenate(have) if have and len(have) == len(colours) else None
 
 
 def scene_cloud(
