@@ -10,7 +10,15 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from dualmanip.errors import InvalidInputError
-from dualmanip.geometric.deform import DeformationGraph, DeformConfig, Observation, chromaticity
+from dualmanip.geometric.deform import (
+    DeformationGraph,
+    DeformConfig,
+    Observation,
+    _Block,
+    _normal_equations,
+    _PointBlock,
+    chromaticity,
+)
 from dualmanip.sim.geometry import make_T, transform_points
 
 LENGTH_M, RADIUS_M = 0.4, 0.0135  # the snake's
@@ -36,6 +44,41 @@ def _bands(s: np.ndarray) -> np.ndarray:
     """Alternating green and yellow bands, 3.1 cm each (the snake's segments), as 8-bit colours."""
     green = (np.floor(s / 0.031).astype(int) % 2) == 0
     return np.where(green[:, None], [50, 150, 40], [240, 215, 50]).astype(np.uint8)
+
+
+def _dense(b: _Block | _PointBlock, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """A block's weighted Jacobian (rows, 6K) and residual, written out row by row."""
+    if isinstance(b, _PointBlock):  # point i's rows at node q: u_iq [−[a_iq]×, I]
+        vals = np.zeros((*b.nodes.shape[:1], 3, b.nodes.shape[1], 6))
+        for a in range(3):
+            e = np.eye(3)[a]
+            vals[:, a, :, :3] = np.cross(b.arm, e) * b.u[..., None]  # d(ω × arm)_a / dω = arm × e_a
+            vals[:, a, :, 3 + a] = b.u
+        b = _Block(b.nodes, vals, b.r, b.weight)
+    G, a, q, _ = b.vals.shape
+    J = np.zeros((G, a, 6 * K))
+    for i in range(G):
+        for k in range(q):
+            J[i, :, 6 * b.nodes[i, k] : 6 * b.nodes[i, k] + 6] += b.vals[i, :, k]
+    return np.sqrt(b.weight) * J.reshape(G * a, -1), np.sqrt(b.weight) * b.r.ravel()
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 10_000))
+def test_the_normal_equations_are_those_of_the_rows_written_out(seed):
+    rng = np.random.default_rng(seed)
+    K, q = 7, 3
+    nodes = lambda n: np.stack([rng.choice(K, q, replace=False) for _ in range(n)])  # noqa: E731
+    blocks = [
+        _PointBlock(nodes(9), rng.random((9, q)), rng.normal(0, 0.02, (9, q, 3)), rng.normal(0, 0.01, (9, 3)), 0.2),
+        _PointBlock(nodes(4), rng.random((4, q)), rng.normal(0, 0.02, (4, q, 3)), rng.normal(0, 0.01, (4, 3)), 10.0),
+        _Block(nodes(5), rng.normal(size=(5, 1, q, 6)), rng.normal(size=(5, 1)), 1.0),
+        _Block(nodes(6)[:, :2], rng.normal(size=(6, 3, 2, 6)), rng.normal(size=(6, 3)), 3.0),
+    ]
+    J, r = (np.concatenate(x) for x in zip(*(_dense(b, K) for b in blocks), strict=True))
+    H, g = _normal_equations(blocks, K)
+    np.testing.assert_allclose(H, J.T @ J, atol=1e-12)
+    np.testing.assert_allclose(g, J.T @ r, atol=1e-12)
 
 
 @settings(max_examples=15, deadline=None)

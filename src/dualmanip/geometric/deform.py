@@ -28,12 +28,15 @@ four nodes.
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
-import torch
 from pykdtree.kdtree import KDTree
+from scipy.linalg import cho_factor, cho_solve
 from scipy.spatial.transform import Rotation
+from threadpoolctl import ThreadpoolController
 
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.template import farthest_point_indices
@@ -218,20 +221,22 @@ class DeformationGraph:
         _check(obs.points_m)
         self.set_rigid(T_world_tmpl)
         f = self._strided(obs)
-        for _ in range(self.cfg.grasp_correspondence_iterations):
-            self._step(f, surface=False)
-        for _ in range(self.cfg.grasp_iterations):
-            self._step(f)
+        with _one_blas_thread():
+            for _ in range(self.cfg.grasp_correspondence_iterations):
+                self._step(f, surface=False)
+            for _ in range(self.cfg.grasp_iterations):
+                self._step(f)
 
     def track(self, obs: Observation) -> None:
         """This frame's fit, from the last frame's: ``iterations`` steps, and more (up to ``max_iterations``)
         while a step still moves the template more than ``converged_m`` — a fast motion."""
         _check(obs.points_m)
         f = self._strided(obs)
-        for k in range(max(self.cfg.iterations, self.cfg.max_iterations)):
-            size = self._step(f)
-            if k + 1 >= self.cfg.iterations and size < self.cfg.converged_m:
-                break
+        with _one_blas_thread():
+            for k in range(max(self.cfg.iterations, self.cfg.max_iterations)):
+                size = self._step(f)
+                if k + 1 >= self.cfg.iterations and size < self.cfg.converged_m:
+                    break
 
     def _strided(self, obs: Observation) -> _Strided:
         """Every ``stride``-th point of a frame, and the skinning of their canonical coordinates: once per frame,
@@ -264,7 +269,7 @@ class DeformationGraph:
             f.obs.chroma,
         )
         c = self.centres()
-        blocks: list[_Block] = []
+        blocks: list[_Block | _PointBlock] = []
         V, Nd = self.deformed()
         nearest = None  # each observed point's nearest template point (the surface term's query)
         if surface and cfg.w_plane > 0:
@@ -288,12 +293,11 @@ class DeformationGraph:
         blocks.append(self._rigidity_block(c))
         H, g = _normal_equations(blocks, K)
         H[np.diag_indices_from(H)] += cfg.damping
-        # Solved in torch: NumPy's OpenBLAS leaves its threads spinning after each call, which then slow the next
-        # k-d tree query (OpenMP) several-fold on two cores; torch's pool is the one the network already uses.
-        Ht = torch.from_numpy(H)
-        L, info = torch.linalg.cholesky_ex(Ht)  # positive definite (damped) unless the rows are not finite
-        x = -torch.cholesky_solve(torch.from_numpy(g)[:, None], L).numpy().reshape(K, 6)
-        if int(info) != 0 or not np.isfinite(x).all():
+        try:  # positive definite (damped) unless the rows are not finite
+            x = -cho_solve(cho_factor(H, check_finite=False), g, check_finite=False).reshape(K, 6)
+        except np.linalg.LinAlgError as exc:
+            raise InvalidInputError("the deformation fit's normal equations are singular or not finite") from exc
+        if not np.isfinite(x).all():
             raise InvalidInputError("the deformation fit's normal equations are singular or not finite")
         dR = Rotation.from_rotvec(x[:, :3]).as_matrix()
         self.R = dR @ self.R
@@ -302,7 +306,7 @@ class DeformationGraph:
 
     def _colour_blocks(
         self, P: FloatArray, chroma: FloatArray, V: FloatArray, nearest: np.ndarray, centres: FloatArray
-    ) -> list[_Block]:
+    ) -> list[_Block | _PointBlock]:
         """The colour term: an observed point whose colour differs from its nearest template point's (a band edge
         the fit has not lined up) is pulled to the nearest template point of its own colour. Points whose
         colour already agrees add nothing: inside a band, colour says nothing, and their nearest-point rows would
@@ -334,33 +338,20 @@ class DeformationGraph:
         target: FloatArray,
         weight: FloatArray,
         term: float,
-    ) -> _Block:
+    ) -> _PointBlock:
         """Three rows per point: its blended position minus ``target``, weighted by ``weight`` (n,)."""
         y, arm = self._place(x, nodes, w, centres)
         sw = np.sqrt(np.maximum(weight, 0.0))
-        vals = np.zeros((len(x), 3, nodes.shape[1], 6))
-        ax, ay, az = arm[..., 0], arm[..., 1], arm[..., 2]
-        # d(ω × arm)/dω, row by row: arm × e_x = (0, a_z, −a_y), arm × e_y = (−a_z, 0, a_x), arm × e_z = (a_y, −a_x, 0)
-        vals[:, 0, :, 1], vals[:, 0, :, 2] = az, -ay
-        vals[:, 1, :, 0], vals[:, 1, :, 2] = -az, ax
-        vals[:, 2, :, 0], vals[:, 2, :, 1] = ay, -ax
-        vals[:, 0, :, 3] = vals[:, 1, :, 4] = vals[:, 2, :, 5] = 1.0
-        vals *= (w * sw[:, None])[:, None, :, None]
-        return _Block(nodes, vals, (y - target) * sw[:, None], term)
+        return _PointBlock(nodes, w * sw[:, None], arm, (y - target) * sw[:, None], term)
 
-    def _rigidity_block(self, c: FloatArray) -> _Block:
-        """Three rows per edge (j, k): where node j's motion puts node k's centre, minus where k's puts it."""
+    def _rigidity_block(self, c: FloatArray) -> _PointBlock:
+        """Three rows per edge (j, k): where node j's motion puts node k's centre, minus where k's puts it (a point
+        moved by node j alone, less node k's centre: weights +1 and −1, no lever arm at k)."""
         j, k = self.edges.T
         arm = np.einsum("nij,nj->ni", self.R[j], self.g[k] - self.g[j])
-        e = arm + c[j] - c[k]
-        vals = np.zeros((len(j), 3, 2, 6))
-        ax, ay, az = arm[:, 0], arm[:, 1], arm[:, 2]
-        vals[:, 0, 0, 1], vals[:, 0, 0, 2] = az, -ay  # as in `_point_block`
-        vals[:, 1, 0, 0], vals[:, 1, 0, 2] = -az, ax
-        vals[:, 2, 0, 0], vals[:, 2, 0, 1] = ay, -ax
-        for a in range(3):
-            vals[:, a, 0, 3 + a], vals[:, a, 1, 3 + a] = 1.0, -1.0
-        return _Block(self.edges, vals, e, self.cfg.w_rigidity)
+        arms = np.stack([arm, np.zeros_like(arm)], axis=1)
+        u = np.broadcast_to(np.array([1.0, -1.0]), (len(j), 2))
+        return _PointBlock(self.edges, u, arms, arm + c[j] - c[k], self.cfg.w_rigidity)
 
 
 def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -372,8 +363,9 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
 
 @dataclass(frozen=True)
 class _Block:
-    """Residual rows in groups that share their nodes (a point's three coordinates, an edge's): group i's rows
-    ``vals[i, a]`` have the 6-vector ``vals[i, a, q]`` at node ``nodes[i, q]``'s columns and residual ``r[i, a]``."""
+    """Residual rows in groups that share their nodes (an observed point's plane row, an edge's three rows):
+    group i's rows ``vals[i, a]`` have the 6-vector ``vals[i, a, q]`` at node ``nodes[i, q]``'s columns and
+    residual ``r[i, a]``."""
 
     nodes: np.ndarray  # (G, q) distinct within a group
     vals: FloatArray  # (G, a, q, 6)
@@ -381,25 +373,113 @@ class _Block:
     weight: float
 
 
-def _normal_equations(blocks: list[_Block], K: int) -> tuple[FloatArray, FloatArray]:
-    """JᵀJ (6K, 6K) and Jᵀr (6K,) of the weighted rows, assembled group by group: each group's (6q, 6q) outer
-    product is scattered into its nodes' blocks (`bincount`). A few hundred thousand multiply-adds, where the
-    dense product of the ~2,000 x 150 Jacobian is 40 million, and no BLAS call. Measured: the dense product
-    took 1-6 ms (most right after the network's pass); in one line profile of the loop's step both forms took
-    about 4 ms, so the gain on this machine is smaller than the operation count suggests."""
-    h_idx, h_val, g_idx, g_val = [], [], [], []
-    for b in blocks:
-        G, a, q, _ = b.vals.shape
-        v = b.vals.reshape(G, a, 6 * q)
-        cols = ((6 * b.nodes)[..., None] + np.arange(6)).reshape(G, 6 * q)
-        h_val.append((b.weight * np.matmul(v.transpose(0, 2, 1), v)).ravel())
-        h_idx.append((cols[:, :, None] * (6 * K) + cols[:, None, :]).ravel())
-        g_val.append((b.weight * np.einsum("gai,ga->gi", v, b.r)).ravel())
-        g_idx.append(cols.ravel())
+@dataclass(frozen=True)
+class _PointBlock:
+    """Point-to-point rows: point i's blended position minus its target, ``r[i]`` (3,), moves by
+    Σ_q u[i, q] (ω_q × arm[i, q] + δ_q) under the step (ω_q, δ_q) of its nodes ``nodes[i]``."""
+
+    nodes: np.ndarray  # (n, q)
+    u: FloatArray  # (n, q) blend weight times the point's square-root weight
+    arm: FloatArray  # (n, q, 3) R_q (x − g_q), world
+    r: FloatArray  # (n, 3) residual times the point's square-root weight
+    weight: float
+
+
+def _gram_to_hessian() -> FloatArray:
+    """(36, 16): a point-to-point block's 6×6 block of JᵀJ at nodes (q, p), entry (r, c) at row 6r + c, from the
+    16 sums G[α, β] = Σ_i f_iqα f_ipβ of the features f = (u, u a_x, u a_y, u a_z) at column 4α + β. With
+    J_q = u_q [−[a_q]×, I]: rotation-rotation (a_q·a_p) I − a_p a_qᵀ, rotation-translation [a_q]×,
+    translation-rotation −[a_p]×, translation-translation I."""
+    C = np.zeros((6, 6, 4, 4))
+    eps = np.zeros((3, 3, 3))  # [v]×[b, c] = −Σ_d ε_bcd v_d
+    for (i, j, k), sign in {
+        (0, 1, 2): 1,
+        (1, 2, 0): 1,
+        (2, 0, 1): 1,
+        (0, 2, 1): -1,
+        (2, 1, 0): -1,
+        (1, 0, 2): -1,
+    }.items():
+        eps[i, j, k] = sign
+    for b in range(3):
+        for c in range(3):
+            if b == c:
+                C[b, c, 1:, 1:] += np.eye(3)  # a_q · a_p
+                C[3 + b, 3 + c, 0, 0] = 1.0
+            C[b, c, 1 + c, 1 + b] -= 1.0  # (a_p a_qᵀ)[b, c] = a_p,b a_q,c
+            for d in range(3):
+                C[b, 3 + c, 1 + d, 0] -= eps[b, c, d]  # [a_q]×
+                C[3 + b, c, 0, 1 + d] += eps[b, c, d]  # −[a_p]×
+    return C.reshape(36, 16)
+
+
+_GRAM_TO_HESSIAN = _gram_to_hessian().T.copy()  # (16, 36)
+
+
+def _normal_equations(blocks: list[_Block | _PointBlock], K: int) -> tuple[FloatArray, FloatArray]:
+    """JᵀJ (6K, 6K) and Jᵀr (6K,) of the weighted rows.
+
+    Point-to-point rows (most of them: three per point for the correspondences and the colours, three per edge for
+    the stiffness) go through one Gram matrix of per-node features instead of their Jacobian: point i's rows at
+    node q are u_iq [−[a_iq]×, I] (u: blend weight, a: lever arm), so every 6×6 block of JᵀJ is a fixed linear
+    map (:data:`_GRAM_TO_HESSIAN`) of the sums Σ_i u_iq u_ip {1, a_iq, a_ip, a_iq a_ipᵀ}, the (4K × 4K) Gram
+    matrix of the features (u, u a_x, u a_y, u a_z). The plane rows (one per match) are multiplied out densely.
+    Run under :func:`_one_blas_thread`. Measured on one step of a snake frame (256 correspondences, 34 colour
+    matches, 255 plane matches, 96 edges): 0.59 ms, against 1.84 ms for the former group-by-group assembly (each
+    group's outer product scattered with ``bincount``)."""
     n = 6 * K
-    H = np.bincount(np.concatenate(h_idx), np.concatenate(h_val), minlength=n * n).reshape(n, n)
-    g = np.bincount(np.concatenate(g_idx), np.concatenate(g_val), minlength=n)
-    return H.astype(np.float64), g.astype(np.float64)
+    H, g = np.zeros((n, n)), np.zeros(n)
+    points = [b for b in blocks if isinstance(b, _PointBlock)]
+    if points:
+        Hp, gp = _gram_normal_equations(points, K)
+        H, g = H + Hp, g + gp
+    dense = [b for b in blocks if isinstance(b, _Block)]
+    if dense:
+        J, R = [], []
+        for d in dense:
+            G, a, q, _ = d.vals.shape
+            j = np.zeros((G, K, a, 6))
+            j[np.arange(G)[:, None], d.nodes] = d.vals.transpose(0, 2, 1, 3)
+            J.append(np.sqrt(d.weight) * j.transpose(0, 2, 1, 3).reshape(G * a, n))
+            R.append(np.sqrt(d.weight) * d.r.ravel())
+        Jt, Rt = np.concatenate(J), np.concatenate(R)
+        H, g = H + Jt.T @ Jt, g + Jt.T @ Rt
+    return H, g
+
+
+def _gram_normal_equations(blocks: list[_PointBlock], K: int) -> tuple[FloatArray, FloatArray]:
+    """JᵀJ and Jᵀr of point-to-point rows from the Gram matrix of their per-node features (see
+    :func:`_normal_equations`)."""
+    F, R = [], []
+    for b in blocks:
+        m = len(b.nodes)
+        f = np.zeros((m, 4, K))
+        rows = np.arange(m)[:, None]
+        f[rows, 0, b.nodes] = b.u
+        for a in range(3):
+            f[rows, 1 + a, b.nodes] = b.u * b.arm[..., a]
+        F.append(np.sqrt(b.weight) * f.reshape(m, 4 * K))
+        R.append(np.sqrt(b.weight) * b.r)
+    Ft, Rt = np.concatenate(F), np.concatenate(R)
+    G = (Ft.T @ Ft).reshape(4, K, 4, K).transpose(1, 3, 0, 2).reshape(K * K, 16)  # [q p, α β]
+    H = (G @ _GRAM_TO_HESSIAN).reshape(K, K, 6, 6).transpose(0, 2, 1, 3).reshape(6 * K, 6 * K)
+    E = (Ft.T @ Rt).reshape(4, K, 3)  # E[α, q, d] = Σ_i f_iqα r_id
+    # Jᵀr at node q: Σ_i u_iq (a_iq × r_i) for the rotation, Σ_i u_iq r_i for the translation
+    rot = np.stack([E[2, :, 2] - E[3, :, 1], E[3, :, 0] - E[1, :, 2], E[1, :, 1] - E[2, :, 0]], axis=1)
+    return H, np.concatenate([rot, E[0]], axis=1).ravel()
+
+
+@cache
+def _blas() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
+def _one_blas_thread() -> AbstractContextManager[object]:
+    """NumPy's and SciPy's BLAS (OpenBLAS) on one thread for the fit's small products. Threaded, its workers spin
+    after each call and then slow the next k-d tree query and the network's own threads several-fold on two
+    cores: measured on the snake's dev episodes, a whole update took 58-68 ms with the products threaded, against
+    21-24 ms on one thread. (torch's pool is not affected: it is not this BLAS.)"""
+    return _blas().limit(limits=1, user_api="blas")
 
 
 def _check(points_m: FloatArray) -> None:
