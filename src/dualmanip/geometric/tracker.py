@@ -237,7 +237,7 @@ class GeometricPath:
             P_ref = self.P_ref.expand(k, -1, -1)
             # Â P_ref and Â (P_ref + ΔP) in one product, without materialising the row-normalised Â (rows
             # of Â sum to one, so Â P̂_ref = (Â (P_ref + ΔP)) Rᵀ + τ).
-            AP = A @ (P_ref if deformed is None else torch.cat([P_ref, deformed], dim=2)) * inv_mass
+            AP = _narrow_bmm(A, P_ref if deformed is None else torch.cat([P_ref, deformed], dim=2)) * inv_mass
             Z = AP[..., :3]
             from dualmanip.geometric.network import weighted_procrustes
 
@@ -598,6 +598,15 @@ def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
     except DualManipError:
         return "rigid"
     return {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "deform")
+
+
+def _narrow_bmm(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """``A @ B`` for a ``B`` (K, M, c) of a few columns, with B zero-padded to 16: torch's CPU kernel for 3-8 columns
+    is slow (measured at 1024 x 1024, 2 threads: 0.74-0.87 ms, against 0.32 ms padded; 16 columns: 0.30 ms)."""
+    c = B.shape[2]
+    if c >= 16:
+        return A @ B
+    return torch.bmm(A, torch.nn.functional.pad(B, (0, 16 - c)))[..., :c]
 
 
 def _per_point(values: np.ndarray, cloud_world_m: FloatArray, index: np.ndarray, what: str) -> np.ndarray:
