@@ -91,13 +91,9 @@ def chromaticity(rgb: np.ndarray) -> FloatArray:
 
 
 def _skin(x: FloatArray, nodes: FloatArray, k: int) -> tuple[np.ndarray, FloatArray]:
-    """The ``k`` nodes nearest to each point (N, k) and their weights (N, k), (1 − d/d_{k+1})² normalised.
-    Brute force: a few dozen nodes (a k-d tree's set-up costs more than the distances)."""
-    D = np.linalg.norm(np.asarray(x, np.float64)[:, None, :] - nodes[None], axis=2)
-    i = np.argpartition(D, k, axis=1)[:, : k + 1]
-    d = np.take_along_axis(D, i, axis=1)
-    o = np.argsort(d, axis=1)
-    i, d = np.take_along_axis(i, o, axis=1), np.take_along_axis(d, o, axis=1)
+    """The ``k`` nodes nearest to each point (N, k) and their weights (N, k), (1 − d/d_{k+1})² normalised."""
+    d, i = KDTree(np.ascontiguousarray(nodes, np.float64)).query(np.ascontiguousarray(x, np.float64), k=k + 1)
+    d, i = d.reshape(len(d), k + 1), i.reshape(len(i), k + 1)
     w = np.maximum(0.0, 1.0 - d[:, :k] / np.maximum(d[:, k:], 1e-12)) ** 2 + 1e-9
     return i[:, :k].astype(np.int64), w / w.sum(axis=1, keepdims=True)
 
@@ -454,10 +450,9 @@ def _gram_normal_equations(blocks: list[_PointBlock], K: int) -> tuple[FloatArra
     for b in blocks:
         m = len(b.nodes)
         f = np.zeros((m, 4, K))
-        rows = np.arange(m)[:, None]
-        f[rows, 0, b.nodes] = b.u
-        for a in range(3):
-            f[rows, 1 + a, b.nodes] = b.u * b.arm[..., a]
+        f[np.arange(m)[:, None], :, b.nodes] = b.u[..., None] * np.concatenate(
+            [np.ones((*b.u.shape, 1)), b.arm], axis=2
+        )
         F.append(np.sqrt(b.weight) * f.reshape(m, 4 * K))
         R.append(np.sqrt(b.weight) * b.r)
     Ft, Rt = np.concatenate(F), np.concatenate(R)
