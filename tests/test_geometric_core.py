@@ -267,3 +267,40 @@ def test_a_network_that_outputs_nan_never_gives_a_grasp(transfer):
         next(path.net.parameters()).fill_(float("nan"))
     res = path.update(cloud)
     assert not res.ok and res.confidence == 0.0 and res.T_world_grasp is None and "finite" in res.reason
+
+
+@pytest.mark.parametrize("margin", [0.003, None])
+def test_a_heading_search_that_cannot_beat_the_warm_start_is_not_repeated_every_frame(margin):
+    """The warm start's residual sits just over `reinit_residual_m` (15 mm) and a search cannot beat it (a bent
+    object that no rigid heading explains better): with a 3 mm retry margin the search runs once, and again only
+    when the residual has grown by the margin or after it was well under the threshold; without one, on every
+    frame over the threshold."""
+    from dataclasses import replace as dc_replace
+
+    from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
+    from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+    from dualmanip.sim.geometry import make_T, transform_points
+
+    ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
+    cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), ck.template.points_m)
+    path = GeometricPath(ck, TrackerConfig(search_retry_margin_m=margin), seed=0)
+    real_run = path._run
+    residual_m = [0.01]
+    searches = []
+
+    def run(obs, T):  # every start, warm or searched, ends at this frame's residual
+        out, timing = real_run(obs, T)
+        searches.extend([1] if len(T) > 1 else [])
+        return [dc_replace(c, residual_m=residual_m[0]) for c in out], timing
+
+    path._run = run  # type: ignore[method-assign]
+    path.T_world_norm = path.correspond(cloud)[0].T_world_norm  # the first frame (a search: no warm start)
+    searched = []
+    for r_mm in (16.0, 16.0, 17.0, 18.5, 19.5, 11.0, 16.0):
+        residual_m[0], before = 1e-3 * r_mm, len(searches)
+        path.correspond(cloud)
+        searched.append(len(searches) > before)
+    if margin is None:
+        assert searched == [True, True, True, True, True, False, True]
+    else:  # 16 fails; 16-18.5 are within 3 mm of it; 19.5 is not; 11 is well under 15 and clears the memory
+        assert searched == [True, False, False, False, True, False, True]

@@ -51,6 +51,12 @@ class TrackerConfig:
     min_confidence: float = 0.35
     max_residual_m: float = 0.02  # mean distance of the rigidly mapped canonical points to the cloud
     reinit_residual_m: float = 0.015  # above this, the warm start is abandoned for a heading search
+    # A heading search that improves on the warm start's residual by less than this is not repeated on the next
+    # frames until the warm start's residual has grown by as much (None: search on every frame over
+    # `reinit_residual_m`). A bent
+    # snake's warm residual hovers at 15-16 mm: it searched on 8 of 20 frames of `dualmanip latency`, 250 ms
+    # each, and every search kept the warm start.
+    search_retry_margin_m: float | None = 0.003
     refine_passes: int = 1  # extra passes from the refined pose (each re-centres the observation)
     # "canonical": nearest target in template coordinates; "affinity": the paper's argmax of A_s A_tᵀ;
     # "local-rigid": each contact moved by the rigid motion of its neighbourhood's correspondences;
@@ -199,6 +205,9 @@ class GeometricPath:
         self.fits_s: list[LocalFit | None] = []  # "local-rigid": the contacts' neighbourhood fits at the source
         self.last_canonical: FloatArray | None = None  # the latest frame's Â_t P_ref (computed once per frame)
         self.last: Correspondence | None = None  # the latest frame's correspondence (for recordings)
+        # The warm start's residual when the last heading search failed to beat it (None: no failed search since
+        # the residual was last under `reinit_residual_m`)
+        self._futile_search_residual_m: float | None = None
 
     # -- correspondence --------------------------------------------------------------------------------
     def _run(self, obs: _Prepared, T_world_norm: np.ndarray) -> tuple[list[Correspondence], dict[str, float]]:
@@ -346,23 +355,36 @@ class GeometricPath:
         if self.T_world_norm is not None:
             warm, timing = self._run(obs, self.T_world_norm[None])
             corr = warm[0]
-        if corr is None or corr.residual_m > self.cfg.reinit_residual_m:
+        if corr is None or corr.residual_m > self.cfg.reinit_residual_m and not self._search_futile(corr.residual_m):
             # No warm start, or the object moved too far since the last trusted frame: search headings.
             cands, timing = self._run(obs, self._hypotheses(obs.points_m))
             best = self._pick(cands)
             for _ in range(self.cfg.refine_passes):
                 best = self._run(obs, best.T_world_norm[None])[0][0]
+            margin = self.cfg.search_retry_margin_m or 0.0
+            futile = corr is not None and best.residual_m >= corr.residual_m - margin
             if corr is None or best.residual_m < corr.residual_m:
                 corr = best
+            self._futile_search_residual_m = corr.residual_m if futile else None
             timing["reinitialised"] = 1.0
         else:
+            if corr.residual_m <= self.cfg.reinit_residual_m - (self.cfg.search_retry_margin_m or 0.0):
+                self._futile_search_residual_m = None  # well back under the threshold: the next search is a new one
             for _ in range(self.cfg.refine_passes - 1):
                 corr = self._run(obs, corr.T_world_norm[None])[0][0]
         timing["preprocess"] = t_prep
         return corr, timing, obs.n_visible
 
+    def _search_futile(self, residual_m: float) -> bool:
+        """True while the last heading search improved on its warm start by less than ``search_retry_margin_m`` and
+        the warm start's residual has not grown by as much since: the same search would fail again."""
+        last = self._futile_search_residual_m
+        margin = self.cfg.search_retry_margin_m
+        return last is not None and margin is not None and residual_m <= last + margin
+
     def reset(self) -> None:
         """Forget the warm start and the grasp (a new object or a new episode)."""
+        self._futile_search_residual_m = None
         self.T_world_norm, self.source, self.rows_s, self.last = None, None, None, None
         self.z_s, self.last_canonical, self.fits_s, self.part = None, None, [], None
         self.anchors = None
