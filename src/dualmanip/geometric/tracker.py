@@ -53,9 +53,8 @@ class TrackerConfig:
     reinit_residual_m: float = 0.015  # above this, the warm start is abandoned for a heading search
     # A heading search that improves on the warm start's residual by less than this is not repeated on the next
     # frames until the warm start's residual has grown by as much (None: search on every frame over
-    # `reinit_residual_m`). A bent
-    # snake's warm residual hovers at 15-16 mm: it searched on 8 of 20 frames of `dualmanip latency`, 250 ms
-    # each, and every search kept the warm start.
+    # `reinit_residual_m`). A bent snake's warm residual hovers at 15-16 mm: it searched on 8 of 20 frames of
+    # `dualmanip latency`, 250 ms each, and every search kept the warm start.
     search_retry_margin_m: float | None = 0.003
     refine_passes: int = 1  # extra passes from the refined pose (each re-centres the observation)
     # "canonical": nearest target in template coordinates; "affinity": the paper's argmax of A_s A_tᵀ;
@@ -205,8 +204,8 @@ class GeometricPath:
         self.fits_s: list[LocalFit | None] = []  # "local-rigid": the contacts' neighbourhood fits at the source
         self.last_canonical: FloatArray | None = None  # the latest frame's Â_t P_ref (computed once per frame)
         self.last: Correspondence | None = None  # the latest frame's correspondence (for recordings)
-        # The warm start's residual when the last heading search failed to beat it (None: no failed search since
-        # the residual was last under `reinit_residual_m`)
+        # The residual kept after the last heading search, when that search improved on its warm start by less than
+        # `search_retry_margin_m` (None: no such search since the residual was last well under the threshold)
         self._futile_search_residual_m: float | None = None
 
     # -- correspondence --------------------------------------------------------------------------------
@@ -355,7 +354,7 @@ class GeometricPath:
         if self.T_world_norm is not None:
             warm, timing = self._run(obs, self.T_world_norm[None])
             corr = warm[0]
-        if corr is None or corr.residual_m > self.cfg.reinit_residual_m and not self._search_futile(corr.residual_m):
+        if corr is None or (corr.residual_m > self.cfg.reinit_residual_m and not self._search_futile(corr.residual_m)):
             # No warm start, or the object moved too far since the last trusted frame: search headings.
             cands, timing = self._run(obs, self._hypotheses(obs.points_m))
             best = self._pick(cands)
