@@ -1,21 +1,38 @@
-import sys, numpy as np, torch
-import dualmanip.geometric.tracker as TR
-from dualmanip.geometric.latency import measure
-from dualmanip.geometric.checkpoint import load_checkpoint, default_path
-ck = load_checkpoint(default_path(sys.argv[1]))
-new = TR._narrow_bmm
-old = lambda A, B: A @ B
-import dualmanip.geometric.latency as L
-seqs_cache = {}
-orig_ms = L.make_sequences
-def cached(*a, **k):
-    key = (a, tuple(k.items()))
-    if key not in seqs_cache: seqs_cache[key] = orig_ms(*a, **k)
-    return seqs_cache[key]
-L.make_sequences = cached
-task = {"block_fish": "block-placement", "ultraman_toy": "toy-positioning"}[sys.argv[1]]
-for r in range(4):
-    for name, fn in (("old", old), ("new", new)):
-        TR._narrow_bmm = fn
-        d = measure(ck, task, "single-change", updates=40)
-        print(name, d["adaptation_latency"]["median_ms"], {k: v["median_ms"] for k, v in d["stages"].items() if k in ("encoder", "sinkhorn", "rigid")}, flush=True)
+"""Paired latency comparison in one process, on the same frames: the tracker's padded template read-out
+(`tracker._narrow_bmm`, "new") against a plain ``A @ B`` ("old"), alternating four rounds of 40 updates.
+
+    MUJOCO_GL=egl .venv/bin/python results/dm_s12_latency/ab_narrow_bmm.py ultraman_toy
+
+Prints each round's adaptation latency median (ms) and the encoder / Sinkhorn / rigid stage medians
+(`ab_narrow_bmm_toy.txt` holds one run's output)."""
+
+import functools
+import sys
+
+import torch
+
+import dualmanip.geometric.latency as latency
+import dualmanip.geometric.tracker as tracker
+from dualmanip.geometric.checkpoint import default_path, load_checkpoint
+
+TASKS = {"block_fish": "block-placement", "ultraman_toy": "toy-positioning"}
+
+
+def plain_bmm(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    return A @ B
+
+
+def main(obj: str) -> None:
+    ck = load_checkpoint(default_path(obj))
+    latency.make_sequences = functools.cache(latency.make_sequences)  # render the frames once, reuse them
+    variants = (("old", plain_bmm), ("new", tracker._narrow_bmm))
+    for _ in range(4):
+        for name, fn in variants:
+            tracker._narrow_bmm = fn
+            d = latency.measure(ck, TASKS[obj], "single-change", updates=40)
+            stages = {k: v["median_ms"] for k, v in d["stages"].items() if k in ("encoder", "sinkhorn", "rigid")}
+            print(name, d["adaptation_latency"]["median_ms"], stages, flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
