@@ -90,9 +90,10 @@ def chromaticity(rgb: np.ndarray) -> FloatArray:
     return (c / c.sum(axis=1, keepdims=True))[:, :2]
 
 
-def _skin(x: FloatArray, nodes: FloatArray, k: int) -> tuple[np.ndarray, FloatArray]:
-    """The ``k`` nodes nearest to each point (N, k) and their weights (N, k), (1 − d/d_{k+1})² normalised."""
-    d, i = KDTree(np.ascontiguousarray(nodes, np.float64)).query(np.ascontiguousarray(x, np.float64), k=k + 1)
+def _skin(x: FloatArray, nodes: KDTree, k: int) -> tuple[np.ndarray, FloatArray]:
+    """The ``k`` nodes nearest to each point (N, k) and their weights (N, k), (1 − d/d_{k+1})² normalised;
+    ``nodes``: a k-d tree of the nodes' rest positions."""
+    d, i = nodes.query(np.ascontiguousarray(x, np.float64), k=k + 1)
     d, i = d.reshape(len(d), k + 1), i.reshape(len(i), k + 1)
     w = np.maximum(0.0, 1.0 - d[:, :k] / np.maximum(d[:, k:], 1e-12)) ** 2 + 1e-9
     return i[:, :k].astype(np.int64), w / w.sum(axis=1, keepdims=True)
@@ -137,7 +138,8 @@ class DeformationGraph:
         k = min(cfg.nodes, len(self.V))
         self.g = self.V[farthest_point_indices(self.V, k)]
         self.K = k
-        self.skin_nodes, self.skin_w = _skin(self.V, self.g, min(cfg.skin_neighbours, k - 1))
+        self._node_tree = KDTree(np.ascontiguousarray(self.g))  # the nodes' rest positions: once per object
+        self.skin_nodes, self.skin_w = _skin(self.V, self._node_tree, min(cfg.skin_neighbours, k - 1))
         self.W = np.zeros((len(self.V), k))  # dense blend weights (M, K): the blend is one matrix product
         np.put_along_axis(self.W, self.skin_nodes, self.skin_w, axis=1)
         _, i = KDTree(self.g).query(self.g, k=min(cfg.graph_neighbours, k - 1) + 1)
@@ -250,7 +252,7 @@ class DeformationGraph:
             every(obs.mass),
             None if obs.chroma is None else every(obs.chroma),
         )
-        return _Strided(strided, *_skin(canonical, self.g, self.skin_nodes.shape[1]))
+        return _Strided(strided, *_skin(canonical, self._node_tree, self.skin_nodes.shape[1]))
 
     def _step(self, f: _Strided, *, surface: bool = True) -> float:
         """One Gauss-Newton step over every node's rotation (about its centre) and translation; returns the

@@ -354,20 +354,20 @@ class GeometricPath:
         if self.T_world_norm is not None:
             warm, timing = self._run(obs, self.T_world_norm[None])
             corr = warm[0]
+        margin = self.cfg.search_retry_margin_m or 0.0
         if corr is None or (corr.residual_m > self.cfg.reinit_residual_m and not self._search_futile(corr.residual_m)):
             # No warm start, or the object moved too far since the last trusted frame: search headings.
             cands, timing = self._run(obs, self._hypotheses(obs.points_m))
             best = self._pick(cands)
             for _ in range(self.cfg.refine_passes):
                 best = self._run(obs, best.T_world_norm[None])[0][0]
-            margin = self.cfg.search_retry_margin_m or 0.0
             futile = corr is not None and best.residual_m >= corr.residual_m - margin
             if corr is None or best.residual_m < corr.residual_m:
                 corr = best
             self._futile_search_residual_m = corr.residual_m if futile else None
             timing["reinitialised"] = 1.0
         else:
-            if corr.residual_m <= self.cfg.reinit_residual_m - (self.cfg.search_retry_margin_m or 0.0):
+            if corr.residual_m <= self.cfg.reinit_residual_m - margin:
                 self._futile_search_residual_m = None  # well back under the threshold: the next search is a new one
             for _ in range(self.cfg.refine_passes - 1):
                 corr = self._run(obs, corr.T_world_norm[None])[0][0]
@@ -412,15 +412,16 @@ class GeometricPath:
         self.z_s = contact_canonical(self.rows_s, self.template.points_m)
         # The template points the contacts correspond to (read from P̂_ref when a contact is unseen).
         self.m_s = transfer_contacts_canonical(self.z_s, self.template.points_m)[0]
+        Z_s = canonical_coords(corr, self.template.points_m) if self.transfer in ("local-rigid", "deform") else None
         if self.transfer == "local-rigid":
-            Z_s = canonical_coords(corr, self.template.points_m)
+            assert Z_s is not None
             # A contact without correspondence support here (None) is never transferred: confidence 0, fallback.
             self.fits_s = [self._local_fit(corr, Z_s, z) for z in self.z_s]
-        if self.graph is not None:
+        elif self.graph is not None:
+            assert Z_s is not None
             # The grasp's fit starts from the network's rigid estimate and the contacts are fixed in the
             # template's frame under it.
-            Z = canonical_coords(corr, self.template.points_m)
-            self.graph.fit_grasp(self._T_world_tmpl(corr), _observation(corr, Z))
+            self.graph.fit_grasp(self._T_world_tmpl(corr), _observation(corr, Z_s))
             self.anchors = self.graph.anchor(contacts_world_m)
         return corr
 
