@@ -288,12 +288,18 @@ def test_a_heading_search_that_cannot_beat_the_warm_start_is_not_repeated_every_
     residual_m = [0.01]
     searches = []
 
+    real_search = path._search
+
     def run(obs, T):  # every start, warm or searched, ends at this frame's residual
         out, timing = real_run(obs, T)
-        searches.extend([1] if len(T) > 1 else [])
         return [dc_replace(c, residual_m=residual_m[0]) for c in out], timing
 
+    def search(obs):
+        searches.append(1)
+        return real_search(obs)
+
     path._run = run  # type: ignore[method-assign]
+    path._search = search  # type: ignore[method-assign]
     path.T_world_norm = path.correspond(cloud)[0].T_world_norm  # the first frame (a search: no warm start)
     searched = []
     for r_mm in (16.0, 16.0, 17.0, 18.5, 19.5, 11.0, 16.0):
@@ -304,3 +310,23 @@ def test_a_heading_search_that_cannot_beat_the_warm_start_is_not_repeated_every_
         assert searched == [True, True, True, True, True, False, True]
     else:  # 16 fails; 16-18.5 are within 3 mm of it; 19.5 is not; 11 is well under 15 and clears the memory
         assert searched == [True, False, False, False, True, False, True]
+
+
+def test_a_heading_search_in_chunks_finds_the_candidates_of_one_batch():
+    """`search_batch` only splits the hypotheses into network passes: the candidates are those of one batch."""
+    from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
+    from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+    from dualmanip.sim.geometry import make_T, transform_points
+
+    ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
+    yaw = 0.7
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1.0]])
+    cloud = transform_points(make_T(R, np.array([0.5, 0.1, 0.02])), ck.template.points_m)
+    found = {}
+    for batch in (None, 1, 3):
+        path = GeometricPath(ck, TrackerConfig(search_batch=batch), seed=0)
+        cands, _ = path._search(path._prepare(cloud, None))
+        found[batch] = np.array([[c.residual_m, *c.T_world_norm.ravel()] for c in cands])
+    assert len(found[None]) == TrackerConfig().yaw_hypotheses
+    for batch in (1, 3):
+        np.testing.assert_allclose(found[batch], found[None], atol=1e-5)

@@ -28,17 +28,15 @@ four nodes.
 
 from __future__ import annotations
 
-from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from functools import cache
 
 import numpy as np
 from pykdtree.kdtree import KDTree
 from scipy.linalg import cho_factor, cho_solve
 from scipy.spatial.transform import Rotation
-from threadpoolctl import ThreadpoolController
 
 from dualmanip.errors import InvalidInputError
+from dualmanip.geometric.blas import one_blas_thread
 from dualmanip.geometric.template import farthest_point_indices
 from dualmanip.types import FloatArray
 
@@ -219,7 +217,7 @@ class DeformationGraph:
         _check(obs.points_m)
         self.set_rigid(T_world_tmpl)
         f = self._strided(obs)
-        with _one_blas_thread():
+        with one_blas_thread():
             for _ in range(self.cfg.grasp_correspondence_iterations):
                 self._step(f, surface=False)
             for _ in range(self.cfg.grasp_iterations):
@@ -230,7 +228,7 @@ class DeformationGraph:
         while a step still moves the template more than ``converged_m`` — a fast motion."""
         _check(obs.points_m)
         f = self._strided(obs)
-        with _one_blas_thread():
+        with one_blas_thread():
             for k in range(max(self.cfg.iterations, self.cfg.max_iterations)):
                 size = self._step(f)
                 if k + 1 >= self.cfg.iterations and size < self.cfg.converged_m:
@@ -422,7 +420,7 @@ def _normal_equations(blocks: list[_Block | _PointBlock], K: int) -> tuple[Float
     node q are u_iq [−[a_iq]×, I] (u: blend weight, a: lever arm), so every 6×6 block of JᵀJ is a fixed linear
     map (:data:`_GRAM_TO_HESSIAN`) of the sums Σ_i u_iq u_ip {1, a_iq, a_ip, a_iq a_ipᵀ}, the (4K × 4K) Gram
     matrix of the features (u, u a_x, u a_y, u a_z). The plane rows (one per match) are multiplied out densely.
-    Run under :func:`_one_blas_thread`. Measured on one step of a snake frame (256 correspondences, 34 colour
+    Run under :func:`one_blas_thread`. Measured on one step of a snake frame (256 correspondences, 34 colour
     matches, 255 plane matches, 96 edges): 0.59 ms, against 1.84 ms for the former group-by-group assembly (each
     group's outer product scattered with ``bincount``)."""
     n = 6 * K
@@ -464,19 +462,6 @@ def _gram_normal_equations(blocks: list[_PointBlock], K: int) -> tuple[FloatArra
     # Jᵀr at node q: Σ_i u_iq (a_iq × r_i) for the rotation, Σ_i u_iq r_i for the translation
     rot = np.stack([E[2, :, 2] - E[3, :, 1], E[3, :, 0] - E[1, :, 2], E[1, :, 1] - E[2, :, 0]], axis=1)
     return H, np.concatenate([rot, E[0]], axis=1).ravel()
-
-
-@cache
-def _blas() -> ThreadpoolController:
-    return ThreadpoolController()
-
-
-def _one_blas_thread() -> AbstractContextManager[object]:
-    """NumPy's and SciPy's BLAS (OpenBLAS) on one thread for the fit's small products. Threaded, its workers spin
-    after each call and then slow the next k-d tree query and the network's own threads several-fold on two
-    cores: measured on the snake's dev episodes, a whole update took 58-68 ms with the products threaded, against
-    21-24 ms on one thread. (torch's pool is not affected: it is not this BLAS.)"""
-    return _blas().limit(limits=1, user_api="blas")
 
 
 def _check(points_m: FloatArray) -> None:

@@ -17,7 +17,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
+
+from dualmanip.geometric.blas import one_blas_thread
 
 
 def _marginals(n: int, m: int, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
@@ -150,18 +153,32 @@ def _scaling_dustbin(scores: torch.Tensor, dustbin: torch.Tensor, iterations: in
     tiny = torch.finfo(scores.dtype).tiny
     v_m = torch.ones(b, m, dtype=scores.dtype, device=scores.device)
     v_d = torch.ones(b, 1, dtype=scores.dtype, device=scores.device)
-    Kt = K.transpose(1, 2)
 
     def row_scaling(v_m: torch.Tensor, v_d: torch.Tensor) -> torch.Tensor:
-        return a_n / (torch.bmm(K, v_m.unsqueeze(2)).squeeze(2) + kd * v_d + tiny)
+        return a_n / (_matvec(K, v_m) + kd * v_d + tiny)
 
     # Each iteration scales rows, then columns; the rows' scaling opens the next one (and is the result's
     # after the last), so every mat-vec is done once.
-    u_n = row_scaling(v_m, v_d)
-    for i in range(iterations):
-        u_d = a_d / (kd * (v_m.sum(1, keepdim=True) + v_d) + tiny)
-        v_m = b_m / (torch.bmm(Kt, u_n.unsqueeze(2)).squeeze(2) + kd * u_d + tiny)
-        v_d = b_d / (kd * (u_n.sum(1, keepdim=True) + u_d) + tiny)
-        if i + 1 < iterations:
-            u_n = row_scaling(v_m, v_d)
+    with one_blas_thread():
+        u_n = row_scaling(v_m, v_d)
+        for i in range(iterations):
+            u_d = a_d / (kd * (v_m.sum(1, keepdim=True) + v_d) + tiny)
+            v_m = b_m / (_matvec(K, u_n, transpose=True) + kd * u_d + tiny)
+            v_d = b_d / (kd * (u_n.sum(1, keepdim=True) + u_d) + tiny)
+            if i + 1 < iterations:
+                u_n = row_scaling(v_m, v_d)
     return K.mul_((u_n * (n + m)).unsqueeze(2)).mul_(v_m.unsqueeze(1))
+
+
+def _matvec(K: torch.Tensor, v: torch.Tensor, *, transpose: bool = False) -> torch.Tensor:
+    """``K v`` (or ``Kᵀ v``) for a (B, N, M) kernel and (B, M) (or (B, N)) vectors, at inference. On the CPU through
+    NumPy's BLAS, which shares the tensors' memory: measured at 1024 x 1024 on 2 cores, 0.05 ms a product against
+    0.10-0.12 ms for torch's ``bmm``, and for a batch of 8 (the heading search) 0.6 ms against 6.5 ms (25 ms
+    transposed). In a whole one-hypothesis frame the saving is within noise (paired on the snake's frames: 22.5
+    against 22.6 ms); in a search it is most of the Sinkhorn's cost. Run under
+    :func:`~dualmanip.geometric.blas.one_blas_thread`."""
+    if K.device.type != "cpu":
+        return torch.bmm(K.transpose(1, 2) if transpose else K, v.unsqueeze(2)).squeeze(2)
+    Kn, vn = K.detach().numpy(), v.detach().numpy()
+    out = np.matmul(vn[:, None, :], Kn)[:, 0] if transpose else np.matmul(Kn, vn[:, :, None])[:, :, 0]
+    return torch.from_numpy(out)

@@ -56,6 +56,12 @@ class TrackerConfig:
     # `reinit_residual_m`). A bent snake's warm residual hovers at 15-16 mm: it searched on 8 of 20 frames of
     # `dualmanip latency`, 250 ms each, and every search kept the warm start.
     search_retry_margin_m: float | None = 0.003
+    # Heading hypotheses per network pass in a search (None: all in one batch). Each hypothesis's assignment is a 4 MB
+    # (1024 x 1024) matrix; a batch of 8 makes 32 MB temporaries, which glibc serves from fresh pages (mmap) every
+    # time. Measured on the snake's continuous frames (3 episodes, 6 searches): 145-170 ms a search in one batch,
+    # with 28-32 thousand page faults, against 89-96 ms one hypothesis at a time (2, 4: 87-105 ms); the same
+    # candidates to 1e-7 m.
+    search_batch: int | None = 1
     refine_passes: int = 1  # extra passes from the refined pose (each re-centres the observation)
     # "canonical": nearest target in template coordinates; "affinity": the paper's argmax of A_s A_tᵀ;
     # "local-rigid": each contact moved by the rigid motion of its neighbourhood's correspondences;
@@ -285,6 +291,18 @@ class GeometricPath:
         h = self._deform_ref + (g_obs @ self._W_global.T).unsqueeze(1)
         return self.net.deform[1:](h)
 
+    def _search(self, obs: _Prepared) -> tuple[list[Correspondence], dict[str, float]]:
+        """Correspondence under every heading hypothesis, ``search_batch`` hypotheses per network pass."""
+        T = self._hypotheses(obs.points_m)
+        step = self.cfg.search_batch or len(T)
+        cands: list[Correspondence] = []
+        timing: dict[str, float] = {}
+        for i in range(0, len(T), step):
+            c, t = self._run(obs, T[i : i + step])
+            cands += c
+            timing = {k: timing.get(k, 0.0) + v for k, v in t.items()}
+        return cands, timing
+
     def _hypotheses(self, P_world: FloatArray) -> np.ndarray:
         c = P_world.mean(axis=0)
         Ts = []
@@ -357,7 +375,7 @@ class GeometricPath:
         margin = self.cfg.search_retry_margin_m or 0.0
         if corr is None or (corr.residual_m > self.cfg.reinit_residual_m and not self._search_futile(corr.residual_m)):
             # No warm start, or the object moved too far since the last trusted frame: search headings.
-            cands, timing = self._run(obs, self._hypotheses(obs.points_m))
+            cands, timing = self._search(obs)
             best = self._pick(cands)
             for _ in range(self.cfg.refine_passes):
                 best = self._run(obs, best.T_world_norm[None])[0][0]
