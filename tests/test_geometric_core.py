@@ -330,3 +330,42 @@ def test_a_heading_search_in_chunks_finds_the_candidates_of_one_batch():
     assert len(found[None]) == TrackerConfig().yaw_hypotheses
     for batch in (1, 3):
         np.testing.assert_allclose(found[batch], found[None], atol=1e-5)
+
+
+@pytest.mark.parametrize("start", ["tracked", "network"])
+def test_the_refinement_starts_from_the_last_refined_pose_carried_by_the_networks_motion(start):
+    """`refine_start="tracked"`: each frame's refinement starts at the last frame's refined pose moved by the network's
+    motion since then, and a heading search restarts it at the network's pose; "network": always the network's."""
+    from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
+    from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+    from dualmanip.sim.geometry import make_T, transform_points
+
+    ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
+    cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), ck.template.points_m)
+    T_grasp = make_T(np.diag([1.0, -1.0, -1.0]), cloud.mean(axis=0))
+    path = GeometricPath(ck, TrackerConfig(transfer="rigid", refine_start=start), seed=0)  # type: ignore[arg-type]
+    path.set_grasp(cloud, T_grasp, contacts_from_grasp(T_grasp, cloud))
+    assert path.refiner is not None
+    starts: list[np.ndarray] = []
+    real_fit = path.refiner.fit
+
+    def fit(T_world_norm, cloud_world_m):
+        starts.append(np.array(T_world_norm))
+        return real_fit(T_world_norm, cloud_world_m)
+
+    path.refiner.fit = fit  # type: ignore[method-assign]
+    for k in range(3):
+        last = path._refined_last
+        moved = transform_points(make_T(np.eye(3), np.array([0.004 * (k + 1), 0.002, 0.0])), cloud)
+        assert path.update(moved).ok
+        assert path.last is not None and last is not None
+        expected = (
+            path.last.T_world_norm @ np.linalg.inv(last[0]) @ last[1] if start == "tracked" else path.last.T_world_norm
+        )
+        np.testing.assert_allclose(starts[-1], expected, atol=1e-9)
+        if start == "tracked":
+            assert not np.allclose(starts[-1], path.last.T_world_norm, atol=1e-6)
+    path.T_world_norm = None  # no warm start: the next frame searches headings
+    res = path.update(cloud)
+    assert "reinitialised" in res.timings_ms
+    np.testing.assert_allclose(starts[-1], path.last.T_world_norm, atol=1e-9)

@@ -81,6 +81,17 @@ class TrackerConfig:
     # "rigid": trimmed point-to-plane ICP of the observation onto the template from the network's pose (None:
     # the network's pose as it is)
     refine: RefineConfig | None = field(default_factory=RefineConfig)
+    # "rigid", "part-rigid": where the refinement starts. "tracked": from the last frame's refined pose, carried by the
+    # network's motion since that frame (T_t T_{t-1}⁻¹ of its rigid estimates; a heading search's jump restarts it
+    # from the network's pose), so the fit follows the object instead of being re-derived from the network's pose
+    # each frame; "network": from the network's pose each frame; "auto": "tracked" for "part-rigid", "network" for
+    # "rigid". Measured (median / p90 mm): on the toy's dev episodes (seeds 100-107) "tracked" gave 4.7 / 13.3
+    # single-change and 5.0 / 16.0 continuous, against 6.3 / 37.7 and 6.4 / 16.1 — on three of eight single-change
+    # episodes the whole-template refinement from the network's pose slid 2-7 cm onto the re-posed limbs on every
+    # frame, while the network's own pose was within 1 cm; on corr-eval's toy seeds 3.7 / 15.4 and 3.7 / 15.3,
+    # against 3.7 / 16.5 and 4.6 / 22.0 (but under 1 cm single-change 66 % against 78 %: a slow drift on two
+    # episodes). The rigid block gains nothing (3 seeds: 2.9 / 6.7 and 2.1 / 5.3, against 2.6 / 6.7 and 2.1 / 3.6).
+    refine_start: Literal["auto", "tracked", "network"] = "auto"
     # "part-rigid": the part's own refinement, and how near (under the whole-template pose) an observed point
     # must be to the part's template points to count as the part's
     part_refine: RefineConfig = field(default_factory=RefineConfig)
@@ -213,6 +224,8 @@ class GeometricPath:
         # The residual kept after the last heading search, when that search improved on its warm start by less than
         # `search_retry_margin_m` (None: no such search since the residual was last well under the threshold)
         self._futile_search_residual_m: float | None = None
+        # "rigid", "part-rigid" starting the refinement "tracked": the last frame's network pose and refined pose
+        self._refined_last: tuple[FloatArray, FloatArray] | None = None
 
     # -- correspondence --------------------------------------------------------------------------------
     def _run(self, obs: _Prepared, T_world_norm: np.ndarray) -> tuple[list[Correspondence], dict[str, float]]:
@@ -402,6 +415,7 @@ class GeometricPath:
     def reset(self) -> None:
         """Forget the warm start and the grasp (a new object or a new episode)."""
         self._futile_search_residual_m = None
+        self._refined_last = None
         self.T_world_norm, self.source, self.rows_s, self.last = None, None, None, None
         self.z_s, self.last_canonical, self.fits_s, self.part = None, None, [], None
         self.anchors = None
@@ -422,8 +436,11 @@ class GeometricPath:
         self._R_world_norm_s = _rotation_of(corr.T_world_norm)
         self.part = None
         if self.transfer == "part-rigid" and self.refiner is not None:
+            self._refined_last = None
             self.part = self._grasped_part(self._rigid_pose(corr)[0], contacts_world_m)
-        # "rigid": the source's (refined) template pose, to carry the contacts in the template's frame
+        # "rigid": the source's (refined) template pose, to carry the contacts in the template's frame (refined from
+        # the network's pose: the first of the grasp's track)
+        self._refined_last = None
         self._T_norm_world_s = np.linalg.inv(self._rigid_pose(corr)[0])
         self.source = make_source_grasp(T_world_grasp, contacts_world_m)
         self.rows_s = contact_rows(corr.A, corr.points_m, contacts_world_m)
@@ -470,9 +487,17 @@ class GeometricPath:
         posed template (the network's residual when there is no refinement)."""
         if self.refiner is None:
             return corr.T_world_norm, corr.residual_m
-        fit = self.refiner.fit(corr.T_world_norm, corr.points_m)
+        start = corr.T_world_norm
+        tracked = self.cfg.refine_start == "tracked" or (
+            self.cfg.refine_start == "auto" and self.transfer == "part-rigid"
+        )
+        if tracked and self._refined_last is not None:
+            T_net_last, T_fit_last = self._refined_last
+            start = corr.T_world_norm @ np.linalg.inv(T_net_last) @ T_fit_last  # the network's motion since, applied
+        fit = self.refiner.fit(start, corr.points_m)
         if self.part is not None:
             fit = self.part.fit(fit, corr.points_m)
+        self._refined_last = (corr.T_world_norm, fit.T_world_norm)
         return fit.T_world_norm, fit.rms_m
 
     def _fit_confidence(self, residual_m: float) -> float:
@@ -507,6 +532,8 @@ class GeometricPath:
                 False, str(exc), None, None, 0.0, float("inf"), 0, {"total": 1e3 * (time.perf_counter() - t0)}
             )
         self.last = corr
+        if "reinitialised" in timing:
+            self._refined_last = None  # a heading search's jump is a correction of the network's pose, not motion
         t1 = time.perf_counter()
         self.last_canonical = canonical_coords(corr, self.template.points_m)
         assert self.z_s is not None
