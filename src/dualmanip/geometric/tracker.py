@@ -88,7 +88,7 @@ class TrackerConfig:
     # "rigid". Measured (median / p90 mm): on the toy's dev episodes (seeds 100-107) "tracked" gave 4.7 / 13.3
     # single-change and 5.0 / 16.0 continuous, against 6.3 / 37.7 and 6.4 / 16.1 — on three of eight single-change
     # episodes the whole-template refinement from the network's pose slid 2-7 cm onto the re-posed limbs on every
-    # frame, while the network's own pose was within 1 cm; on corr-eval's toy seeds 3.7 / 15.4 and 3.7 / 15.3,
+    # frame, while the network's own pose stayed about 1 cm off; on corr-eval's toy seeds 3.7 / 15.4 and 3.7 / 15.3,
     # against 3.7 / 16.5 and 4.6 / 22.0 (but under 1 cm single-change 66 % against 78 %: a slow drift on two
     # episodes). The rigid block gains nothing (3 seeds: 2.9 / 6.7 and 2.1 / 5.3, against 2.6 / 6.7 and 2.1 / 3.6).
     refine_start: Literal["auto", "tracked", "network"] = "auto"
