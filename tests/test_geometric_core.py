@@ -344,27 +344,32 @@ def test_the_refinement_starts_from_the_last_refined_pose_carried_by_the_network
     cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), ck.template.points_m)
     T_grasp = make_T(np.diag([1.0, -1.0, -1.0]), cloud.mean(axis=0))
     path = GeometricPath(ck, TrackerConfig(transfer="rigid", refine_start=start), seed=0)  # type: ignore[arg-type]
-    path.set_grasp(cloud, T_grasp, contacts_from_grasp(T_grasp, cloud))
     assert path.refiner is not None
     starts: list[np.ndarray] = []
+    fits: list[np.ndarray] = []  # each refinement's result
     real_fit = path.refiner.fit
 
     def fit(T_world_norm, cloud_world_m):
         starts.append(np.array(T_world_norm))
-        return real_fit(T_world_norm, cloud_world_m)
+        out = real_fit(T_world_norm, cloud_world_m)
+        fits.append(out.T_world_norm)
+        return out
 
     path.refiner.fit = fit  # type: ignore[method-assign]
+    path.set_grasp(cloud, T_grasp, contacts_from_grasp(T_grasp, cloud))
+    assert path.T_world_norm is not None
+    T_net_last = path.T_world_norm  # the network's pose at the grasp
     for k in range(3):
-        last = path._refined_last
+        T_fit_last = fits[-1]
         moved = transform_points(make_T(np.eye(3), np.array([0.004 * (k + 1), 0.002, 0.0])), cloud)
         assert path.update(moved).ok
-        assert path.last is not None and last is not None
-        expected = (
-            path.last.T_world_norm @ np.linalg.inv(last[0]) @ last[1] if start == "tracked" else path.last.T_world_norm
-        )
+        assert path.last is not None
+        T_net = path.last.T_world_norm
+        expected = T_net @ np.linalg.inv(T_net_last) @ T_fit_last if start == "tracked" else T_net
         np.testing.assert_allclose(starts[-1], expected, atol=1e-9)
         if start == "tracked":
-            assert not np.allclose(starts[-1], path.last.T_world_norm, atol=1e-6)
+            assert not np.allclose(starts[-1], T_net, atol=1e-6)
+        T_net_last = T_net
     path.T_world_norm = None  # no warm start: the next frame searches headings
     res = path.update(cloud)
     assert "reinitialised" in res.timings_ms

@@ -198,6 +198,10 @@ class GeometricPath:
             self._W_global = W[:, fd:-3]  # (2w, 2w): the observation's global feature
         self.rng = np.random.default_rng(seed)
         self.transfer = _resolve_transfer(config.transfer, checkpoint)
+        # Whether the refinement starts from the last frame's (`TrackerConfig.refine_start`): once per object.
+        self._refine_tracked = config.refine_start == "tracked" or (
+            config.refine_start == "auto" and self.transfer == "part-rigid"
+        )
         whole = config.refine
         if self.transfer == "part-rigid" and whole is not None and config.part_whole_iterations is not None:
             whole = replace(whole, iterations=config.part_whole_iterations)
@@ -227,8 +231,9 @@ class GeometricPath:
         # The residual kept after the last heading search, when that search improved on its warm start by less than
         # `search_retry_margin_m` (None: no such search since the residual was last well under the threshold)
         self._futile_search_residual_m: float | None = None
-        # "rigid", "part-rigid" starting the refinement "tracked": the last frame's network pose and refined pose
-        self._refined_last: tuple[FloatArray, FloatArray] | None = None
+        # "rigid", "part-rigid" starting the refinement "tracked": the last refined pose relative to that frame's
+        # network pose, T_net⁻¹ T_fit (the next start is this frame's network pose times it)
+        self._refined_offset: FloatArray | None = None
 
     # -- correspondence --------------------------------------------------------------------------------
     def _run(self, obs: _Prepared, T_world_norm: np.ndarray) -> tuple[list[Correspondence], dict[str, float]]:
@@ -418,7 +423,7 @@ class GeometricPath:
     def reset(self) -> None:
         """Forget the warm start and the grasp (a new object or a new episode)."""
         self._futile_search_residual_m = None
-        self._refined_last = None
+        self._refined_offset = None
         self.T_world_norm, self.source, self.rows_s, self.last = None, None, None, None
         self.z_s, self.last_canonical, self.fits_s, self.part = None, None, [], None
         self.anchors = None
@@ -439,12 +444,10 @@ class GeometricPath:
         self._R_world_norm_s = _rotation_of(corr.T_world_norm)
         self.part = None
         if self.transfer == "part-rigid" and self.refiner is not None:
-            self._refined_last = None
-            self.part = self._grasped_part(self._rigid_pose(corr)[0], contacts_world_m)
+            self.part = self._grasped_part(self._rigid_pose(corr, fresh=True)[0], contacts_world_m)
         # "rigid": the source's (refined) template pose, to carry the contacts in the template's frame (refined from
         # the network's pose: the first of the grasp's track)
-        self._refined_last = None
-        self._T_norm_world_s = np.linalg.inv(self._rigid_pose(corr)[0])
+        self._T_norm_world_s = np.linalg.inv(self._rigid_pose(corr, fresh=True)[0])
         self.source = make_source_grasp(T_world_grasp, contacts_world_m)
         self.rows_s = contact_rows(corr.A, corr.points_m, contacts_world_m)
         self.z_s = contact_canonical(self.rows_s, self.template.points_m)
@@ -484,23 +487,21 @@ class GeometricPath:
             return None
         return PartRefiner(self.refiner, mask, margin_m=self.cfg.part_margin_m, cfg=self.cfg.part_refine)
 
-    def _rigid_pose(self, corr: Correspondence) -> tuple[FloatArray, float]:
+    def _rigid_pose(self, corr: Correspondence, *, fresh: bool = False) -> tuple[FloatArray, float]:
         """The template's pose for the "rigid" read-out — the network's, refined on the frame's cloud (and then
         on the grasped part for "part-rigid") — and the fit's RMS distance (m) of the observed points to the
-        posed template (the network's residual when there is no refinement)."""
+        posed template (the network's residual when there is no refinement). The refinement starts from the
+        network's pose, or (`refine_start` "tracked", unless ``fresh``) from the last refined pose carried by the
+        network's motion since: T_net,t T_net,t−1⁻¹ T_fit,t−1."""
         if self.refiner is None:
             return corr.T_world_norm, corr.residual_m
         start = corr.T_world_norm
-        tracked = self.cfg.refine_start == "tracked" or (
-            self.cfg.refine_start == "auto" and self.transfer == "part-rigid"
-        )
-        if tracked and self._refined_last is not None:
-            T_net_last, T_fit_last = self._refined_last
-            start = corr.T_world_norm @ np.linalg.inv(T_net_last) @ T_fit_last  # the network's motion since, applied
+        if self._refine_tracked and not fresh and self._refined_offset is not None:
+            start = corr.T_world_norm @ self._refined_offset
         fit = self.refiner.fit(start, corr.points_m)
         if self.part is not None:
             fit = self.part.fit(fit, corr.points_m)
-        self._refined_last = (corr.T_world_norm, fit.T_world_norm)
+        self._refined_offset = np.linalg.inv(corr.T_world_norm) @ fit.T_world_norm
         return fit.T_world_norm, fit.rms_m
 
     def _fit_confidence(self, residual_m: float) -> float:
@@ -535,8 +536,6 @@ class GeometricPath:
                 False, str(exc), None, None, 0.0, float("inf"), 0, {"total": 1e3 * (time.perf_counter() - t0)}
             )
         self.last = corr
-        if "reinitialised" in timing:
-            self._refined_last = None  # a heading search's jump is a correction of the network's pose, not motion
         t1 = time.perf_counter()
         self.last_canonical = canonical_coords(corr, self.template.points_m)
         assert self.z_s is not None
@@ -578,7 +577,9 @@ class GeometricPath:
             # The confidence is the refined fit's: the network's residual measures its soft correspondences,
             # which are a centimetre off where the refined pose is within millimetres (block fish,
             # single-change: residual 14 mm, ICP RMS 2.4 mm, contacts 1.3 mm off).
-            T_world_norm, rms_m = self._rigid_pose(corr)
+            # After a heading search the refinement starts afresh: the search's jump corrects the network's pose, it
+            # is not the object's motion.
+            T_world_norm, rms_m = self._rigid_pose(corr, fresh="reinitialised" in timing)
             contacts = transform_points(T_world_norm @ self._T_norm_world_s, self.source.contacts_world_m)
             cos = np.full(len(contacts), self._fit_confidence(rms_m))
             mass = 1.0
