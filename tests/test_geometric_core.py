@@ -374,3 +374,19 @@ def test_the_refinement_starts_from_the_last_refined_pose_carried_by_the_network
     res = path.update(cloud)
     assert "reinitialised" in res.timings_ms
     np.testing.assert_allclose(starts[-1], path.last.T_world_norm, atol=1e-9)
+
+
+def test_corr_eval_scores_a_picked_observed_point_denoised_and_any_other_prediction_as_predicted():
+    """corr-eval's scoring rule: a prediction that is an observed (noisy) point is scored at that pixel's
+    noise-free position; a prediction off the cloud — here 5 mm, and 12 mm, from the nearest observed point, as
+    for a correctly placed contact on an unseen face near a seen edge — is scored where it was predicted."""
+    from dualmanip.geometric.evaluate import Frame, _scored
+
+    rng = np.random.default_rng(0)
+    clean = rng.uniform(-0.05, 0.05, (500, 3)) * np.array([1.0, 1.0, 0.0])  # a flat patch, z = 0
+    noisy = clean + rng.normal(0.0, 0.002, clean.shape)
+    frame = Frame(noisy, clean, np.zeros_like(noisy))
+    pred = np.array([noisy[7], [0.0, 0.0, noisy[:, 2].max() + 0.005], [noisy[:, 0].max() + 0.012, 0.0, 0.0]])
+    scored = _scored(frame, pred)
+    np.testing.assert_array_equal(scored[0], clean[7])
+    np.testing.assert_array_equal(scored[1:], pred[1:])

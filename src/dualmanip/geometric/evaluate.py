@@ -5,9 +5,10 @@ Sequences come from the task world: a source frame at the start of an episode (w
 gives the two contacts, on the object's whole surface: :func:`surface_contacts`), then target
 frames after the setting's perturbation has moved/deformed the object. Ground truth: the contacts'
 material coordinates at the source, mapped to where that material is at the target. A predicted contact
-on or near the observed cloud is scored at the *noise-free* position of its nearest observed point, so the
-error measures correspondence, not the depth sensor's noise (which every method shares); one far from the
-cloud (on a face the cameras do not see) is scored where it was predicted (:func:`_scored`).
+that *is* an observed point (a read-out that picked one) is scored at that pixel's *noise-free* position, so
+the error measures correspondence, not the depth sensor's noise; every other prediction (a template or model
+placed on the frame: ICP, CPD, the network's rigid and deformation read-outs) is scored where it was predicted
+(:func:`_scored`).
 """
 
 from __future__ import annotations
@@ -135,23 +136,27 @@ def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 
     return out
 
 
-SNAP_RADIUS_M = 0.015  # the tracker's default `hidden_contact_m`
+# A prediction this near an observed point is that point (float rounding only): see `_scored`.
+OBSERVED_TOL_M = 1e-6
 
 
 def _snap(frame: Frame, pts: np.ndarray, radius_m: float = np.inf) -> np.ndarray:
     """Noise-free position of the observed point nearest to each of ``pts`` (K, 3) that has one within
-    ``radius_m``; the others stay where they are. Scoring uses ``SNAP_RADIUS_M`` for every method (see
-    :func:`_scored`)."""
+    ``radius_m``; the others stay where they are (see :func:`_scored`)."""
     d, i = cKDTree(frame.noisy_m).query(pts)
     return np.where((d <= radius_m)[:, None], frame.clean_m[i], pts)
 
 
 def _scored(frame: Frame, pts: np.ndarray) -> np.ndarray:
-    """Where a prediction (K, 3) is scored, the same rule for every method: a point within
-    ``SNAP_RADIUS_M`` of the observed cloud at the noise-free position of its nearest observed point (so the
-    score measures correspondence, not the depth sensor's noise); a point farther away — a contact on a
-    face the cameras do not see, placed by a model of the whole object — where it was predicted."""
-    return _snap(frame, pts, SNAP_RADIUS_M)
+    """Where a prediction (K, 3) is scored, the same rule for every method: a prediction that is one of the
+    frame's observed points at that pixel's noise-free position (the score then measures the choice of point,
+    not the depth sensor's noise); any other where it was predicted.
+
+    Until session 14 every prediction within 15 mm of the cloud was moved onto its nearest observed point.
+    That scored a correct prediction of a contact the cameras do not see, but which lies within 15 mm of a
+    seen one (the far edge of the toy's torso), at the seen point: on the toy's dev episodes a contact
+    predicted 0.6 mm from the truth, 12.5 mm from the nearest observed point, was scored 15.4 mm off."""
+    return _snap(frame, pts, OBSERVED_TOL_M)
 
 
 def _icp_step(prev: np.ndarray, cur: np.ndarray, T_acc: np.ndarray) -> np.ndarray:
@@ -271,8 +276,8 @@ def evaluate(
         "seeds": list(seeds),
         "sequences": len(seqs),
         "sinkhorn": sinkhorn,
-        # The truth's distance to the nearest *observed* point: a read-out limited to observed points (ICP and
-        # CPD snapped onto the cloud, the network's observed-only read-out) has at least this much error.
+        # The truth's distance to the nearest *observed* point: a read-out limited to observed points (the
+        # network's observed-only read-out) has at least this much error.
         "visibility_floor": _stats(floor),
         "methods": {k: _stats(errors[k], times[k]) for k in errors if errors[k]},
         **({"twist_free": _twist_free(floor_untwisted, untwisted)} if _has_axisymmetric_parts(task) else {}),
