@@ -136,6 +136,9 @@ def scaling_sinkhorn(
     return P * scale if balanced else P[:, :n, :m] * scale
 
 
+_LOG2_E = 1.0 / math.log(2.0)
+
+
 def _scaling_dustbin(scores: torch.Tensor, dustbin: torch.Tensor, iterations: int, overwrite: bool) -> torch.Tensor:
     """:func:`scaling_sinkhorn` with a dustbin, at inference: the same iterations without building the
     augmented (N+1, M+1) kernel. Its dustbin row and column are one constant ``k_d``, so their products are
@@ -145,7 +148,9 @@ def _scaling_dustbin(scores: torch.Tensor, dustbin: torch.Tensor, iterations: in
     """
     b, n, m = scores.shape
     shift = torch.maximum(scores.amax(dim=(1, 2)), dustbin.detach()).view(b, 1, 1)
-    K = (scores.sub_(shift) if overwrite else scores - shift).exp_()  # (B, N, M)
+    # exp(x) as 2^(x log2 e): torch's exp2 kernel is about twice as fast as its exp on this CPU (1024 x 1024, 2
+    # threads: 0.50 against 0.89 ms), and the extra scaling pass costs 0.05 ms. Relative difference 2e-6.
+    K = (scores.sub_(shift) if overwrite else scores - shift).mul_(_LOG2_E).exp2_()  # (B, N, M)
     kd = torch.exp(dustbin.detach() - shift).view(b, 1)  # (B, 1): every dustbin entry of the kernel
     log_a, log_b = _marginals(n, m, scores.device, scores.dtype)
     a, bb = torch.exp(log_a), torch.exp(log_b)
