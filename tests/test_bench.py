@@ -258,3 +258,4 @@ def test_per_stage_latency_times_consecutive_warm_started_frames():
     assert rep["updates"] == 3
     assert 0 <= rep["reinitialised"] <= 3
     assert rep["stages"]["total"]["median_ms"] > 0
+    assert rep["reference_ms"]["median_ms"] > 0 and rep["latency_per_reference"] > 0

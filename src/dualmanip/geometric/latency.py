@@ -1,16 +1,47 @@
 """`dualmanip latency`: adaptation latency of the geometric path (segmented cloud → reconstructed grasp),
 median / p95, split by stage. Frames come from a rendered episode of the object under the setting's
-perturbation, so the clouds are realistic (noise, partial views, motion)."""
+perturbation, so the clouds are realistic (noise, partial views, motion).
+
+On a shared machine the same code's wall time varies by 1.5-2x from one hour to the next. So the report also
+times a fixed reference workload (:func:`reference_workload`: the frame's heaviest kinds of work on fixed data)
+just before each update, and gives the latency as a ratio to it (``latency_per_reference``). When a run's
+``reference_ms`` is above a quiet run's, the machine was busy. Two revisions are compared by the ratio, or,
+better, in one process (two trackers in lockstep)."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
+import torch
+from pykdtree.kdtree import KDTree
 
 from dualmanip.geometric.checkpoint import Checkpoint
 from dualmanip.geometric.evaluate import make_sequences
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+
+
+def reference_workload() -> Callable[[], None]:
+    """A fixed piece of work like a frame's heaviest (a 1024 x 1024 score product and its exponential, a few
+    mat-vecs with it, a 1024-point k-d tree query), on fixed data: its wall time measures how fast the machine
+    is running now, not the code under test. About 2 ms on a quiet 2-core machine."""
+    g = torch.Generator().manual_seed(0)
+    F_obs = torch.nn.functional.normalize(torch.randn(1, 1024, 64, generator=g), dim=2) * 20.0
+    F_ref = torch.nn.functional.normalize(torch.randn(1, 1024, 64, generator=g), dim=2)
+    pts = np.random.default_rng(0).uniform(-0.1, 0.1, (1024, 3))
+    v = torch.ones(1, 1024, 1)
+
+    def run() -> None:
+        with torch.no_grad():
+            K = torch.bmm(F_obs, F_ref.transpose(1, 2)).sub_(20.0).exp2_()
+            u = v
+            for _ in range(5):
+                u = torch.bmm(K, u).add_(1e-9).reciprocal_()
+        KDTree(pts).query(pts, k=8)
+
+    return run
+
 
 STAGES = ("preprocess", "normalise", "encoder", "sinkhorn", "rigid", "transfer", "reconstruction", "total")
 
@@ -24,6 +55,9 @@ def measure(
     path = GeometricPath(ck, TrackerConfig(threads=threads))
     timings: dict[str, list[float]] = {k: [] for k in STAGES}
     wall: list[float] = []
+    reference: list[float] = []  # the reference workload's wall time just before each timed update
+    reference_run = reference_workload()
+    reference_run()  # warm-up
     reinitialised = 0
     # Consecutive camera frames of one episode at a time, as the tracker sees them at run time (warm-started
     # from the previous frame); each episode's grasp is anchored on its own source frame.
@@ -39,8 +73,11 @@ def measure(
             if len(wall) >= updates:
                 break
             t0 = time.perf_counter()
+            reference_run()
+            t1 = time.perf_counter()
             res = path.update(f.noisy_m, f.viewpoints_m, f.rgb)
-            wall.append(1e3 * (time.perf_counter() - t0))
+            wall.append(1e3 * (time.perf_counter() - t1))
+            reference.append(1e3 * (t1 - t0))
             reinitialised += int("reinitialised" in res.timings_ms)
             for k in STAGES:
                 if k in res.timings_ms:
@@ -61,5 +98,9 @@ def measure(
         "template_points": len(ck.template.points_m),
         "torch_threads": threads,
         "adaptation_latency": summary(wall),
+        # The machine's speed during the run (see the module's docstring) and each update's latency over the
+        # reference timed just before it (median)
+        "reference_ms": summary(reference),
+        "latency_per_reference": round(float(np.median(np.array(wall) / np.array(reference))), 2) if wall else None,
         "stages": {k: summary(v) for k, v in timings.items() if v},
     }
