@@ -96,9 +96,12 @@ class TrackerConfig:
     # must be to the part's template points to count as the part's. 3 cm, with the tracked start (toy dev episodes,
     # median / p90 mm, single-change and continuous): 1.5 cm 4.7 / 13.7 and 5.0 / 16.0; 2 cm 4.7 / 13.3 and
     # 5.0 / 16.0; 2.5-4 cm 4.3 / 10.6-10.9 and 5.0 / 15.2. Then on corr-eval's seeds: 3.5 / 14.0 and 3.7 / 15.3,
-    # against 3.7 / 15.4 and 3.7 / 15.3 at 2 cm.
+    # against 3.7 / 15.4 and 3.7 / 15.3 at 2 cm. Those figures were scored by corr-eval's rule before session 14
+    # (predictions within 15 mm of the cloud moved onto it). Scored as predicted, on 16 dev episodes (seeds
+    # 100-115): 1.5 cm 2.36 / 17.03 and 2.01 / 8.65; 2 cm 2.37 / 14.37 and 2.10 / 8.37; 2.5 cm 2.77 / 16.49 and
+    # 2.10 / 8.65; 3 cm 2.77 / 16.49 and 2.16 / 8.65. So 2 cm again, since session 14.
     part_refine: RefineConfig = field(default_factory=RefineConfig)
-    part_margin_m: float = 0.03
+    part_margin_m: float = 0.02
     # "part-rigid": iterations of the whole template's refinement, which only seeds the part's (None: those of
     # `refine`). Three, measured on corr-eval's toy frames (8 seeds; median / p90 mm): single-change 3.7 / 16.5
     # against 4.0 / 16.5 with five, continuous 4.6 / 22.0 against 4.8 / 22.4 — within noise — for about 0.6 ms

@@ -1,0 +1,61 @@
+"""Throw-away dev evaluation of session 14: the toy's contact error, scored as predicted (corr-eval's rule since
+session 14), on 16 dev episodes (seeds 100-115; corr-eval uses 1000 and up), for `TrackerConfig` overrides.
+
+    MUJOCO_GL=egl python results/dm_s14_scoring/dev_variant.py part_margin_m=0.02
+    MUJOCO_GL=egl python results/dm_s14_scoring/dev_variant.py part_margin_m=0.02 refine_start=network
+
+Rendered episodes are cached in /tmp/dm_s13 (shared with results/dm_s13_search/dev_toy.py; about half a minute
+each to render).
+"""
+
+from __future__ import annotations
+
+import pickle
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from dualmanip.geometric.checkpoint import default_path, load_checkpoint
+from dualmanip.geometric.evaluate import Sequence, make_sequences
+from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+
+
+def episodes(setting: str, first: int) -> list[Sequence]:
+    cache = Path("/tmp/dm_s13") / f"toy_{setting}_{first}.pkl"
+    if not cache.exists():
+        seqs = [s for s in make_sequences("toy-positioning", setting, range(first, first + 8)) if s.targets]
+        cache.parent.mkdir(exist_ok=True)
+        cache.write_bytes(pickle.dumps(seqs))
+    return pickle.loads(cache.read_bytes())
+
+
+def main() -> None:
+    defaults = TrackerConfig()
+    overrides: dict[str, object] = {}
+    for arg in sys.argv[1:]:
+        key, value = arg.split("=")
+        overrides[key] = type(getattr(defaults, key))(value)
+    for setting in ("single-change", "continuous"):
+        path = GeometricPath(load_checkpoint(default_path("ultraman_toy")), TrackerConfig(**overrides))  # type: ignore[arg-type]
+        errors: list[float] = []
+        for seq in [s for first in (100, 108) for s in episodes(setting, first)]:
+            path.reset()
+            path.set_grasp(
+                seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m, seq.source.rgb
+            )
+            for target, truth, between in zip(seq.targets, seq.truth_m, seq.between, strict=True):
+                for f in between:
+                    path.update(f.noisy_m, f.viewpoints_m, f.rgb)
+                r = path.update(target.noisy_m, target.viewpoints_m, target.rgb)
+                pred = np.full((2, 3), np.inf) if r.contacts_world_m is None else r.contacts_world_m
+                errors += list(np.linalg.norm(pred - truth, axis=1))
+        e = 1e3 * np.array(errors)
+        print(
+            f"{overrides} {setting}: {np.median(e):.2f} / {np.percentile(e, 90):.2f} mm, "
+            f"under 1 cm {100 * np.mean(e < 10):.0f} %, {len(e)} contacts"
+        )
+
+
+if __name__ == "__main__":
+    main()
