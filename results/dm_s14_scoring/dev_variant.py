@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import pickle
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from dualmanip.geometric.checkpoint import default_path, load_checkpoint
-from dualmanip.geometric.evaluate import Sequence, make_sequences
+from dualmanip.geometric.evaluate import Frame, Sequence, make_sequences
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+from dualmanip.types import FloatArray as Array
 
 
 def episodes(setting: str, first: int) -> list[Sequence]:
@@ -30,26 +32,33 @@ def episodes(setting: str, first: int) -> list[Sequence]:
     return pickle.loads(cache.read_bytes())
 
 
+def predictions(setting: str, firsts: tuple[int, ...], cfg: TrackerConfig) -> Iterator[tuple[int, Frame, Array, Array]]:
+    """(seed, target frame, truth (2, 3), prediction (2, 3); inf where none) for every target frame of the dev
+    episodes from ``firsts``, one tracker run over them in order."""
+    path = GeometricPath(load_checkpoint(default_path("ultraman_toy")), cfg)
+    for seq in [s for first in firsts for s in episodes(setting, first)]:
+        path.reset()
+        path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m, seq.source.rgb)
+        for target, truth, between in zip(seq.targets, seq.truth_m, seq.between, strict=True):
+            for f in between:
+                path.update(f.noisy_m, f.viewpoints_m, f.rgb)
+            r = path.update(target.noisy_m, target.viewpoints_m, target.rgb)
+            yield seq.seed, target, truth, np.full((2, 3), np.inf) if r.contacts_world_m is None else r.contacts_world_m
+
+
 def main() -> None:
     defaults = TrackerConfig()
     overrides: dict[str, object] = {}
     for arg in sys.argv[1:]:
         key, value = arg.split("=")
         overrides[key] = type(getattr(defaults, key))(value)
+    cfg = TrackerConfig(**overrides)  # type: ignore[arg-type]
     for setting in ("single-change", "continuous"):
-        path = GeometricPath(load_checkpoint(default_path("ultraman_toy")), TrackerConfig(**overrides))  # type: ignore[arg-type]
-        errors: list[float] = []
-        for seq in [s for first in (100, 108) for s in episodes(setting, first)]:
-            path.reset()
-            path.set_grasp(
-                seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m, seq.source.rgb
-            )
-            for target, truth, between in zip(seq.targets, seq.truth_m, seq.between, strict=True):
-                for f in between:
-                    path.update(f.noisy_m, f.viewpoints_m, f.rgb)
-                r = path.update(target.noisy_m, target.viewpoints_m, target.rgb)
-                pred = np.full((2, 3), np.inf) if r.contacts_world_m is None else r.contacts_world_m
-                errors += list(np.linalg.norm(pred - truth, axis=1))
+        errors = [
+            e
+            for _, _, truth, pred in predictions(setting, (100, 108), cfg)
+            for e in np.linalg.norm(pred - truth, axis=1)
+        ]
         e = 1e3 * np.array(errors)
         print(
             f"{overrides} {setting}: {np.median(e):.2f} / {np.percentile(e, 90):.2f} mm, "

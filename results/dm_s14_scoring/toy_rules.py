@@ -2,49 +2,41 @@
 corr-eval's rule before session 14 (within 15 mm of the cloud: moved onto its nearest observed point) and as
 predicted, with the prediction's and the truth's distance to the cloud.
 
-    MUJOCO_GL=egl python results/dm_s14_scoring/toy_rules.py continuous
+    MUJOCO_GL=egl python results/dm_s14_scoring/toy_rules.py continuous [PART_MARGIN_M]
 
-Reads the episodes cached by results/dm_s13_search/dev_toy.py (/tmp/dm_s13; run that first).
+(the trace in this folder's README: session 13's part margin, 0.03)
+
+The episodes and the tracker loop are `dev_variant.py`'s (this folder).
 """
 
 from __future__ import annotations
 
-import pickle
 import sys
-from pathlib import Path
 
 import numpy as np
+from dev_variant import predictions
 from scipy.spatial import cKDTree
 
-from dualmanip.geometric.checkpoint import default_path, load_checkpoint
 from dualmanip.geometric.evaluate import _snap
-from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+from dualmanip.geometric.tracker import TrackerConfig
 
 OLD_RADIUS_M = 0.015  # the rule before session 14
 
 
 def main() -> None:
-    setting = sys.argv[1]
-    seqs = pickle.loads(Path(f"/tmp/dm_s13/toy_{setting}_100.pkl").read_bytes())
-    path = GeometricPath(load_checkpoint(default_path("ultraman_toy")), TrackerConfig())
+    cfg = TrackerConfig(part_margin_m=float(sys.argv[2])) if len(sys.argv) > 2 else TrackerConfig()
     rows = []
-    for seq in seqs:
-        path.reset()
-        path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m, seq.source.rgb)
-        for target, truth, between in zip(seq.targets, seq.truth_m, seq.between, strict=True):
-            for f in between:
-                path.update(f.noisy_m, f.viewpoints_m, f.rgb)
-            raw = path.update(target.noisy_m, target.viewpoints_m, target.rgb).contacts_world_m
-            old = _snap(target, raw, OLD_RADIUS_M)
-            tree = cKDTree(target.noisy_m)
-            d_pred, d_truth = tree.query(raw)[0], tree.query(truth)[0]
-            for k in range(2):
-                e_old, e_raw = np.linalg.norm(old[k] - truth[k]), np.linalg.norm(raw[k] - truth[k])
-                rows.append((e_old, e_raw))
-                print(
-                    f"{seq.seed} c{k} old rule {1e3 * e_old:5.1f} as predicted {1e3 * e_raw:5.1f} mm | "
-                    f"prediction to cloud {1e3 * d_pred[k]:5.1f}, truth to cloud {1e3 * d_truth[k]:5.1f} mm"
-                )
+    for seed, target, truth, raw in predictions(sys.argv[1], (100,), cfg):
+        old = _snap(target, raw, OLD_RADIUS_M)
+        tree = cKDTree(target.noisy_m)
+        d_pred, d_truth = tree.query(raw)[0], tree.query(truth)[0]
+        for k in range(2):
+            e_old, e_raw = np.linalg.norm(old[k] - truth[k]), np.linalg.norm(raw[k] - truth[k])
+            rows.append((e_old, e_raw))
+            print(
+                f"{seed} c{k} old rule {1e3 * e_old:5.1f} as predicted {1e3 * e_raw:5.1f} mm | "
+                f"prediction to cloud {1e3 * d_pred[k]:5.1f}, truth to cloud {1e3 * d_truth[k]:5.1f} mm"
+            )
     a = 1e3 * np.array(rows)
     print(
         f"old rule {np.median(a[:, 0]):.2f} / {np.percentile(a[:, 0], 90):.2f} mm, as predicted "
