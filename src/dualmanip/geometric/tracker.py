@@ -93,13 +93,12 @@ class TrackerConfig:
     # episodes). The rigid block gains nothing (3 seeds: 2.9 / 6.7 and 2.1 / 5.3, against 2.6 / 6.7 and 2.1 / 3.6).
     refine_start: Literal["auto", "tracked", "network"] = "auto"
     # "part-rigid": the part's own refinement, and how near (under the whole-template pose) an observed point
-    # must be to the part's template points to count as the part's. 3 cm, with the tracked start (toy dev episodes,
-    # median / p90 mm, single-change and continuous): 1.5 cm 4.7 / 13.7 and 5.0 / 16.0; 2 cm 4.7 / 13.3 and
-    # 5.0 / 16.0; 2.5-4 cm 4.3 / 10.6-10.9 and 5.0 / 15.2. Then on corr-eval's seeds: 3.5 / 14.0 and 3.7 / 15.3,
-    # against 3.7 / 15.4 and 3.7 / 15.3 at 2 cm. Those figures were scored by corr-eval's rule before session 14
-    # (predictions within 15 mm of the cloud moved onto it). Scored as predicted, on 16 dev episodes (seeds
-    # 100-115): 1.5 cm 2.36 / 17.03 and 2.01 / 8.65; 2 cm 2.37 / 14.37 and 2.10 / 8.37; 2.5 cm 2.77 / 16.49 and
-    # 2.10 / 8.65; 3 cm 2.77 / 16.49 and 2.16 / 8.65. So 2 cm again, since session 14.
+    # must be to the part's template points to count as the part's. 2 cm, with the tracked start, chosen on 16 toy
+    # dev episodes (seeds 100-115; `results/dm_s14_scoring/dev_variant.py`), contacts scored as predicted (median /
+    # p90 mm, single-change and continuous): 1.5 cm 2.36 / 17.03 and 2.01 / 8.65; 2 cm 2.37 / 14.37 and 2.10 / 8.37;
+    # 2.5 cm 2.77 / 16.49 and 2.10 / 8.65; 3 cm 2.77 / 16.49 and 2.16 / 8.65. On corr-eval's seeds: 2.78 / 11.03
+    # and 2.34 / 8.50, against 2.49 / 10.36 and 2.29 / 10.18 at 3 cm. (Session 13 chose 3 cm on 8 dev episodes
+    # scored by corr-eval's earlier rule, which moved predictions within 15 mm of the cloud onto it.)
     part_refine: RefineConfig = field(default_factory=RefineConfig)
     part_margin_m: float = 0.02
     # "part-rigid": iterations of the whole template's refinement, which only seeds the part's (None: those of
