@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from dualmanip.geometric.checkpoint import default_path, load_checkpoint
-from dualmanip.geometric.evaluate import _scored, make_sequences
+from dualmanip.geometric.evaluate import _scored, make_sequences, track
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
 
 
@@ -38,12 +38,7 @@ def main() -> None:
     path = GeometricPath(load_checkpoint(default_path("ultraman_toy")), TrackerConfig(refine_start=a.refine_start))
     errors = []
     for seq in seqs:
-        path.reset()
-        path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m, seq.source.rgb)
-        for target, truth, between in zip(seq.targets, seq.truth_m, seq.between, strict=True):
-            for f in between:
-                path.update(f.noisy_m, f.viewpoints_m, f.rgb)
-            r = path.update(target.noisy_m, target.viewpoints_m, target.rgb)
+        for (r, _), target, truth in zip(track(path, seq), seq.targets, seq.truth_m, strict=True):
             pred = np.full((2, 3), np.inf) if r.contacts_world_m is None else _scored(target, r.contacts_world_m)
             e = np.linalg.norm(pred - truth, axis=1)
             errors += list(e)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from dualmanip.geometric.checkpoint import default_path, load_checkpoint
-from dualmanip.geometric.evaluate import Frame, Sequence, make_sequences
+from dualmanip.geometric.evaluate import Frame, Sequence, make_sequences, track
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
 from dualmanip.types import FloatArray as Array
 
@@ -37,12 +37,7 @@ def predictions(setting: str, firsts: tuple[int, ...], cfg: TrackerConfig) -> It
     episodes from ``firsts``, one tracker run over them in order."""
     path = GeometricPath(load_checkpoint(default_path("ultraman_toy")), cfg)
     for seq in [s for first in firsts for s in episodes(setting, first)]:
-        path.reset()
-        path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m, seq.source.rgb)
-        for target, truth, between in zip(seq.targets, seq.truth_m, seq.between, strict=True):
-            for f in between:
-                path.update(f.noisy_m, f.viewpoints_m, f.rgb)
-            r = path.update(target.noisy_m, target.viewpoints_m, target.rgb)
+        for (r, _), target, truth in zip(track(path, seq), seq.targets, seq.truth_m, strict=True):
             yield seq.seed, target, truth, np.full((2, 3), np.inf) if r.contacts_world_m is None else r.contacts_world_m
 
 

@@ -14,6 +14,7 @@ placed on the frame: ICP, CPD, the network's rigid and deformation read-outs) is
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import Checkpoint
-from dualmanip.geometric.tracker import GeometricPath
+from dualmanip.geometric.tracker import GeometricPath, TransferResult
 from dualmanip.geometric.transfer import contact_indices_from_grasp
 from dualmanip.sim.cameras import CameraRig
 from dualmanip.sim.depth_noise import StereoDepthNoise
@@ -185,6 +186,24 @@ def _cpd(src: np.ndarray, dst: np.ndarray, contacts: np.ndarray, n: int = 400) -
     return TY[-len(contacts) :]
 
 
+def track(path: GeometricPath, seq: Sequence, *, colour: bool = True) -> Iterator[tuple[TransferResult, float]]:
+    """The tracker over one sequence as at run time: reset, the grasp anchored on the source frame, then every
+    frame in order (only the target frames are scored). Yields each target frame's result and its update's wall
+    time (s). ``colour``: give the tracker the frames' colours."""
+
+    def rgb(f: Frame) -> np.ndarray | None:
+        return f.rgb if colour else None
+
+    path.reset()
+    path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m, rgb(seq.source))
+    for frame, between in zip(seq.targets, seq.between, strict=True):
+        for mid in between:
+            path.update(mid.noisy_m, mid.viewpoints_m, rgb(mid))
+        t0 = time.perf_counter()
+        res = path.update(frame.noisy_m, frame.viewpoints_m, rgb(frame))
+        yield res, time.perf_counter() - t0
+
+
 def evaluate(
     ck: Checkpoint,
     task: str,
@@ -235,39 +254,34 @@ def evaluate(
         untwisted[name] += list(np.linalg.norm(at - truth_u, axis=1))
 
     for seq in seqs:
+        for frame, truth, truth_u in zip(seq.targets, seq.truth_m, seq.untwisted_m, strict=True):
+            floor += list(np.linalg.norm(_snap(frame, truth) - truth, axis=1))
+            floor_untwisted += list(np.linalg.norm(_snap(frame, truth_u) - truth_u, axis=1))
         for name, path in paths.items():
-            path.reset()
-            rgb = seq.source.rgb if colour[name] else None
-            path.set_grasp(seq.source.noisy_m, seq.T_world_grasp, seq.contacts_m, seq.source.viewpoints_m, rgb)
+            scored = zip(track(path, seq, colour=colour[name]), seq.targets, seq.truth_m, seq.untwisted_m, strict=True)
+            for (res, dt), frame, truth, truth_u in scored:
+                times[name].append(dt)
+                pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
+                score(name, pred, frame, truth, truth_u)
+        if not baselines:
+            continue
+        # ICP tracks frame to frame (warm-started, as a rigid tracker would run); CPD registers the source
+        # directly onto the target (seconds per pair: it could not run every frame).
         icp_T = np.eye(4)
         icp_prev = seq.source.noisy_m
         for frame, truth, truth_u, between in zip(seq.targets, seq.truth_m, seq.untwisted_m, seq.between, strict=True):
-            for mid in between:  # the tracker sees every frame; only the target frames are scored
-                for name, path in paths.items():
-                    path.update(mid.noisy_m, mid.viewpoints_m, mid.rgb if colour[name] else None)
-                if baselines:
-                    icp_T = _icp_step(icp_prev, mid.noisy_m, icp_T)
-                    icp_prev = mid.noisy_m
-            floor += list(np.linalg.norm(_snap(frame, truth) - truth, axis=1))
-            floor_untwisted += list(np.linalg.norm(_snap(frame, truth_u) - truth_u, axis=1))
-            for name, path in paths.items():
-                t0 = time.perf_counter()
-                res = path.update(frame.noisy_m, frame.viewpoints_m, frame.rgb if colour[name] else None)
-                times[name].append(time.perf_counter() - t0)
-                pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
-                score(name, pred, frame, truth, truth_u)
-            if baselines:
-                # ICP tracks frame to frame (warm-started, as a rigid tracker would run); CPD registers the
-                # source directly onto the target (seconds per pair: it could not run every frame).
-                t0 = time.perf_counter()
-                icp_T = _icp_step(icp_prev, frame.noisy_m, icp_T)
-                icp_prev = frame.noisy_m
-                times["icp"].append(time.perf_counter() - t0)
-                score("icp", transform_points(icp_T, seq.contacts_m), frame, truth, truth_u)
-                t0 = time.perf_counter()
-                moved = _cpd(seq.source.noisy_m, frame.noisy_m, seq.contacts_m)
-                times["cpd"].append(time.perf_counter() - t0)
-                score("cpd", moved, frame, truth, truth_u)
+            for mid in between:  # ICP, like the tracker, sees every frame
+                icp_T = _icp_step(icp_prev, mid.noisy_m, icp_T)
+                icp_prev = mid.noisy_m
+            t0 = time.perf_counter()
+            icp_T = _icp_step(icp_prev, frame.noisy_m, icp_T)
+            icp_prev = frame.noisy_m
+            times["icp"].append(time.perf_counter() - t0)
+            score("icp", transform_points(icp_T, seq.contacts_m), frame, truth, truth_u)
+            t0 = time.perf_counter()
+            moved = _cpd(seq.source.noisy_m, frame.noisy_m, seq.contacts_m)
+            times["cpd"].append(time.perf_counter() - t0)
+            score("cpd", moved, frame, truth, truth_u)
 
     return {
         "task": task,
