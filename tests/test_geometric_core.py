@@ -36,6 +36,22 @@ def test_log_and_scaling_forms_agree():
     )
 
 
+@pytest.mark.parametrize("dustbin", [1.0, 25.0])  # under and over the score bound 1 / temperature (20)
+def test_factored_inference_assignment_is_the_dense_one(dustbin):
+    """`assign_scaled` (the tracker's: fixed shift, never forming A) gives the same A, and the same row sums, as
+    the dense scaling form."""
+    torch.manual_seed(2)
+    net = CorrespondenceNet(NetConfig()).eval()
+    with torch.no_grad():
+        net.dustbin.fill_(dustbin)
+        F_obs = torch.nn.functional.normalize(torch.randn(2, 90, 64), dim=2)
+        F_ref = torch.nn.functional.normalize(torch.randn(2, 70, 64), dim=2)
+        dense = net.assign(F_obs, F_ref, log_domain=False, iterations=7)
+        sk = net.assign_scaled(F_obs, F_ref, iterations=7)
+        torch.testing.assert_close(sk.row_sums(), dense.sum(2), atol=1e-6, rtol=1e-4)
+        torch.testing.assert_close(sk.dense(), dense, atol=1e-7, rtol=1e-4)
+
+
 @settings(max_examples=50, deadline=None)
 @given(st.integers(0, 10_000))
 def test_weighted_procrustes_recovers_a_rigid_transform(seed):

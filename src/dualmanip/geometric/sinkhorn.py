@@ -16,6 +16,7 @@ a per-point confidence.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -136,28 +137,45 @@ def scaling_sinkhorn(
     return P * scale if balanced else P[:, :n, :m] * scale
 
 
-_LOG2_E = 1.0 / math.log(2.0)
+LOG2_E = 1.0 / math.log(2.0)
 
 
-def _scaling_dustbin(scores: torch.Tensor, dustbin: torch.Tensor, iterations: int, overwrite: bool) -> torch.Tensor:
-    """:func:`scaling_sinkhorn` with a dustbin, at inference: the same iterations without building the
-    augmented (N+1, M+1) kernel. Its dustbin row and column are one constant ``k_d``, so their products are
-    sums: ``K_aug v = [K v_m + k_d v_d ; k_d (Σ v_m + v_d)]``. With ``overwrite`` the scores' storage
-    becomes the returned assignment: a frame then costs one pass to exponentiate, two mat-vecs per
-    iteration and one pass to scale, with no (N, M) temporary.
-    """
-    b, n, m = scores.shape
-    shift = torch.maximum(scores.amax(dim=(1, 2)), dustbin.detach()).view(b, 1, 1)
-    # exp(x) as 2^(x log2 e): torch's exp2 kernel is about twice as fast as its exp on this CPU (1024 x 1024, 2
-    # threads: 0.50 against 0.89 ms), and the extra scaling pass costs 0.05 ms. Relative difference 2e-6.
-    K = (scores.sub_(shift) if overwrite else scores - shift).mul_(_LOG2_E).exp2_()  # (B, N, M)
-    kd = torch.exp(dustbin.detach() - shift).view(b, 1)  # (B, 1): every dustbin entry of the kernel
-    log_a, log_b = _marginals(n, m, scores.device, scores.dtype)
+@dataclass(frozen=True)
+class ScaledKernel:
+    """A dustbin Sinkhorn's assignment at inference, kept factored: ``A = diag(u) K diag(v)`` (B, N, M), the
+    kernel ``K`` scaled by the row and column scalings (``u`` includes the marginals' ``N + M``). A caller that
+    needs only products with ``A`` (its row sums, ``A P``) gets them from two mat-vec-sized products and never
+    writes ``A`` out: forming it is two more passes over the (N, M) kernel (0.6 ms at 1024 x 1024 on this
+    2-core machine, a sixth of the Sinkhorn)."""
+
+    K: torch.Tensor  # (B, N, M)
+    u: torch.Tensor  # (B, N)
+    v: torch.Tensor  # (B, M)
+
+    def row_sums(self) -> torch.Tensor:
+        """(B, N) ``A 1``: each observed point's matched mass (one minus its dustbin share)."""
+        with one_blas_thread():
+            return self.u * _matvec(self.K, self.v)
+
+    def dense(self, *, in_place: bool = False) -> torch.Tensor:
+        """(B, N, M) ``A`` itself; ``in_place``: written over ``K`` (which this object then no longer holds)."""
+        out = self.K if in_place else self.K.clone()
+        return out.mul_(self.u.unsqueeze(2)).mul_(self.v.unsqueeze(1))
+
+
+def dustbin_scalings(K: torch.Tensor, kd: torch.Tensor, iterations: int) -> ScaledKernel:
+    """:func:`scaling_sinkhorn`'s iterations with a dustbin, at inference, on the kernel ``K = exp(scores −
+    shift)`` (B, N, M) and ``kd = exp(dustbin − shift)`` (B, 1), for any ``shift`` (the fixed point does not
+    depend on it; it only keeps the exponentials in range). The augmented (N+1, M+1) kernel is never built:
+    its dustbin row and column are the one constant ``kd``, so their products are sums, ``K_aug v = [K v_m +
+    kd v_d ; kd (Σ v_m + v_d)]``. A frame costs two mat-vecs per iteration."""
+    b, n, m = K.shape
+    log_a, log_b = _marginals(n, m, K.device, K.dtype)
     a, bb = torch.exp(log_a), torch.exp(log_b)
     a_n, a_d, b_m, b_d = a[:n], a[n], bb[:m], bb[m]
-    tiny = torch.finfo(scores.dtype).tiny
-    v_m = torch.ones(b, m, dtype=scores.dtype, device=scores.device)
-    v_d = torch.ones(b, 1, dtype=scores.dtype, device=scores.device)
+    tiny = torch.finfo(K.dtype).tiny
+    v_m = torch.ones(b, m, dtype=K.dtype, device=K.device)
+    v_d = torch.ones(b, 1, dtype=K.dtype, device=K.device)
 
     def row_scaling(v_m: torch.Tensor, v_d: torch.Tensor) -> torch.Tensor:
         return a_n / (_matvec(K, v_m) + kd * v_d + tiny)
@@ -172,7 +190,20 @@ def _scaling_dustbin(scores: torch.Tensor, dustbin: torch.Tensor, iterations: in
             v_d = b_d / (kd * (u_n.sum(1, keepdim=True) + u_d) + tiny)
             if i + 1 < iterations:
                 u_n = row_scaling(v_m, v_d)
-    return K.mul_((u_n * (n + m)).unsqueeze(2)).mul_(v_m.unsqueeze(1))
+    return ScaledKernel(K, u_n * (n + m), v_m)
+
+
+def _scaling_dustbin(scores: torch.Tensor, dustbin: torch.Tensor, iterations: int, overwrite: bool) -> torch.Tensor:
+    """:func:`scaling_sinkhorn` with a dustbin, at inference (:func:`dustbin_scalings`). With ``overwrite`` the
+    scores' storage becomes the returned assignment: a frame then costs one pass to exponentiate, two mat-vecs
+    per iteration and two passes to scale, with no (N, M) temporary."""
+    b = scores.shape[0]
+    shift = torch.maximum(scores.amax(dim=(1, 2)), dustbin.detach()).view(b, 1, 1)
+    # exp(x) as 2^(x log2 e): torch's exp2 kernel is about twice as fast as its exp on this CPU (1024 x 1024, 2
+    # threads: 0.50 against 0.89 ms), and the extra scaling pass costs 0.05 ms. Relative difference 2e-6.
+    K = (scores.sub_(shift) if overwrite else scores - shift).mul_(LOG2_E).exp2_()  # (B, N, M)
+    kd = torch.exp(dustbin.detach() - shift).view(b, 1)  # (B, 1): every dustbin entry of the kernel
+    return dustbin_scalings(K, kd, iterations).dense(in_place=True)
 
 
 def _matvec(K: torch.Tensor, v: torch.Tensor, *, transpose: bool = False) -> torch.Tensor:

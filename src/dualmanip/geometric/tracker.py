@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Literal, cast
 
 import numpy as np
@@ -27,6 +28,7 @@ from dualmanip.geometric.normals import estimate_normals, normal_neighbours
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
 from dualmanip.geometric.refine import PartRefiner, RefineConfig, TemplateRefiner
 from dualmanip.geometric.samples import normalizer
+from dualmanip.geometric.sinkhorn import ScaledKernel
 from dualmanip.geometric.transfer import (
     LocalFit,
     SourceGrasp,
@@ -141,9 +143,23 @@ class _Prepared:
 
 
 @dataclass(frozen=True)
+class FactoredAssignment:
+    """A frame's (N, M) soft assignment ``A = diag(u) K diag(v)`` as the Sinkhorn left it (see
+    :class:`~dualmanip.geometric.sinkhorn.ScaledKernel`): most frames use only its products, which the tracker
+    takes from ``K`` directly; ``A`` itself is formed when asked for (:attr:`Correspondence.A`)."""
+
+    K: FloatArray  # (N, M)
+    u: FloatArray  # (N,)
+    v: FloatArray  # (M,)
+
+    def dense(self) -> FloatArray:
+        return np.multiply(self.K, self.u[:, None]) * self.v
+
+
+@dataclass(frozen=True)
 class Correspondence:
     points_m: FloatArray  # (N, 3) the prepared observation (world)
-    A: FloatArray  # (N, M)
+    assignment: FactoredAssignment  # the (N, M) soft assignment, factored: see `A`
     T_world_norm: FloatArray  # template normalised frame → world (incl. scale)
     row_mass: FloatArray  # (N,)
     residual_m: float
@@ -157,6 +173,12 @@ class Correspondence:
     # colours given: None), for the "deform" read-out's fit.
     normals_m: FloatArray | None = None
     chroma: FloatArray | None = None
+
+    @cached_property
+    def A(self) -> FloatArray:
+        """(N, M) the soft assignment, rows summing to ≤ 1 (the rest is the dustbin's), formed on first use: a
+        frame that reads only its products (the "rigid", "part-rigid" and "deform" read-outs) never forms it."""
+        return self.assignment.dense()
 
     @property
     def adapted_m(self) -> FloatArray | None:
@@ -253,18 +275,24 @@ class GeometricPath:
             t1 = time.perf_counter()
             F_obs, g_obs = self.net.encode(x, n_obs, obs.neighbours)
             t2 = time.perf_counter()
-            A = self.net.assign(
-                F_obs,
-                self.F_ref[0].expand(k, -1, -1),
-                log_domain=self.cfg.log_domain,
-                iterations=self.cfg.iterations or self.net.cfg.infer_iterations,
-                balanced=self.cfg.sinkhorn == "balanced",
-            )
+            iterations = self.cfg.iterations or self.net.cfg.infer_iterations
+            if self.cfg.log_domain or self.cfg.sinkhorn == "balanced":  # the forms kept for measurement: A dense
+                A = self.net.assign(
+                    F_obs,
+                    self.F_ref[0].expand(k, -1, -1),
+                    log_domain=self.cfg.log_domain,
+                    iterations=iterations,
+                    balanced=self.cfg.sinkhorn == "balanced",
+                )
+                sk = ScaledKernel(A, A.new_ones(A.shape[:2]), A.new_ones((k, A.shape[2])))
+            else:
+                sk = self.net.assign_scaled(F_obs, self.F_ref[0].expand(k, -1, -1), iterations=iterations)
             t3 = time.perf_counter()
-            mass = A.sum(2)
+            mass = sk.row_sums()
             if not bool(torch.isfinite(mass).all()):  # a NaN anywhere in a row reaches its sum
                 raise InvalidInputError("the network's correspondence is not finite (non-finite input or weights)")
-            inv_mass = 1.0 / mass.clamp_min(1e-12).unsqueeze(2)  # rows renormalised: the dustbin share dropped
+            # rows renormalised (the dustbin share dropped), and A's row scaling applied to the products with K
+            row_factor = (sk.u / mass.clamp_min(1e-12)).unsqueeze(2)
             # The paper's adapted template P̂_ref = (P_ref + ΔP_ref) Rᵀ + τ and X = Â P̂_ref: a bending or
             # re-posed object is explained by the deformation head, not only by the rigid fit. It serves the
             # residual and the read-out of unseen contacts; with neither, the head is not run.
@@ -272,9 +300,10 @@ class GeometricPath:
             if self.cfg.deformed_residual or self.cfg.hidden_contact_m is not None:
                 deformed = self.P_ref + self._deform(g_obs)
             P_ref = self.P_ref.expand(k, -1, -1)
-            # Â P_ref and Â (P_ref + ΔP) in one product, without materialising the row-normalised Â (rows
-            # of Â sum to one, so Â P̂_ref = (Â (P_ref + ΔP)) Rᵀ + τ).
-            AP = _narrow_bmm(A, P_ref if deformed is None else torch.cat([P_ref, deformed], dim=2)) * inv_mass
+            # Â P_ref and Â (P_ref + ΔP) in one product, without forming A or the row-normalised Â (A = diag(u) K
+            # diag(v); rows of Â sum to one, so Â P̂_ref = (Â (P_ref + ΔP)) Rᵀ + τ).
+            cols = P_ref if deformed is None else torch.cat([P_ref, deformed], dim=2)
+            AP = _narrow_bmm(sk.K, cols * sk.v.unsqueeze(2)) * row_factor
             Z = AP[..., :3]
             from dualmanip.geometric.network import weighted_procrustes
 
@@ -290,7 +319,7 @@ class GeometricPath:
             out.append(
                 Correspondence(
                     P_world,
-                    A[i].numpy(),
+                    FactoredAssignment(sk.K[i].numpy(), sk.u[i].numpy(), sk.v[i].numpy()),
                     T_new,
                     mass[i].numpy(),
                     float(resid[i]) * self.template.scale_m,
