@@ -52,6 +52,17 @@ def test_factored_inference_assignment_is_the_dense_one(dustbin):
         torch.testing.assert_close(sk.dense(), dense, atol=1e-7, rtol=1e-4)
 
 
+def test_numpy_and_torch_dustbin_scalings_agree():
+    """The CPU's NumPy iterations and the torch ones (for an accelerator) are the same algorithm."""
+    from dualmanip.geometric.sinkhorn import _dustbin_scalings_numpy, _dustbin_scalings_torch
+
+    torch.manual_seed(3)
+    K, kd = torch.rand(2, 50, 40) ** 4, torch.tensor([[0.2], [1.5]])
+    a, b = _dustbin_scalings_numpy(K, kd, 6), _dustbin_scalings_torch(K, kd, 6)
+    torch.testing.assert_close(a.u, b.u, rtol=1e-5, atol=0)
+    torch.testing.assert_close(a.v, b.v, rtol=1e-5, atol=0)
+
+
 @settings(max_examples=50, deadline=None)
 @given(st.integers(0, 10_000))
 def test_weighted_procrustes_recovers_a_rigid_transform(seed):

@@ -169,6 +169,13 @@ def dustbin_scalings(K: torch.Tensor, kd: torch.Tensor, iterations: int) -> Scal
     depend on it; it only keeps the exponentials in range). The augmented (N+1, M+1) kernel is never built:
     its dustbin row and column are the one constant ``kd``, so their products are sums, ``K_aug v = [K v_m +
     kd v_d ; kd (Σ v_m + v_d)]``. A frame costs two mat-vecs per iteration."""
+    if K.device.type == "cpu":
+        return _dustbin_scalings_numpy(K, kd, iterations)
+    return _dustbin_scalings_torch(K, kd, iterations)
+
+
+def _dustbin_scalings_torch(K: torch.Tensor, kd: torch.Tensor, iterations: int) -> ScaledKernel:
+    """:func:`dustbin_scalings` in torch (on an accelerator)."""
     b, n, m = K.shape
     log_a, log_b = _marginals(n, m, K.device, K.dtype)
     a, bb = torch.exp(log_a), torch.exp(log_b)
@@ -191,6 +198,27 @@ def dustbin_scalings(K: torch.Tensor, kd: torch.Tensor, iterations: int) -> Scal
             if i + 1 < iterations:
                 u_n = row_scaling(v_m, v_d)
     return ScaledKernel(K, u_n * (n + m), v_m)
+
+
+def _dustbin_scalings_numpy(K: torch.Tensor, kd: torch.Tensor, iterations: int) -> ScaledKernel:
+    """:func:`dustbin_scalings` on the CPU, in NumPy on the tensors' memory: the same iterations, without torch's
+    per-operation overhead on the (B, N) vectors (about 50 small operations a frame; measured at 1024 x 1024:
+    0.75 ms against 1.3 ms, of which the mat-vecs take 0.65)."""
+    b, n, m = K.shape
+    Kn, kdn = K.detach().numpy(), kd.detach().numpy()
+    dt = Kn.dtype.type
+    a_n, a_d, b_m, b_d = dt(1 / (n + m)), dt(m / (n + m)), dt(1 / (n + m)), dt(n / (n + m))  # `_marginals`
+    tiny = np.finfo(Kn.dtype).tiny
+    v_m, v_d = np.ones((b, m), Kn.dtype), np.ones((b, 1), Kn.dtype)
+    with one_blas_thread():
+        u_n = a_n / (np.matmul(Kn, v_m[:, :, None])[:, :, 0] + kdn * v_d + tiny)
+        for i in range(iterations):
+            u_d = a_d / (kdn * (v_m.sum(1, keepdims=True) + v_d) + tiny)
+            v_m = b_m / (np.matmul(u_n[:, None, :], Kn)[:, 0] + kdn * u_d + tiny)
+            v_d = b_d / (kdn * (u_n.sum(1, keepdims=True) + u_d) + tiny)
+            if i + 1 < iterations:
+                u_n = a_n / (np.matmul(Kn, v_m[:, :, None])[:, :, 0] + kdn * v_d + tiny)
+    return ScaledKernel(K, torch.from_numpy(u_n * dt(n + m)), torch.from_numpy(v_m))
 
 
 def _scaling_dustbin(scores: torch.Tensor, dustbin: torch.Tensor, iterations: int, overwrite: bool) -> torch.Tensor:
