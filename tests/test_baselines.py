@@ -12,11 +12,12 @@ from dualmanip.methods.clea import CLEA, EmbeddedVerifier, PlanCheck
 from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.omnimanip import PointToPlaneICP, estimate_normals, invert
 from dualmanip.methods.point_tracker import CoTracker3Tracker, LucasKanadeTracker, get_tracker
-from dualmanip.methods.rekep import fit_rigid, weighted_rigid_fit
+from dualmanip.methods.rekep import fit_rigid
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.episode import run_episode
 from dualmanip.runtime.method import LatencyPolicy
 from dualmanip.sim.env import EnvConfig, TaskEnv
+from dualmanip.sim.geometry import weighted_rigid_fit
 
 cv2 = pytest.importorskip("cv2")
 

@@ -41,7 +41,7 @@ from dualmanip.geometric.transfer import (
     transfer_contacts_canonical,
     transfer_contacts_local,
 )
-from dualmanip.sim.geometry import make_T, transform_points
+from dualmanip.sim.geometry import make_T, transform_points, weighted_rigid_fit
 from dualmanip.types import FloatArray
 
 
@@ -305,9 +305,13 @@ class GeometricPath:
             cols = P_ref if deformed is None else torch.cat([P_ref, deformed], dim=2)
             AP = _narrow_bmm(sk.K, cols * sk.v.unsqueeze(2)) * row_factor
             Z = AP[..., :3]
-            from dualmanip.geometric.network import weighted_procrustes
-
-            R, t = weighted_procrustes(Z, x, mass)
+            T_fit = np.stack(
+                [weighted_rigid_fit(*(a.numpy().astype(float) for a in (Z[i], x[i], mass[i]))) for i in range(k)]
+            )  # the weighted Procrustes fit of the correspondences, per hypothesis
+            R, t = (
+                torch.as_tensor(T_fit[:, :3, :3], dtype=torch.float32),
+                torch.as_tensor(T_fit[:, :3, 3], dtype=torch.float32),
+            )
             resid = ((Z @ R.transpose(1, 2) + t.unsqueeze(1) - x).norm(dim=2) * mass).sum(1) / mass.sum(1)
             if self.cfg.deformed_residual and deformed is not None:
                 # The residual is the better of the two (the head may also predict a poor ΔP).
@@ -315,7 +319,7 @@ class GeometricPath:
                 resid = torch.minimum(resid, ((X - x).norm(dim=2) * mass).sum(1) / mass.sum(1))
         out = []
         for i in range(k):
-            T_new = T_world_norm[i] @ make_T(R[i].numpy().astype(float), t[i].numpy().astype(float))
+            T_new = T_world_norm[i] @ T_fit[i]
             out.append(
                 Correspondence(
                     P_world,

@@ -15,6 +15,7 @@ import numpy as np
 
 from dualmanip.errors import InvalidInputError
 from dualmanip.robot.spec import ROBOTIQ_2F140
+from dualmanip.sim.geometry import weighted_rigid_fit
 from dualmanip.types import FloatArray
 
 
@@ -168,16 +169,10 @@ def local_fit(
     w = mass[sel] * np.exp(-0.5 * (d[sel] / (0.5 * radius_m)) ** 2)
     if w.sum() <= 1e-9:
         return None
-    import torch
-
-    from dualmanip.geometric.network import weighted_procrustes
-
     src, dst = Z_tmpl_m[sel], P_world_m[sel]
     wn = w / w.sum()
-    R_t, t_t = weighted_procrustes(
-        torch.as_tensor(src)[None], torch.as_tensor(dst)[None], torch.as_tensor(wn)[None]
-    )  # the project's weighted Kabsch, in float64
-    R, t = R_t[0].numpy(), t_t[0].numpy()
+    T = weighted_rigid_fit(src, dst, wn)
+    R, t = T[:3, :3], T[:3, 3]
     rms = float(np.sqrt(wn @ np.sum((src @ R.T + t - dst) ** 2, axis=1)))
     return LocalFit(R, t, float(w.sum()), rms)
 

@@ -48,6 +48,7 @@ from dualmanip.methods.base import (
 from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.point_tracker import PointTracker, get_tracker
 from dualmanip.methods.semantic_job import SemanticResult
+from dualmanip.sim.geometry import weighted_rigid_fit
 from dualmanip.sim.world import FIXED_CAMERA
 from dualmanip.types import CameraFrame, FloatArray, Observation
 
@@ -126,28 +127,6 @@ def lift_cloud(
 def _spread(points_m: FloatArray) -> bool:
     """At least three points, not all on one line (a rigid fit is determined)."""
     return len(points_m) >= 3 and np.linalg.matrix_rank(points_m - points_m.mean(0), tol=1e-3) >= 2
-
-
-def weighted_rigid_fit(
-    ref_m: FloatArray, now_m: FloatArray, weights: FloatArray, *, R_prior: FloatArray | None = None, prior: float = 0.0
-) -> FloatArray:
-    """4x4 rigid ``T`` minimising Σ wᵢ |T·refᵢ − nowᵢ|² − 2·prior·tr(Rᵀ R_prior) (weighted Kabsch).
-
-    The prior term (m²) is a MAP rotation prior around ``R_prior`` (e.g. the last pose): about an axis the
-    points barely span (the roll of a thin object seen through a few keypoints) the data say little and
-    the prior holds, about the others the data win. prior = σ_point² / (2 σ_rot²) · Σw for a point noise
-    σ_point (m) and a rotation step std σ_rot (rad)."""
-    w = weights / weights.sum()
-    ms, md = w @ ref_m, w @ now_m
-    H = ((ref_m - ms) * w[:, None]).T @ (now_m - md)
-    if R_prior is not None and prior > 0:
-        H = H + prior / weights.sum() * R_prior.T  # tr(Rᵀ R_prior) = tr(R_prior Rᵀ): the same SVD problem
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, md - R @ ms
-    return T
 
 
 def fit_rigid(

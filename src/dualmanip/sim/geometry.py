@@ -72,3 +72,28 @@ def swing_of(R: FloatArray, axis: FloatArray) -> FloatArray:
     if n < 1e-12:  # a half-turn about a perpendicular axis: no twist to remove
         return np.asarray(R, float)
     return (rot * Rotation.from_quat(twist / n).inv()).as_matrix()
+
+
+def weighted_rigid_fit(
+    ref_m: FloatArray, now_m: FloatArray, weights: FloatArray, *, R_prior: FloatArray | None = None, prior: float = 0.0
+) -> FloatArray:
+    """4x4 rigid ``T`` minimising Σ wᵢ |T·refᵢ − nowᵢ|² − 2·prior·tr(Rᵀ R_prior) (weighted Kabsch; weights ≥ 0, not
+    all zero).
+
+    The prior term (m²) is a MAP rotation prior around ``R_prior`` (e.g. the last pose): about an axis the
+    points barely span (the roll of a thin object seen through a few keypoints) the data say little and
+    the prior holds, about the others the data win. prior = σ_point² / (2 σ_rot²) · Σw for a point noise
+    σ_point (m) and a rotation step std σ_rot (rad)."""
+    w = weights / max(float(weights.sum()), 1e-12)
+    ms, md = w @ ref_m, w @ now_m
+    H = ((ref_m - ms) * w[:, None]).T @ (now_m - md)
+    if R_prior is not None and prior > 0:
+        H = (
+            H + prior / max(float(weights.sum()), 1e-12) * R_prior.T
+        )  # tr(Rᵀ R_prior) = tr(R_prior Rᵀ): the same SVD problem
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, md - R @ ms
+    return T
