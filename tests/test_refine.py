@@ -138,3 +138,30 @@ def test_a_flat_patch_gives_the_minimum_norm_step():
     step, size = _point_to_plane_step(src, dst, n)
     np.testing.assert_allclose(step, make_T(np.eye(3), np.array([0.0, 0.0, -0.01])), atol=1e-12)
     assert size == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize("max_step", [None, 1.0])
+def test_a_nearly_flat_patch_is_lifted_not_thrown_away(max_step):
+    """A plane whose normals tilt by 1e-5 constrains its in-plane motion barely at all: the fit must leave those
+    directions alone and only lift the plane onto the observation (noise 1 cm, 5 cm off). Before session 15 the
+    barely constrained directions took steps of tens of template units (a toy dev episode's pose went 212 m
+    away)."""
+    rng = np.random.default_rng(0)
+    n = 400
+    tmpl = np.c_[rng.uniform(-1, 1, (n, 2)), np.zeros(n)]
+    normals = np.c_[rng.normal(0, 1e-5, (n, 2)), np.ones(n)]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    cloud = tmpl + np.array([0.0, 0.0, 0.05]) + rng.normal(0, 0.01, (n, 3))
+    T = TemplateRefiner(tmpl, normals, 1.0, RefineConfig(max_step=max_step)).fit(np.eye(4), cloud).T_world_norm
+    assert abs(T[2, 3] - 0.05) < 0.005 and np.linalg.norm(T[:2, 3]) < 0.01
+    assert np.rad2deg(rotation_angle_rad(T[:3, :3], np.eye(3))) < 1.0
+
+
+def test_a_diverging_step_is_not_taken():
+    """A step over `max_step` ends the fit where it was (a far-off start whose matches all pull one way)."""
+    rng = np.random.default_rng(1)
+    tmpl, normals = _box_surface(512, rng)
+    cloud = tmpl + np.array([0.0, 0.0, 3.0])  # three units above: every match pulls the box straight up
+    free = TemplateRefiner(tmpl, normals, 1.0, RefineConfig(max_step=None)).fit(np.eye(4), cloud).T_world_norm
+    held = TemplateRefiner(tmpl, normals, 1.0, RefineConfig(max_step=1.0)).fit(np.eye(4), cloud).T_world_norm
+    assert np.linalg.norm(free[:3, 3]) > 1.0 and np.allclose(held, np.eye(4))

@@ -35,6 +35,11 @@ class RefineConfig:
     # normalised length unit — for the block 1e-4 is 3 µm): further iterations would not change the contacts.
     converged: float = 1e-4
     min_points: int = 12  # fewer kept points than this: the pose is left where it is
+    # A step larger than this (radians, and the template's normalised length unit) is not taken and ends the fit:
+    # the fit is diverging (None: every step is taken). A guard, not a tuning: the largest healthy steps on the toy's
+    # dev episodes were 0.7 (a part's refinement correcting its start by 40 degrees), and 1.0 or 2.0 left every dev
+    # contact as it was.
+    max_step: float | None = 1.0
 
 
 def _point_to_plane_step(src: FloatArray, dst: FloatArray, n: FloatArray) -> tuple[FloatArray, float]:
@@ -42,15 +47,17 @@ def _point_to_plane_step(src: FloatArray, dst: FloatArray, n: FloatArray) -> tup
     the step's size (the larger of its rotation, rad, and its translation). The minimum-norm solution: a
     view of two faces of a box leaves a direction unconstrained, and the minimum-norm step does not move along
     it. It is solved on the 6 x 6 normal equations (a third of the cost of least squares on the N x 6 system
-    here), with directions whose singular value is under 1e-6 of the largest — 1e-12 of the normal matrix's —
-    left unconstrained."""
+    here), with directions whose singular value is under 1e-4 of the largest — 1e-8 of the normal matrix's —
+    left unconstrained. (With 1e-6, as before session 15, a nearly flat patch's barely constrained directions took
+    steps of thousands of template units: on one toy dev episode (seed 113, single-change) the part's refinement
+    threw the pose 212 m away, and the tracked start kept it there; a test holds a nearly flat patch's fit.)"""
     A = np.empty((len(src), 6))  # d/d(ω, t) of the signed plane distance: [src × n, n]
     A[:, 0] = src[:, 1] * n[:, 2] - src[:, 2] * n[:, 1]
     A[:, 1] = src[:, 2] * n[:, 0] - src[:, 0] * n[:, 2]
     A[:, 2] = src[:, 0] * n[:, 1] - src[:, 1] * n[:, 0]
     A[:, 3:] = n
     b = ((dst - src) * n).sum(axis=1)
-    x, *_ = np.linalg.lstsq(A.T @ A, A.T @ b, rcond=1e-12)
+    x, *_ = np.linalg.lstsq(A.T @ A, A.T @ b, rcond=1e-8)
     size = max(float(np.linalg.norm(x[:3])), float(np.linalg.norm(x[3:])))
     return make_T(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]), size
 
@@ -98,6 +105,8 @@ class TemplateRefiner:
                 break
             if self.cfg.point_to_plane:
                 step, size = _point_to_plane_step(v[keep], self.points[i[keep]], self.normals[i[keep]])
+                if self.cfg.max_step is not None and not size <= self.cfg.max_step:  # (NaN: not taken either)
+                    break
                 M = step @ M
                 if size < self.cfg.converged:
                     break
