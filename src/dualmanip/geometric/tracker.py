@@ -143,23 +143,11 @@ class _Prepared:
 
 
 @dataclass(frozen=True)
-class FactoredAssignment:
-    """A frame's (N, M) soft assignment ``A = diag(u) K diag(v)`` as the Sinkhorn left it (see
-    :class:`~dualmanip.geometric.sinkhorn.ScaledKernel`): most frames use only its products, which the tracker
-    takes from ``K`` directly; ``A`` itself is formed when asked for (:attr:`Correspondence.A`)."""
-
-    K: FloatArray  # (N, M)
-    u: FloatArray  # (N,)
-    v: FloatArray  # (M,)
-
-    def dense(self) -> FloatArray:
-        return np.multiply(self.K, self.u[:, None]) * self.v
-
-
-@dataclass(frozen=True)
 class Correspondence:
     points_m: FloatArray  # (N, 3) the prepared observation (world)
-    assignment: FactoredAssignment  # the (N, M) soft assignment, factored: see `A`
+    # the (N, M) soft assignment as the Sinkhorn left it, A = diag(u) K diag(v) (a batch of one): most frames use
+    # only its products, which the tracker takes from K directly; A itself is formed when asked for (`A`)
+    assignment: ScaledKernel
     T_world_norm: FloatArray  # template normalised frame → world (incl. scale)
     row_mass: FloatArray  # (N,)
     residual_m: float
@@ -178,7 +166,7 @@ class Correspondence:
     def A(self) -> FloatArray:
         """(N, M) the soft assignment, rows summing to ≤ 1 (the rest is the dustbin's), formed on first use: a
         frame that reads only its products (the "rigid", "part-rigid" and "deform" read-outs) never forms it."""
-        return self.assignment.dense()
+        return self.assignment.dense()[0].numpy()
 
     @property
     def adapted_m(self) -> FloatArray | None:
@@ -323,7 +311,7 @@ class GeometricPath:
             out.append(
                 Correspondence(
                     P_world,
-                    FactoredAssignment(sk.K[i].numpy(), sk.u[i].numpy(), sk.v[i].numpy()),
+                    ScaledKernel(sk.K[i : i + 1], sk.u[i : i + 1], sk.v[i : i + 1]),
                     T_new,
                     mass[i].numpy(),
                     float(resid[i]) * self.template.scale_m,
