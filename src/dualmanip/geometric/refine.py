@@ -36,9 +36,9 @@ class RefineConfig:
     converged: float = 1e-4
     min_points: int = 12  # fewer kept points than this: the pose is left where it is
     # A step larger than this (radians, and the template's normalised length unit) is not taken and ends the fit:
-    # the fit is diverging (None: every step is taken). A guard, not a tuning: the largest healthy steps on the toy's
-    # dev episodes were 0.7 (a part's refinement correcting its start by 40 degrees), and 1.0 or 2.0 left every dev
-    # contact as it was.
+    # the fit is diverging (None: every step is taken). A guard, not a tuning: steps of 0.5-0.7 occur on the toy's
+    # dev episodes (seeds 100-115), and capping the part's refinement at 0.5 spoiled seed 107 (20 -> 31-44 mm); 1.0
+    # or 2.0 left every dev contact as it was but the diverging one's.
     max_step: float | None = 1.0
 
 
