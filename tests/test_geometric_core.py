@@ -47,20 +47,9 @@ def test_factored_inference_assignment_is_the_dense_one(dustbin):
         F_obs = torch.nn.functional.normalize(torch.randn(2, 90, 64), dim=2)
         F_ref = torch.nn.functional.normalize(torch.randn(2, 70, 64), dim=2)
         dense = net.assign(F_obs, F_ref, log_domain=False, iterations=7)
-        sk = net.assign_scaled(F_obs, F_ref, iterations=7)
+        sk = net.assign_scaled(F_obs, net.inference_reference(F_ref), iterations=7)
         torch.testing.assert_close(sk.row_sums(), dense.sum(2), atol=1e-6, rtol=1e-4)
         torch.testing.assert_close(sk.dense(), dense, atol=1e-7, rtol=1e-4)
-
-
-def test_numpy_and_torch_dustbin_scalings_agree():
-    """The CPU's NumPy iterations and the torch ones (for an accelerator) are the same algorithm."""
-    from dualmanip.geometric.sinkhorn import _dustbin_scalings_numpy, _dustbin_scalings_torch
-
-    torch.manual_seed(3)
-    K, kd = torch.rand(2, 50, 40) ** 4, torch.tensor([[0.2], [1.5]])
-    a, b = _dustbin_scalings_numpy(K, kd, 6), _dustbin_scalings_torch(K, kd, 6)
-    torch.testing.assert_close(a.u, b.u, rtol=1e-5, atol=0)
-    torch.testing.assert_close(a.v, b.v, rtol=1e-5, atol=0)
 
 
 @settings(max_examples=50, deadline=None)

@@ -178,20 +178,29 @@ class CorrespondenceNet(nn.Module):
             scores, self.dustbin, iterations, balanced=balanced, grad_iterations=grad_it, overwrite_scores=True
         )
 
-    def assign_scaled(self, F_obs: torch.Tensor, F_ref: torch.Tensor, *, iterations: int) -> ScaledKernel:
+    def _inference_shift(self) -> float:
+        """The exponentials' shift at inference: the features are unit vectors, so no score exceeds 1 / temperature;
+        that bound, or the dustbin's score if larger."""
+        return max(1.0 / self.cfg.temperature, float(self.dustbin.detach()))
+
+    def inference_reference(self, F_ref: torch.Tensor) -> torch.Tensor:
+        """(B, M, d + 1) the template's side of :meth:`assign_scaled`'s score product, ``[c F_ref, −s]`` (c: the
+        temperature's and the base-2 conversion's scale; s: the shift in base 2): once per object."""
+        c = LOG2_E / self.cfg.temperature
+        shift = F_ref.new_full((*F_ref.shape[:2], 1), -self._inference_shift() * LOG2_E)
+        return torch.cat([F_ref * c, shift], dim=2)
+
+    def assign_scaled(self, F_obs: torch.Tensor, reference: torch.Tensor, *, iterations: int) -> ScaledKernel:
         """The assignment at inference (scaling form, with the dustbin), factored (:class:`ScaledKernel`): the same
-        fixed point as :meth:`assign`. The features are unit vectors, so no score exceeds 1 / temperature, and
-        that bound (or the dustbin's score, if larger) is the exponentials' shift: no pass over the scores for
-        their maximum. The shift and the base-2 conversion ride in the score product itself, as one more feature
-        column (``[c F_obs, −s] · [F_ref, 1]``), so the kernel is one product and one exp2 pass. Measured at 1024 x
-        1024 on 2 threads: 1.1 ms, against 1.4-1.7 ms for the product, maximum, shift and scaling passes."""
-        inv_T = 1.0 / self.cfg.temperature
-        shift = max(inv_T, float(self.dustbin.detach()))
+        fixed point as :meth:`assign`, for ``reference`` = :meth:`inference_reference` of the template's features.
+        The shift (:meth:`_inference_shift`) needs no pass over the scores for their maximum, and it and the
+        base-2 conversion ride in the score product as one more feature column (``[F_obs, 1] · [c F_ref, −s]``),
+        so the kernel is one product and one exp2 pass. Measured at 1024 x 1024 on 2 threads: 1.1 ms, against
+        1.4-1.7 ms for the product, maximum, shift and scaling passes."""
         b, n, _ = F_obs.shape
-        left = torch.cat([F_obs * (inv_T * LOG2_E), F_obs.new_full((b, n, 1), -shift * LOG2_E)], dim=2)
-        right = torch.cat([F_ref, F_ref.new_ones((*F_ref.shape[:2], 1))], dim=2)
-        K = torch.bmm(left, right.transpose(1, 2)).exp2_()  # exp(scores − shift)
-        kd = torch.exp(self.dustbin.detach() - shift).expand(b).reshape(b, 1)
+        left = torch.cat([F_obs, F_obs.new_ones((b, n, 1))], dim=2)
+        K = torch.bmm(left, reference.transpose(1, 2)).exp2_()  # exp(scores − shift)
+        kd = torch.exp(self.dustbin.detach() - self._inference_shift()).expand(b).reshape(b, 1)
         return dustbin_scalings(K, kd, iterations)
 
     def forward(

@@ -168,56 +168,29 @@ def dustbin_scalings(K: torch.Tensor, kd: torch.Tensor, iterations: int) -> Scal
     shift)`` (B, N, M) and ``kd = exp(dustbin − shift)`` (B, 1), for any ``shift`` (the fixed point does not
     depend on it; it only keeps the exponentials in range). The augmented (N+1, M+1) kernel is never built:
     its dustbin row and column are the one constant ``kd``, so their products are sums, ``K_aug v = [K v_m +
-    kd v_d ; kd (Σ v_m + v_d)]``. A frame costs two mat-vecs per iteration."""
-    if K.device.type == "cpu":
-        return _dustbin_scalings_numpy(K, kd, iterations)
-    return _dustbin_scalings_torch(K, kd, iterations)
-
-
-def _dustbin_scalings_torch(K: torch.Tensor, kd: torch.Tensor, iterations: int) -> ScaledKernel:
-    """:func:`dustbin_scalings` in torch (on an accelerator)."""
-    b, n, m = K.shape
-    log_a, log_b = _marginals(n, m, K.device, K.dtype)
-    a, bb = torch.exp(log_a), torch.exp(log_b)
-    a_n, a_d, b_m, b_d = a[:n], a[n], bb[:m], bb[m]
-    tiny = torch.finfo(K.dtype).tiny
-    v_m = torch.ones(b, m, dtype=K.dtype, device=K.device)
-    v_d = torch.ones(b, 1, dtype=K.dtype, device=K.device)
-
-    def row_scaling(v_m: torch.Tensor, v_d: torch.Tensor) -> torch.Tensor:
-        return a_n / (_matvec(K, v_m) + kd * v_d + tiny)
-
-    # Each iteration scales rows, then columns; the rows' scaling opens the next one (and is the result's
-    # after the last), so every mat-vec is done once.
-    with one_blas_thread():
-        u_n = row_scaling(v_m, v_d)
-        for i in range(iterations):
-            u_d = a_d / (kd * (v_m.sum(1, keepdim=True) + v_d) + tiny)
-            v_m = b_m / (_matvec(K, u_n, transpose=True) + kd * u_d + tiny)
-            v_d = b_d / (kd * (u_n.sum(1, keepdim=True) + u_d) + tiny)
-            if i + 1 < iterations:
-                u_n = row_scaling(v_m, v_d)
-    return ScaledKernel(K, u_n * (n + m), v_m)
-
-
-def _dustbin_scalings_numpy(K: torch.Tensor, kd: torch.Tensor, iterations: int) -> ScaledKernel:
-    """:func:`dustbin_scalings` on the CPU, in NumPy on the tensors' memory: the same iterations, without torch's
-    per-operation overhead on the (B, N) vectors (about 50 small operations a frame; measured at 1024 x 1024:
-    0.75 ms against 1.3 ms, of which the mat-vecs take 0.65)."""
+    kd v_d ; kd (Σ v_m + v_d)]``. A frame costs two mat-vecs per iteration. The iterations run in NumPy on the
+    tensors' memory (CPU), without torch's per-operation overhead on the (B, N) vectors (about 50 small operations
+    a frame; measured at 1024 x 1024: 0.75 ms against 1.3 ms in torch, of which the mat-vecs take 0.65)."""
     b, n, m = K.shape
     Kn, kdn = K.detach().numpy(), kd.detach().numpy()
     dt = Kn.dtype.type
     a_n, a_d, b_m, b_d = dt(1 / (n + m)), dt(m / (n + m)), dt(1 / (n + m)), dt(n / (n + m))  # `_marginals`
     tiny = np.finfo(Kn.dtype).tiny
     v_m, v_d = np.ones((b, m), Kn.dtype), np.ones((b, 1), Kn.dtype)
+
+    def row_scaling(v_m: np.ndarray, v_d: np.ndarray) -> np.ndarray:
+        return a_n / (np.matmul(Kn, v_m[:, :, None])[:, :, 0] + kdn * v_d + tiny)
+
+    # Each iteration scales rows, then columns; the rows' scaling opens the next one (and is the result's
+    # after the last), so every mat-vec is done once.
     with one_blas_thread():
-        u_n = a_n / (np.matmul(Kn, v_m[:, :, None])[:, :, 0] + kdn * v_d + tiny)
+        u_n = row_scaling(v_m, v_d)
         for i in range(iterations):
             u_d = a_d / (kdn * (v_m.sum(1, keepdims=True) + v_d) + tiny)
             v_m = b_m / (np.matmul(u_n[:, None, :], Kn)[:, 0] + kdn * u_d + tiny)
             v_d = b_d / (kdn * (u_n.sum(1, keepdims=True) + u_d) + tiny)
             if i + 1 < iterations:
-                u_n = a_n / (np.matmul(Kn, v_m[:, :, None])[:, :, 0] + kdn * v_d + tiny)
+                u_n = row_scaling(v_m, v_d)
     return ScaledKernel(K, torch.from_numpy(u_n * dt(n + m)), torch.from_numpy(v_m))
 
 

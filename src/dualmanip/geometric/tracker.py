@@ -202,6 +202,7 @@ class GeometricPath:
             N_ref = torch.as_tensor(self.template.normals, dtype=torch.float32).unsqueeze(0)
             # Once per object: the template never changes.
             self.F_ref = self.net.encode(self.P_ref, N_ref if self.net.cfg.normals else None)
+            self._reference = self.net.inference_reference(self.F_ref[0])  # the template's side of the scores
             # The deformation head's first layer on [F_ref, g_obs, P_ref]: the template's share, once per object.
             first = cast(nn.Linear, self.net.deform[0])
             fd = self.F_ref[0].shape[2]
@@ -274,7 +275,7 @@ class GeometricPath:
                 )
                 sk = ScaledKernel(A, A.new_ones(A.shape[:2]), A.new_ones((k, A.shape[2])))
             else:
-                sk = self.net.assign_scaled(F_obs, self.F_ref[0].expand(k, -1, -1), iterations=iterations)
+                sk = self.net.assign_scaled(F_obs, self._reference.expand(k, -1, -1), iterations=iterations)
             t3 = time.perf_counter()
             mass = sk.row_sums()
             if not bool(torch.isfinite(mass).all()):  # a NaN anywhere in a row reaches its sum

@@ -84,13 +84,12 @@ def weighted_rigid_fit(
     points barely span (the roll of a thin object seen through a few keypoints) the data say little and
     the prior holds, about the others the data win. prior = σ_point² / (2 σ_rot²) · Σw for a point noise
     σ_point (m) and a rotation step std σ_rot (rad)."""
-    w = weights / max(float(weights.sum()), 1e-12)
+    total = max(float(weights.sum()), 1e-12)
+    w = weights / total
     ms, md = w @ ref_m, w @ now_m
     H = ((ref_m - ms) * w[:, None]).T @ (now_m - md)
     if R_prior is not None and prior > 0:
-        H = (
-            H + prior / max(float(weights.sum()), 1e-12) * R_prior.T
-        )  # tr(Rᵀ R_prior) = tr(R_prior Rᵀ): the same SVD problem
+        H = H + prior / total * R_prior.T  # tr(Rᵀ R_prior) = tr(R_prior Rᵀ): the same SVD problem
     U, _, Vt = np.linalg.svd(H)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
     R = Vt.T @ D @ U.T
