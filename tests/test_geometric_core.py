@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.losses import LossWeights, View, chamfer, project, total_loss, view_losses
 from dualmanip.geometric.network import CorrespondenceNet, CorrOutput, NetConfig, weighted_procrustes
-from dualmanip.geometric.preprocess import EmptyCloudError, prepare_cloud
+from dualmanip.geometric.preprocess import EmptyCloudError, PreprocessConfig, prepare_cloud
 from dualmanip.geometric.samples import template_edges
 from dualmanip.geometric.sinkhorn import log_sinkhorn, scaling_sinkhorn
 from dualmanip.geometric.transfer import contacts_from_grasp, make_source_grasp, reconstruct_grasp, transfer_contacts
@@ -206,6 +206,18 @@ def test_prepare_cloud_removes_outliers_and_returns_n_points():
     prep = prepare_cloud(pts, rng)
     assert prep.points_m.shape == (1024, 3)
     assert np.all(np.linalg.norm(prep.points_m, axis=1) < 0.2)
+
+
+def test_a_cloud_smaller_than_n_points_is_filled_with_repeats_or_kept_once():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(0, 0.02, (300, 3))
+    prep = prepare_cloud(pts, rng, PreprocessConfig(fill_with_repeats=False))
+    assert prep.n_visible == len(prep.points_m) <= 300
+    assert len(np.unique(prep.source_index)) == len(prep.source_index)
+    np.testing.assert_array_equal(prep.points_m, pts[prep.source_index])
+    filled = prepare_cloud(pts, rng)
+    assert filled.points_m.shape == (1024, 3)
+    assert set(filled.source_index) == set(prep.source_index)  # the same cleaned points, some repeated
 
 
 def test_reconstruction_across_a_thin_part_takes_the_closing_axis_from_the_rigid_estimate(rng):

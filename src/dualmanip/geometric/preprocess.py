@@ -2,9 +2,10 @@
 
 Per frame, in this order: drop non-finite points; statistical outlier removal on a k-NN graph (a
 pykdtree k-d tree: points whose mean neighbour distance is far above the cloud's typical one — flying pixels at
-depth edges, stray pixels of a neighbour in the mask); then farthest-point sampling to ``n`` points (or
-sampling with replacement when fewer are visible, reported as such). Everything is vectorised; nothing
-here is reused across frames because the cloud changes every frame.
+depth edges, stray pixels of a neighbour in the mask); then farthest-point sampling to ``n`` points. When fewer
+are visible, random repeats fill the cloud up to ``n`` (``PreprocessConfig.fill_with_repeats``; or every cleaned
+point is kept once, a smaller cloud: the encoder's neighbourhoods scale with the point count). Everything is
+vectorised; nothing here is reused across frames because the cloud changes every frame.
 """
 
 from __future__ import annotations
@@ -30,11 +31,21 @@ class PreprocessConfig:
     outlier_k: int = 8
     outlier_std: float = 2.5
     max_input_points: int = 12000  # random subset before outlier removal (bounds the k-NN cost)
+    # Fewer cleaned points than `n_points`: True fills up to `n_points` with random repeats (training needs it: a
+    # batch needs one size); False keeps each point once (a smaller cloud). Measured at run time on the toy's dev
+    # episodes (most of its frames have 300-1000 points; median / p90 mm, single-change and continuous): on seeds
+    # 100-131, repeats 2.34 / 6.00 and 2.39 / 9.16, kept once 2.13 / 7.04 and 2.55 / 9.68; the worst episodes
+    # trade places (seed 101: 16 -> 2 mm, seed 118: under 6 -> 35 mm), and the tracker's own sampling seed moves the
+    # p90 as much (seeds 100-115, repeats, tracker seeds 0-2: 14.37, 16.75, 10.62 single-change). On corr-eval's
+    # seeds, kept once: 2.50 / 12.09 and 2.54 / 13.48, against 2.78 / 11.03 and 2.34 / 8.50 (the block fish,
+    # 3 seeds: 1.25 / 2.17 and 1.04 / 2.69, against 1.44 / 2.52 and 1.68 / 2.52). Not better where it matters
+    # (the toy's tail), so the default repeats.
+    fill_with_repeats: bool = True
 
 
 @dataclass(frozen=True)
 class Prepared:
-    points_m: FloatArray  # (n, 3)
+    points_m: FloatArray  # (n, 3): n_points, or every cleaned point once when fewer and not `fill_with_repeats`
     source_index: np.ndarray  # (n,) index into the input cloud
     n_visible: int  # points that survived cleaning (before resampling)
 
@@ -61,6 +72,8 @@ def prepare_cloud(
         raise EmptyCloudError(f"only {len(idx)} points left after outlier removal (need {cfg.min_points})")
     if len(idx) >= cfg.n_points:
         sel = farthest_point_indices(sub, cfg.n_points, start=int(rng.integers(len(sub))))
-    else:
+    elif cfg.fill_with_repeats:
         sel = np.concatenate([np.arange(len(sub)), rng.choice(len(sub), cfg.n_points - len(sub), replace=True)])
+    else:
+        sel = np.arange(len(sub))
     return Prepared(sub[sel], idx[sel], len(sub))

@@ -100,7 +100,8 @@ class ViewSampler:
             idx = idx[cams == main]
         elif (cams == main).sum() < 16:
             main = 1 - main
-        prep = prepare_cloud(self.a["pts"][idx].astype(np.float64), rng, PreprocessConfig(n_points=c.n_points))
+        cfg = PreprocessConfig(n_points=c.n_points, fill_with_repeats=True)  # a batch's views have one size
+        prep = prepare_cloud(self.a["pts"][idx].astype(np.float64), rng, cfg)
         sel = idx[prep.source_index]
         P, Z = prep.points_m, self.a["Z"][sel].astype(np.float64)
         T_world_tmpl = rigid_fit(Z, P)
