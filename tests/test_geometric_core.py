@@ -297,6 +297,28 @@ def test_a_network_that_outputs_nan_never_gives_a_grasp(transfer):
     assert not res.ok and res.confidence == 0.0 and res.T_world_grasp is None and "finite" in res.reason
 
 
+def test_a_tracker_that_keeps_a_small_cloud_as_it_is_transfers_on_it():
+    """`fill_with_repeats=False`: a view with fewer points than the network's count runs as it is (the encoder's
+    neighbourhoods scale with the count) and still recovers the grasp of an unmoved object."""
+    from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
+    from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
+    from dualmanip.geometric.transfer import contacts_from_grasp
+    from dualmanip.sim.geometry import make_T, transform_points
+
+    ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
+    pts = ck.template.points_m[np.random.default_rng(0).choice(len(ck.template.points_m), 400, replace=False)]
+    cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), pts)
+    T_grasp = make_T(np.diag([1.0, -1.0, -1.0]), cloud.mean(axis=0))
+    cfg = TrackerConfig(preprocess=PreprocessConfig(fill_with_repeats=False))
+    path = GeometricPath(ck, cfg, seed=0)
+    corr = path.set_grasp(cloud, T_grasp, contacts_from_grasp(T_grasp, cloud))
+    n = len(corr.points_m)  # the 400, less what outlier removal drops
+    assert 380 <= n <= 400 and len(np.unique(corr.points_m, axis=0)) == n and corr.row_mass.shape == (n,)
+    res = path.update(cloud)
+    assert res.ok, res.reason
+    assert np.linalg.norm(res.T_world_grasp[:3, 3] - T_grasp[:3, 3]) < 0.005
+
+
 @pytest.mark.parametrize("margin", [0.003, None])
 def test_a_heading_search_that_cannot_beat_the_warm_start_is_not_repeated_every_frame(margin):
     """The warm start's residual sits just over `reinit_residual_m` (15 mm) and a search cannot beat it (a bent

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, Checkpoint, load_checkpoint
 from dualmanip.geometric.network import CorrespondenceNet, NetConfig, knn_indices
-from dualmanip.geometric.normals import estimate_normals, smallest_eigenvectors
+from dualmanip.geometric.normals import _scatter, estimate_normals, smallest_eigenvectors
 from dualmanip.geometric.tracker import GeometricPath
 from dualmanip.geometric.transfer import contacts_from_grasp
 from dualmanip.sim.geometry import make_T, transform_points
@@ -25,6 +25,16 @@ def test_closed_form_smallest_eigenvector_matches_eigh(seed):
     w = np.linalg.eigh(C)[1][:, :, 0]
     np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-9)
     np.testing.assert_allclose(np.abs((v * w).sum(axis=1)), 1.0, atol=1e-6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000))
+def test_the_neighbourhood_scatter_is_that_of_the_centred_neighbours(seed):
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(50, 3)) * rng.uniform(0.001, 1.0, size=3) + rng.normal(size=3)
+    nb = rng.integers(0, len(pts), size=(len(pts), 7))
+    X = pts[nb] - pts[nb].mean(axis=1, keepdims=True)
+    np.testing.assert_allclose(_scatter(pts, nb), X.transpose(0, 2, 1) @ X, rtol=1e-9, atol=1e-12)
 
 
 def _cap(n: int = 1500, seed: int = 0) -> np.ndarray:
