@@ -38,8 +38,8 @@ def test_log_and_scaling_forms_agree():
 
 @pytest.mark.parametrize("dustbin", [1.0, 25.0])  # under and over the score bound 1 / temperature (20)
 def test_factored_inference_assignment_is_the_dense_one(dustbin):
-    """`assign_scaled` (the tracker's: fixed shift, never forming A) gives the same A, and the same row sums, as
-    the dense scaling form."""
+    """`assign_scaled` (the tracker's: fixed shift, never forming A) gives the same A, the same row sums and the
+    same row-normalised products as the dense scaling form."""
     torch.manual_seed(2)
     net = CorrespondenceNet(NetConfig()).eval()
     with torch.no_grad():
@@ -48,7 +48,10 @@ def test_factored_inference_assignment_is_the_dense_one(dustbin):
         F_ref = torch.nn.functional.normalize(torch.randn(2, 70, 64), dim=2)
         dense = net.assign(F_obs, F_ref, log_domain=False, iterations=7)
         sk = net.assign_scaled(F_obs, net.inference_reference(F_ref), iterations=7)
-        torch.testing.assert_close(sk.row_sums(), dense.sum(2), atol=1e-6, rtol=1e-4)
+        P = torch.randn(2, 70, 6)
+        AP, mass = sk.normalised_products(P)
+        torch.testing.assert_close(mass, dense.sum(2), atol=1e-6, rtol=1e-4)
+        torch.testing.assert_close(AP, (dense / dense.sum(2, keepdim=True)) @ P, atol=1e-5, rtol=1e-4)
         torch.testing.assert_close(sk.dense(), dense, atol=1e-7, rtol=1e-4)
 
 

@@ -144,18 +144,23 @@ LOG2_E = 1.0 / math.log(2.0)
 class ScaledKernel:
     """A dustbin Sinkhorn's assignment at inference, kept factored: ``A = diag(u) K diag(v)`` (B, N, M), the
     kernel ``K`` scaled by the row and column scalings (``u`` includes the marginals' ``N + M``). A caller that
-    needs only products with ``A`` (its row sums, ``A P``) gets them from two mat-vec-sized products and never
-    writes ``A`` out: forming it is two more passes over the (N, M) kernel (0.6 ms at 1024 x 1024 on this
-    2-core machine, a sixth of the Sinkhorn)."""
+    needs only products with ``A`` (its row sums, ``Â P``) gets them from one narrow product with ``K``
+    (:meth:`normalised_products`) and never writes ``A`` out: forming it is two more passes over the (N, M) kernel
+    (0.6 ms at 1024 x 1024 on this 2-core machine, a sixth of the Sinkhorn)."""
 
     K: torch.Tensor  # (B, N, M)
     u: torch.Tensor  # (B, N)
     v: torch.Tensor  # (B, M)
 
-    def row_sums(self) -> torch.Tensor:
-        """(B, N) ``A 1``: each observed point's matched mass (one minus its dustbin share)."""
-        with one_blas_thread():
-            return self.u * _matvec(self.K, self.v)
+    def normalised_products(self, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``Â P`` (B, N, c) for the row-normalised assignment ``Â`` (each row of ``A`` over its sum: the dustbin's
+        share dropped), and the row sums ``A 1`` (B, N), each observed point's matched mass, from one product with
+        the kernel: ``K [P v, v]``, whose last column is ``K v`` (so ``A 1 = u K v``) — no pass over ``K`` for the
+        mass, none to form ``A``."""
+        v = self.v.unsqueeze(2)
+        KP = _narrow_bmm(self.K, torch.cat([P * v, v], dim=2))
+        mass = self.u * KP[..., -1]
+        return KP[..., :-1] * (self.u / mass.clamp_min(1e-12)).unsqueeze(2), mass
 
     def dense(self, *, in_place: bool = False) -> torch.Tensor:
         """(B, N, M) ``A`` itself; ``in_place``: written over ``K`` (which this object then no longer holds)."""
@@ -219,3 +224,12 @@ def _matvec(K: torch.Tensor, v: torch.Tensor, *, transpose: bool = False) -> tor
     Kn, vn = K.detach().numpy(), v.detach().numpy()
     out = np.matmul(vn[:, None, :], Kn)[:, 0] if transpose else np.matmul(Kn, vn[:, :, None])[:, :, 0]
     return torch.from_numpy(out)
+
+
+def _narrow_bmm(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """``A @ B`` for a ``B`` (K, M, c) of a few columns, with B zero-padded to 16: torch's CPU kernel for 3-8 columns
+    is slow (measured at 1024 x 1024, 2 threads: 0.74-0.87 ms, against 0.32 ms padded; 16 columns: 0.30 ms)."""
+    c = B.shape[2]
+    if c >= 16:
+        return A @ B
+    return torch.bmm(A, torch.nn.functional.pad(B, (0, 16 - c)))[..., :c]

@@ -277,11 +277,6 @@ class GeometricPath:
             else:
                 sk = self.net.assign_scaled(F_obs, self._reference.expand(k, -1, -1), iterations=iterations)
             t3 = time.perf_counter()
-            mass = sk.row_sums()
-            if not bool(torch.isfinite(mass).all()):  # a NaN anywhere in a row reaches its sum
-                raise InvalidInputError("the network's correspondence is not finite (non-finite input or weights)")
-            # rows renormalised (the dustbin share dropped), and A's row scaling applied to the products with K
-            row_factor = (sk.u / mass.clamp_min(1e-12)).unsqueeze(2)
             # The paper's adapted template P̂_ref = (P_ref + ΔP_ref) Rᵀ + τ and X = Â P̂_ref: a bending or
             # re-posed object is explained by the deformation head, not only by the rigid fit. It serves the
             # residual and the read-out of unseen contacts; with neither, the head is not run.
@@ -289,10 +284,12 @@ class GeometricPath:
             if self.cfg.deformed_residual or self.cfg.hidden_contact_m is not None:
                 deformed = self.P_ref + self._deform(g_obs)
             P_ref = self.P_ref.expand(k, -1, -1)
-            # Â P_ref and Â (P_ref + ΔP) in one product, without forming A or the row-normalised Â (A = diag(u) K
-            # diag(v); rows of Â sum to one, so Â P̂_ref = (Â (P_ref + ΔP)) Rᵀ + τ).
+            # Â P_ref and Â (P_ref + ΔP) in one product with the rows' mass, without forming A or Â (rows of Â sum
+            # to one, so Â P̂_ref = (Â (P_ref + ΔP)) Rᵀ + τ).
             cols = P_ref if deformed is None else torch.cat([P_ref, deformed], dim=2)
-            AP = _narrow_bmm(sk.K, cols * sk.v.unsqueeze(2)) * row_factor
+            AP, mass = sk.normalised_products(cols)
+            if not bool(torch.isfinite(mass).all()):  # a NaN anywhere in a row reaches its sum
+                raise InvalidInputError("the network's correspondence is not finite (non-finite input or weights)")
             Z = AP[..., :3]
             T_fit = np.stack(
                 [weighted_rigid_fit(*(a.numpy().astype(float) for a in (Z[i], x[i], mass[i]))) for i in range(k)]
@@ -693,15 +690,6 @@ def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
     except DualManipError:
         return "rigid"
     return {"rigid": "rigid", "articulated": "part-rigid"}.get(kind, "deform")
-
-
-def _narrow_bmm(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
-    """``A @ B`` for a ``B`` (K, M, c) of a few columns, with B zero-padded to 16: torch's CPU kernel for 3-8 columns
-    is slow (measured at 1024 x 1024, 2 threads: 0.74-0.87 ms, against 0.32 ms padded; 16 columns: 0.30 ms)."""
-    c = B.shape[2]
-    if c >= 16:
-        return A @ B
-    return torch.bmm(A, torch.nn.functional.pad(B, (0, 16 - c)))[..., :c]
 
 
 def _per_point(values: np.ndarray, cloud_world_m: FloatArray, index: np.ndarray, what: str) -> np.ndarray:
