@@ -19,6 +19,7 @@ from dualmanip.geometric.deform import (
     _PointBlock,
     chromaticity,
 )
+from dualmanip.geometric.deform_kernels import blend, skin
 from dualmanip.sim.geometry import make_T, transform_points
 
 LENGTH_M, RADIUS_M = 0.4, 0.0135  # the snake's
@@ -147,6 +148,42 @@ def test_bad_clouds_are_typed_errors(cloud):
     graph.set_rigid(np.eye(4))
     with pytest.raises(InvalidInputError):
         graph.track(Observation(cloud, None, V[: len(cloud)], np.ones(len(cloud)), None))
+
+
+@pytest.mark.parametrize("field", ["normals", "canonical_m", "mass", "chroma"])
+def test_a_non_finite_or_misshapen_input_beside_the_cloud_is_a_typed_error(field):
+    # The compiled kernels do not check bounds: a NaN canonical coordinate's k-d tree query returns an index past
+    # the nodes, which must be refused before it reaches them (it crashed the process).
+    V, N, s = _tube(256)
+    graph = DeformationGraph(V, N, replace(DeformConfig(), nodes=12))
+    graph.set_rigid(np.eye(4))
+    good = Observation(V, N, V, np.ones(len(V)), chromaticity(_bands(s)))
+    for bad in (np.full_like(getattr(good, field), np.nan), getattr(good, field)[:-1]):
+        with pytest.raises(InvalidInputError):
+            graph.track(replace(good, **{field: bad}))
+    graph.track(good)  # the same frame, well-formed
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 10_000))
+def test_the_compiled_blend_and_skinning_are_the_linear_blend_written_out(seed):
+    rng = np.random.default_rng(seed)
+    K, n, k = 9, 40, 4
+    R = Rotation.random(K, random_state=seed).as_matrix()
+    t, g, centres = (rng.normal(0, 0.1, (K, 3)) for _ in range(3))
+    x, normals = rng.normal(0, 0.1, (n, 3)), Rotation.random(n, random_state=seed + 1).apply([0.0, 0.0, 1.0])
+    nodes = np.stack([rng.choice(K, k, replace=False) for _ in range(n)])
+    w = rng.random((n, k))
+    w /= w.sum(axis=1, keepdims=True)
+    y, arm = blend(x, nodes, w, R, g, centres)
+    want_arm = np.einsum("nkij,nkj->nki", R[nodes], x[:, None, :] - g[nodes])
+    np.testing.assert_allclose(arm, want_arm, atol=1e-14)
+    np.testing.assert_allclose(y, (w[..., None] * (want_arm + centres[nodes])).sum(axis=1), atol=1e-14)
+    V, Nd = skin(x, normals, nodes, w, R, t)
+    A = (w[..., None, None] * R[nodes]).sum(axis=1)
+    np.testing.assert_allclose(V, np.einsum("nij,nj->ni", A, x) + (w[..., None] * t[nodes]).sum(axis=1), atol=1e-14)
+    n_want = np.einsum("nij,nj->ni", A, normals)
+    np.testing.assert_allclose(Nd, n_want / np.linalg.norm(n_want, axis=1, keepdims=True), atol=1e-12)
 
 
 def _snake_scene():

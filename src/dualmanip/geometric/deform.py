@@ -32,11 +32,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from pykdtree.kdtree import KDTree
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg.lapack import dpotrf, dpotrs
 from scipy.spatial.transform import Rotation
 
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.blas import one_blas_thread
+from dualmanip.geometric.deform_kernels import add_dense_rows, add_point_rows, blend, skin
 from dualmanip.geometric.template import farthest_point_indices
 from dualmanip.types import FloatArray
 
@@ -131,15 +132,13 @@ class DeformationGraph:
 
     def __init__(self, points_m: FloatArray, normals: FloatArray, cfg: DeformConfig = DeformConfig()) -> None:
         self.cfg = cfg
-        self.V = np.asarray(points_m, np.float64)
-        self.N = np.asarray(normals, np.float64)
+        self.V = np.ascontiguousarray(points_m, np.float64)
+        self.N = np.ascontiguousarray(normals, np.float64)
         k = min(cfg.nodes, len(self.V))
         self.g = self.V[farthest_point_indices(self.V, k)]
         self.K = k
         self._node_tree = KDTree(np.ascontiguousarray(self.g))  # the nodes' rest positions: once per object
         self.skin_nodes, self.skin_w = _skin(self.V, self._node_tree, min(cfg.skin_neighbours, k - 1))
-        self.W = np.zeros((len(self.V), k))  # dense blend weights (M, K): the blend is one matrix product
-        np.put_along_axis(self.W, self.skin_nodes, self.skin_w, axis=1)
         _, i = KDTree(self.g).query(self.g, k=min(cfg.graph_neighbours, k - 1) + 1)
         i = i.reshape(k, -1)[:, 1:]
         self.edges = np.stack([np.repeat(np.arange(k), i.shape[1]), i.ravel()], axis=1).astype(np.int64)
@@ -161,19 +160,14 @@ class DeformationGraph:
 
     def deformed(self) -> tuple[FloatArray, FloatArray]:
         """The template's points (M, 3) and normals (M, 3) under the current fit (world)."""
-        A = (self.W @ self.R.reshape(self.K, 9)).reshape(-1, 3, 3)
-        V = np.einsum("nij,nj->ni", A, self.V) + self.W @ self.t
-        n = np.einsum("nij,nj->ni", A, self.N)
-        return V, n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        return skin(self.V, self.N, self.skin_nodes, self.skin_w, _real(self.R), _real(self.t))
 
     def _place(
         self, x: FloatArray, nodes: np.ndarray, w: FloatArray, centres: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         """Blended positions (n, 3) of template-frame points ``x`` and their per-node lever arms (n, k, 3)
         about the nodes' ``centres`` (:meth:`centres`), R_k (x − g_k)."""
-        arm = np.einsum("nkij,nkj->nki", self.R[nodes], x[:, None, :] - self.g[nodes])
-        y = arm + centres[nodes]
-        return (w[..., None] * y).sum(axis=1), arm
+        return blend(_real(x), _index(nodes, self.K), _real(w), _real(self.R), _real(self.g), _real(centres))
 
     def anchor(self, points_world_m: FloatArray) -> Anchors:
         """Fix world points (P, 3) in the template's frame under the current fit: each takes the blend of its
@@ -214,7 +208,7 @@ class DeformationGraph:
         """A fit from scratch (the network's rigid pose, its correspondences, then the surface and, when the
         grasp captured them, its colours) for a frame the last fit no longer explains. The anchors and the
         captured colours live in the template's frame, so they stay valid."""
-        _check(obs.points_m)
+        _check(obs)
         self.set_rigid(T_world_tmpl)
         f = self._strided(obs)
         with one_blas_thread():
@@ -226,7 +220,7 @@ class DeformationGraph:
     def track(self, obs: Observation) -> None:
         """This frame's fit, from the last frame's: ``iterations`` steps, and more (up to ``max_iterations``)
         while a step still moves the template more than ``converged_m`` — a fast motion."""
-        _check(obs.points_m)
+        _check(obs)
         f = self._strided(obs)
         with one_blas_thread():
             for k in range(max(self.cfg.iterations, self.cfg.max_iterations)):
@@ -289,11 +283,12 @@ class DeformationGraph:
         blocks.append(self._rigidity_block(c))
         H, g = _normal_equations(blocks, K)
         H[np.diag_indices_from(H)] += cfg.damping
-        try:  # positive definite (damped) unless the rows are not finite
-            x = -cho_solve(cho_factor(H, check_finite=False), g, check_finite=False).reshape(K, 6)
-        except np.linalg.LinAlgError as exc:
-            raise InvalidInputError("the deformation fit's normal equations are singular or not finite") from exc
-        if not np.isfinite(x).all():
+        # Positive definite (damped) unless the rows are not finite. LAPACK's own Cholesky and solve: SciPy's
+        # cho_factor / cho_solve wrappers cost 0.07 ms more a step at 144 x 144.
+        L, info = dpotrf(H, lower=1, clean=0)
+        x, solved = dpotrs(L, g, lower=1) if info == 0 else (g, -1)
+        x = -np.asarray(x).reshape(K, 6)
+        if info != 0 or solved != 0 or not np.isfinite(x).all():
             raise InvalidInputError("the deformation fit's normal equations are singular or not finite")
         dR = Rotation.from_rotvec(x[:, :3]).as_matrix()
         self.R = dR @ self.R
@@ -381,90 +376,43 @@ class _PointBlock:
     weight: float
 
 
-def _gram_to_hessian() -> FloatArray:
-    """(36, 16): a point-to-point block's 6×6 block of JᵀJ at nodes (q, p), entry (r, c) at row 6r + c, from the
-    16 sums G[α, β] = Σ_i f_iqα f_ipβ of the features f = (u, u a_x, u a_y, u a_z) at column 4α + β. With
-    J_q = u_q [−[a_q]×, I]: rotation-rotation (a_q·a_p) I − a_p a_qᵀ, rotation-translation [a_q]×,
-    translation-rotation −[a_p]×, translation-translation I."""
-    C = np.zeros((6, 6, 4, 4))
-    eps = np.zeros((3, 3, 3))  # [v]×[b, c] = −Σ_d ε_bcd v_d
-    for (i, j, k), sign in {
-        (0, 1, 2): 1,
-        (1, 2, 0): 1,
-        (2, 0, 1): 1,
-        (0, 2, 1): -1,
-        (2, 1, 0): -1,
-        (1, 0, 2): -1,
-    }.items():
-        eps[i, j, k] = sign
-    for b in range(3):
-        for c in range(3):
-            if b == c:
-                C[b, c, 1:, 1:] += np.eye(3)  # a_q · a_p
-                C[3 + b, 3 + c, 0, 0] = 1.0
-            C[b, c, 1 + c, 1 + b] -= 1.0  # (a_p a_qᵀ)[b, c] = a_p,b a_q,c
-            for d in range(3):
-                C[b, 3 + c, 1 + d, 0] -= eps[b, c, d]  # [a_q]×
-                C[3 + b, c, 0, 1 + d] += eps[b, c, d]  # −[a_p]×
-    return C.reshape(36, 16)
-
-
-_GRAM_TO_HESSIAN = _gram_to_hessian().T.copy()  # (16, 36)
-
-
 def _normal_equations(blocks: list[_Block | _PointBlock], K: int) -> tuple[FloatArray, FloatArray]:
-    """JᵀJ (6K, 6K) and Jᵀr (6K,) of the weighted rows.
-
-    Point-to-point rows (most of them: three per point for the correspondences and the colours, three per edge for
-    the stiffness) go through one Gram matrix of per-node features instead of their Jacobian: point i's rows at
-    node q are u_iq [−[a_iq]×, I] (u: blend weight, a: lever arm), so every 6×6 block of JᵀJ is a fixed linear
-    map (:data:`_GRAM_TO_HESSIAN`) of the sums Σ_i u_iq u_ip {1, a_iq, a_ip, a_iq a_ipᵀ}, the (4K × 4K) Gram
-    matrix of the features (u, u a_x, u a_y, u a_z). The plane rows (one per match) are multiplied out densely.
-    Run under :func:`one_blas_thread`. Measured on one step of a snake frame (256 correspondences, 34 colour
-    matches, 255 plane matches, 96 edges): 0.59 ms, against 1.84 ms for the former group-by-group assembly (each
-    group's outer product scattered with ``bincount``)."""
+    """JᵀJ (6K, 6K) and Jᵀr (6K,) of the weighted rows, only their non-zero node-pair blocks added (compiled:
+    :mod:`.deform_kernels`, where the cost is measured)."""
     n = 6 * K
     H, g = np.zeros((n, n)), np.zeros(n)
-    points = [b for b in blocks if isinstance(b, _PointBlock)]
-    if points:
-        Hp, gp = _gram_normal_equations(points, K)
-        H, g = H + Hp, g + gp
-    dense = [b for b in blocks if isinstance(b, _Block)]
-    if dense:
-        J, R = [], []
-        for d in dense:
-            G, a, q, _ = d.vals.shape
-            j = np.zeros((G, K, a, 6))
-            j[np.arange(G)[:, None], d.nodes] = d.vals.transpose(0, 2, 1, 3)
-            J.append(np.sqrt(d.weight) * j.transpose(0, 2, 1, 3).reshape(G * a, n))
-            R.append(np.sqrt(d.weight) * d.r.ravel())
-        Jt, Rt = np.concatenate(J), np.concatenate(R)
-        H, g = H + Jt.T @ Jt, g + Jt.T @ Rt
+    for b in blocks:
+        if isinstance(b, _PointBlock):
+            add_point_rows(H, g, _index(b.nodes, K), _real(b.u), _real(b.arm), _real(b.r), float(b.weight))
+        else:
+            add_dense_rows(H, g, _index(b.nodes, K), _real(b.vals), _real(b.r), float(b.weight))
     return H, g
 
 
-def _gram_normal_equations(blocks: list[_PointBlock], K: int) -> tuple[FloatArray, FloatArray]:
-    """JᵀJ and Jᵀr of point-to-point rows from the Gram matrix of their per-node features (see
-    :func:`_normal_equations`)."""
-    F, R = [], []
-    for b in blocks:
-        m = len(b.nodes)
-        f = np.zeros((m, 4, K))
-        f[np.arange(m)[:, None], :, b.nodes] = b.u[..., None] * np.concatenate(
-            [np.ones((*b.u.shape, 1)), b.arm], axis=2
-        )
-        F.append(np.sqrt(b.weight) * f.reshape(m, 4 * K))
-        R.append(np.sqrt(b.weight) * b.r)
-    Ft, Rt = np.concatenate(F), np.concatenate(R)
-    G = (Ft.T @ Ft).reshape(4, K, 4, K).transpose(1, 3, 0, 2).reshape(K * K, 16)  # [q p, α β]
-    H = (G @ _GRAM_TO_HESSIAN).reshape(K, K, 6, 6).transpose(0, 2, 1, 3).reshape(6 * K, 6 * K)
-    E = (Ft.T @ Rt).reshape(4, K, 3)  # E[α, q, d] = Σ_i f_iqα r_id
-    # Jᵀr at node q: Σ_i u_iq (a_iq × r_i) for the rotation, Σ_i u_iq r_i for the translation
-    rot = np.stack([E[2, :, 2] - E[3, :, 1], E[3, :, 0] - E[1, :, 2], E[1, :, 1] - E[2, :, 0]], axis=1)
-    return H, np.concatenate([rot, E[0]], axis=1).ravel()
+def _index(a: np.ndarray, K: int) -> np.ndarray:
+    """Node indices for the compiled kernels, which do not check bounds: one signature (int64), all in [0, K)."""
+    a = np.ascontiguousarray(a, np.int64)
+    if a.size and (a.min() < 0 or a.max() >= K):
+        raise InvalidInputError(f"node index out of range [0, {K}) (a non-finite point's nearest-neighbour query?)")
+    return a
 
 
-def _check(points_m: FloatArray) -> None:
-    P = np.asarray(points_m)
+def _real(a: FloatArray) -> FloatArray:
+    return np.ascontiguousarray(a, np.float64)
+
+
+def _check(obs: Observation) -> None:
+    P = np.asarray(obs.points_m)
     if P.ndim != 2 or P.shape[1] != 3 or len(P) == 0 or not np.isfinite(P).all():
         raise InvalidInputError(f"the deformation fit needs a finite (N, 3) cloud, got shape {P.shape}")
+    for name, a, width in (
+        ("normals", obs.normals, 3),
+        ("canonical coordinates", obs.canonical_m, 3),
+        ("assignment masses", obs.mass, None),
+        ("chromaticities", obs.chroma, 2),
+    ):
+        if a is None:
+            continue
+        a = np.asarray(a)
+        if a.shape != ((len(P),) if width is None else (len(P), width)) or not np.isfinite(a).all():
+            raise InvalidInputError(f"the deformation fit needs finite {name}, one per point; got shape {a.shape}")
