@@ -63,6 +63,8 @@ def test_per_point_viewpoints_and_given_neighbours_are_honoured():
     assert ((n * (vp - pts)).sum(axis=1) >= 0).all()
     with pytest.raises(InvalidInputError, match="neighbours"):
         estimate_normals(pts, vp, neighbours=nb[:, :4])
+    with pytest.raises(InvalidInputError, match="neighbour indices"):  # the compiled scatter checks no bounds
+        estimate_normals(pts, vp, neighbours=np.where(nb == 5, len(pts), nb))
 
 
 @pytest.mark.parametrize(
@@ -71,8 +73,9 @@ def test_per_point_viewpoints_and_given_neighbours_are_honoured():
         (np.zeros((3, 3)), np.zeros(3)),
         (_cap(), np.zeros((5, 3))),
         (_cap(), np.array([0.0, np.nan, 1.0])),
+        (np.where(np.arange(1500)[:, None] == 7, np.nan, _cap()), np.zeros(3)),
     ],
-    ids=["too-few-points", "viewpoint-shape", "nan-viewpoint"],
+    ids=["too-few-points", "viewpoint-shape", "nan-viewpoint", "nan-point"],
 )
 def test_bad_normal_input_is_a_typed_error(pts, vp):
     with pytest.raises(InvalidInputError):

@@ -12,6 +12,7 @@ normals are its own (exact, outward).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from dualmanip.errors import InvalidInputError
 from dualmanip.types import FloatArray
@@ -24,45 +25,73 @@ def normal_neighbours(n_points: int) -> int:
     return int(min(n_points, max(4, round(K_NORMAL * n_points / 1024))))
 
 
+@njit(cache=True, nogil=True)
 def smallest_eigenvectors(C: FloatArray) -> FloatArray:
     """(N, 3) unit eigenvectors of the smallest eigenvalues of symmetric (N, 3, 3) matrices, in closed form:
     the eigenvalue from the trigonometric solution of the characteristic cubic, the vector as the largest
-    cross product of two rows of ``C − λI`` (written out: 3-5x faster here than batched
-    ``numpy.linalg.eigh``)."""
-    a, b, c = C[:, 0, 0], C[:, 1, 1], C[:, 2, 2]
-    d, e, f = C[:, 0, 1], C[:, 1, 2], C[:, 0, 2]
-    q = (a + b + c) / 3
-    aq, bq, cq = a - q, b - q, c - q
-    # Clamped so that p³ below stays a normal float: a zero matrix (a neighbourhood of one repeated point) then
-    # gives a zero vector, not NaN.
-    p = np.sqrt(np.maximum((aq * aq + bq * bq + cq * cq + 2 * (d * d + e * e + f * f)) / 6, 1e-200))
-    det = (aq * (bq * cq - e * e) - d * (d * cq - e * f) + f * (d * e - bq * f)) / (p * p * p)
-    lam = q + 2 * p * np.cos(np.arccos(np.clip(det / 2, -1.0, 1.0)) / 3 + 2 * np.pi / 3)
-    A, B, Cc = a - lam, b - lam, c - lam  # C − λI has rows (A, d, f), (d, B, e), (f, e, Cc)
-    cands = np.stack(
-        [
-            np.stack([d * e - f * B, f * d - A * e, A * B - d * d], 1),  # row 0 × row 1
-            np.stack([d * Cc - f * e, f * f - A * Cc, A * e - d * f], 1),  # row 0 × row 2
-            np.stack([B * Cc - e * e, e * f - d * Cc, d * e - B * f], 1),  # row 1 × row 2
-        ],
-        1,
-    )
-    size = np.einsum("nki,nki->nk", cands, cands)
-    best = size.argmax(axis=1)
-    rows = np.arange(len(C))
-    return cands[rows, best] / np.sqrt(np.maximum(size[rows, best], 1e-300))[:, None]
+    cross product of two rows of ``C − λI``. Compiled (Numba): 0.071 ms for a snake frame's 1024 matrices, against
+    0.23 ms for the same closed form as NumPy array expressions (batched ``numpy.linalg.eigh``: 3-5x more)."""
+    n = C.shape[0]
+    out = np.zeros((n, 3))
+    for i in range(n):
+        a, b, c = C[i, 0, 0], C[i, 1, 1], C[i, 2, 2]
+        d, e, f = C[i, 0, 1], C[i, 1, 2], C[i, 0, 2]
+        q = (a + b + c) / 3
+        aq, bq, cq = a - q, b - q, c - q
+        # Clamped so that p³ below stays a normal float: a zero matrix (a neighbourhood of one repeated point) then
+        # gives a zero vector, not NaN.
+        p = np.sqrt(max((aq * aq + bq * bq + cq * cq + 2 * (d * d + e * e + f * f)) / 6, 1e-200))
+        det = (aq * (bq * cq - e * e) - d * (d * cq - e * f) + f * (d * e - bq * f)) / (p * p * p)
+        lam = q + 2 * p * np.cos(np.arccos(min(max(det / 2, -1.0), 1.0)) / 3 + 2 * np.pi / 3)
+        A, B, Cc = a - lam, b - lam, c - lam  # C − λI has rows (A, d, f), (d, B, e), (f, e, Cc)
+        best, size = -1.0, 0.0
+        for u0, u1, u2 in (
+            (d * e - f * B, f * d - A * e, A * B - d * d),  # row 0 × row 1
+            (d * Cc - f * e, f * f - A * Cc, A * e - d * f),  # row 0 × row 2
+            (B * Cc - e * e, e * f - d * Cc, d * e - B * f),  # row 1 × row 2
+        ):
+            size = u0 * u0 + u1 * u1 + u2 * u2
+            if size > best:
+                best = size
+                s = np.sqrt(max(size, 1e-300))
+                out[i, 0], out[i, 1], out[i, 2] = u0 / s, u1 / s, u2 / s
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _scatter_kernel(pts: FloatArray, neighbours: np.ndarray) -> FloatArray:
+    n, k = neighbours.shape
+    out = np.empty((n, 3, 3))
+    for i in range(n):
+        sx = sy = sz = xx = yy = zz = xy = yz = xz = 0.0
+        for a in range(k):
+            j = neighbours[i, a]
+            x, y, z = pts[j, 0] - pts[i, 0], pts[j, 1] - pts[i, 1], pts[j, 2] - pts[i, 2]  # about the point
+            sx += x
+            sy += y
+            sz += z
+            xx += x * x
+            yy += y * y
+            zz += z * z
+            xy += x * y
+            yz += y * z
+            xz += x * z
+        out[i, 0, 0], out[i, 1, 1], out[i, 2, 2] = xx - sx * sx / k, yy - sy * sy / k, zz - sz * sz / k
+        out[i, 0, 1] = out[i, 1, 0] = xy - sx * sy / k
+        out[i, 1, 2] = out[i, 2, 1] = yz - sy * sz / k
+        out[i, 0, 2] = out[i, 2, 0] = xz - sx * sz / k
+    return out
 
 
 def _scatter(pts: FloatArray, neighbours: np.ndarray) -> FloatArray:
     """(N, 3, 3) scatter matrices of each point's neighbourhood ``neighbours`` (N, k), about the neighbourhood's
-    mean, from coordinate planes: six products of (N, k) arrays instead of N batched 3 x k by k x 3 products
-    (0.37 ms against 0.87 ms for the snake's 1024 points and k = 12; the same to 1e-16 relative)."""
-    k = neighbours.shape[1]
-    x, y, z = (c[neighbours] - c[:, None] for c in np.ascontiguousarray(pts.T))  # (N, k) each, about the point
-    sx, sy, sz = x.sum(axis=1), y.sum(axis=1), z.sum(axis=1)
-    xx, yy, zz = (x * x).sum(1) - sx * sx / k, (y * y).sum(1) - sy * sy / k, (z * z).sum(1) - sz * sz / k
-    xy, yz, xz = (x * y).sum(1) - sx * sy / k, (y * z).sum(1) - sy * sz / k, (x * z).sum(1) - sx * sz / k
-    return np.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], axis=1).reshape(-1, 3, 3)
+    mean, each neighbour taken about the point first. Compiled (Numba): 0.044 ms for a snake frame's 1024 points and
+    k = 12, against 0.33 ms for six products of (N, k) coordinate planes in NumPy (0.87 ms for batched 3 x k by
+    k x 3 products)."""
+    nb = np.ascontiguousarray(neighbours, np.int64)
+    if nb.size and (nb.min() < 0 or nb.max() >= len(pts)):  # the kernel does not check bounds
+        raise InvalidInputError(f"neighbour indices must lie in [0, {len(pts)}) (a non-finite point's query?)")
+    return _scatter_kernel(np.ascontiguousarray(pts, np.float64), nb)
 
 
 def estimate_normals(
