@@ -443,3 +443,13 @@ def test_corr_eval_scores_a_picked_observed_point_denoised_and_any_other_predict
     scored = _scored(frame, pred)
     np.testing.assert_array_equal(scored[0], clean[7])
     np.testing.assert_array_equal(scored[1:], pred[1:])
+
+
+def test_corr_eval_reports_the_share_of_frames_passed_on_and_their_wrong_contacts():
+    from dualmanip.geometric.evaluate import _routed
+
+    r = _routed([True, False, True], [0.001, 0.03, 0.002, 0.025])  # two passed frames' contacts
+    assert r["passed_pct"] == 66.7
+    assert r["passed_over_2cm_pct"] == 50.0
+    assert r["passed"]["n_contacts"] == 4
+    assert _routed([False], [])["passed_over_2cm_pct"] == 0.0  # nothing passed: nothing wrong passed

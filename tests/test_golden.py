@@ -175,6 +175,31 @@ def test_part_rigid_readout_refines_on_the_grasped_part_only():
     assert path.part is None
 
 
+@pytest.mark.parametrize("gate", [0.15, None], ids=["gated", "ungated"])
+def test_a_frame_that_barely_sees_the_grasped_part_is_not_passed_on(gate):
+    """The toy grasped on its torso, then a frame that sees the rest of the figure but under a tenth of the torso:
+    a part seen that little is fitted confidently and wrongly (the toy's dev episodes), so the frame is refused
+    with its reason — unless the check is off (`min_part_coverage=None`)."""
+    from dualmanip.geometric.transfer import contacts_from_grasp
+
+    ck = load_checkpoint(CHECKPOINT_DIR / "ultraman_toy.pt")
+    pts, c = ck.template.points_m, ck.template.center_m
+    T_grasp = T_KNOWN @ make_T(np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]]), c)
+    source = transform_points(T_KNOWN, pts)
+    contacts = contacts_from_grasp(T_grasp, source)
+    path = GeometricPath(ck, TrackerConfig(min_part_coverage=gate), seed=0)
+    path.set_grasp(source, T_grasp, contacts)
+    assert path.part is not None
+    torso = np.flatnonzero(path.part.mask)
+    hidden = np.setdiff1d(torso, torso[:: len(torso) // max(1, len(torso) // 12)][:12])  # 12 torso points stay
+    res = path.update(np.delete(source, hidden, axis=0))
+    if gate is None:
+        assert res.ok, res.reason
+    else:
+        assert not res.ok and "grasped part" in res.reason
+        assert res.contacts_world_m is not None  # what it would have done, for recordings
+
+
 def test_part_rigid_seeds_the_part_fit_with_a_shorter_whole_fit():
     toy, block = (load_checkpoint(CHECKPOINT_DIR / f"{n}.pt") for n in ("ultraman_toy", "block_fish"))
     assert GeometricPath(toy).transfer == "part-rigid" and GeometricPath(toy).refiner.cfg.iterations == 3

@@ -242,6 +242,10 @@ def evaluate(
     floor: list[float] = []  # the truth's distance to the nearest observed point (see the report's key)
     floor_untwisted: list[float] = []
     times: dict[str, list[float]] = {k: [] for k in errors}
+    # The tracker's own routing: which target frames it passed on (``TransferResult.ok``: confident, residual small)
+    # and the errors of those frames' contacts — a wrong contact passed on is one a robot would act on.
+    passed: dict[str, list[bool]] = {k: [] for k in paths}
+    passed_errors: dict[str, list[float]] = {k: [] for k in paths}
 
     def score(name: str, pred: np.ndarray, frame: Frame, truth: np.ndarray, truth_u: np.ndarray) -> None:
         """``pred`` (2, 3) against the strict truth and the twist-free one (one scoring rule, `_scored`)."""
@@ -263,6 +267,9 @@ def evaluate(
                 times[name].append(dt)
                 pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
                 score(name, pred, frame, truth, truth_u)
+                passed[name].append(res.ok)
+                if res.ok:
+                    passed_errors[name] += errors[name][-2:]
         if not baselines:
             continue
         # ICP tracks frame to frame (warm-started, as a rigid tracker would run); CPD registers the source
@@ -294,6 +301,7 @@ def evaluate(
         # network's observed-only read-out) has at least this much error.
         "visibility_floor": _stats(floor),
         "methods": {k: _stats(errors[k], times[k]) for k in errors if errors[k]},
+        "routed": {k: _routed(passed[k], passed_errors[k]) for k in paths if passed[k]},
         **({"twist_free": _twist_free(floor_untwisted, untwisted)} if _has_axisymmetric_parts(task) else {}),
     }
 
@@ -312,6 +320,17 @@ def _stats(errors_m: list[float], times_s: list[float] | None = None) -> dict[st
     if times_s is not None:
         out["ms_per_frame"] = round(1e3 * float(np.median(times_s)), 1) if times_s else float("nan")
     return out
+
+
+def _routed(passed: list[bool], errors_m: list[float]) -> dict[str, object]:
+    """The share of target frames the tracker passed on, and the errors of their contacts: all of them, and the
+    share over 2 cm (a confident wrong grasp)."""
+    a = np.asarray(errors_m)
+    return {
+        "passed_pct": round(100 * float(np.mean(passed)), 1),
+        "passed": _stats(errors_m),
+        "passed_over_2cm_pct": round(100 * float(np.mean(a > 0.02)), 1) if len(a) else 0.0,
+    }
 
 
 def _has_axisymmetric_parts(task: str) -> bool:

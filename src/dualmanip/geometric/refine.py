@@ -143,6 +143,15 @@ class PartRefiner:
         self.whole, self.mask, self.margin_m = whole, np.asarray(part_mask, bool), margin_m
         self.part = TemplateRefiner(whole.points[self.mask], whole.normals[self.mask], whole.scale_m, cfg)
 
+    def coverage(self, T_world_norm: FloatArray, cloud_world_m: FloatArray, radius_m: float) -> float:
+        """The share of the part's template points, posed by ``T_world_norm``, that have an observed point within
+        ``radius_m``: how much of the part this frame sees."""
+        part_world = transform_points(np.asarray(T_world_norm, np.float64), self.part.points)
+        d, _ = KDTree(np.ascontiguousarray(cloud_world_m, np.float64)).query(
+            part_world, k=1, distance_upper_bound=radius_m
+        )
+        return float(np.mean(d < radius_m))
+
     def fit(self, whole: RefinedPose, cloud_world_m: FloatArray) -> RefinedPose:
         """The part's refined pose from the whole template's fit ``whole`` of the same cloud; ``whole`` itself
         when too few observed points belong to the part (it is hidden on this frame). The part's points are

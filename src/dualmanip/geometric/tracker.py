@@ -103,6 +103,18 @@ class TrackerConfig:
     # scored by corr-eval's earlier rule, which moved predictions within 15 mm of the cloud onto it.)
     part_refine: RefineConfig = field(default_factory=RefineConfig)
     part_margin_m: float = 0.02
+    # "part-rigid": a frame is passed on only when at least this share of the grasped part's template points has an
+    # observed point within `part_coverage_radius_m` under the refined pose (None: no such check). A part seen this
+    # little is fitted confidently and wrongly: on the toy's dev episodes (seeds 100-131) every passed single-change
+    # frame with a contact over 2 cm off (seeds 107 and 113: 5 of 128 contacts, 20-75 mm, confidence 0.73-0.77) had
+    # 0.106-0.122 of its torso seen, and every frame under 5 mm 0.21 or more. At 0.15 those frames are refused (none
+    # passed over 2 cm; 92 % of frames passed, one good frame refused); continuous, 98 % passed, one good frame
+    # refused, and its 7 contacts over 2 cm (seeds 100, 103, 125, 129: coverage 0.22-0.37) are not caught
+    # (`results/dm_s17/dev_routed.py`). Confirmed on corr-eval's 8 seeds: continuous, 2 of 32 frames refused, one
+    # with both contacts 22-24 mm off (coverage 0.144) and one good (contacts over 2 cm passed: 3 -> 1 of 64);
+    # single-change, none refused (its two wrong contacts, seed 1006, have 0.24-0.26 of the torso seen).
+    min_part_coverage: float | None = 0.15
+    part_coverage_radius_m: float = 0.005
     # "part-rigid": iterations of the whole template's refinement, which only seeds the part's (None: those of
     # `refine`). Three, measured on corr-eval's toy frames (8 seeds; median / p90 mm): single-change 3.7 / 16.5
     # against 4.0 / 16.5 with five, continuous 4.6 / 22.0 against 4.8 / 22.4 — within noise — for about 0.6 ms
@@ -560,6 +572,7 @@ class GeometricPath:
         t1 = time.perf_counter()
         self.last_canonical = canonical_coords(corr, self.template.points_m)
         assert self.z_s is not None
+        coverage: float | None = None  # "part-rigid": the share of the grasped part seen (`min_part_coverage`)
         if self.transfer == "local-rigid":
             fits_t = [self._local_fit(corr, self.last_canonical, z) for z in self.z_s]
             contacts, seen = transfer_contacts_local(self.fits_s, self.source.contacts_world_m, fits_t)
@@ -601,6 +614,8 @@ class GeometricPath:
             # After a heading search the refinement starts afresh: the search's jump corrects the network's pose, it
             # is not the object's motion.
             T_world_norm, rms_m = self._rigid_pose(corr, fresh="reinitialised" in timing)
+            if self.part is not None and self.cfg.min_part_coverage is not None:
+                coverage = self.part.coverage(T_world_norm, corr.points_m, self.cfg.part_coverage_radius_m)
             contacts = transform_points(T_world_norm @ self._T_norm_world_s, self.source.contacts_world_m)
             cos = np.full(len(contacts), self._fit_confidence(rms_m))
             mass = 1.0
@@ -650,6 +665,18 @@ class GeometricPath:
             return TransferResult(
                 False,
                 f"correspondence residual {1e3 * corr.residual_m:.1f} mm too large",
+                T,
+                contacts,
+                confidence,
+                corr.residual_m,
+                n_vis,
+                timing,
+                from_template,
+            )
+        if coverage is not None and self.cfg.min_part_coverage is not None and coverage < self.cfg.min_part_coverage:
+            return TransferResult(
+                False,
+                f"grasped part {100 * coverage:.0f} % seen (need {100 * self.cfg.min_part_coverage:.0f} %)",
                 T,
                 contacts,
                 confidence,
