@@ -661,43 +661,17 @@ class GeometricPath:
             )
         if corr.residual_m <= self.cfg.max_residual_m:
             self.T_world_norm = corr.T_world_norm  # the pose is trusted even when a contact is not
+        # The first check that fails says why the frame is not passed on; the grasp it would have given is kept.
+        why = None
         if corr.residual_m > self.cfg.max_residual_m:
-            return TransferResult(
-                False,
-                f"correspondence residual {1e3 * corr.residual_m:.1f} mm too large",
-                T,
-                contacts,
-                confidence,
-                corr.residual_m,
-                n_vis,
-                timing,
-                from_template,
-            )
-        if coverage is not None and self.cfg.min_part_coverage is not None and coverage < self.cfg.min_part_coverage:
-            return TransferResult(
-                False,
-                f"grasped part {100 * coverage:.0f} % seen (need {100 * self.cfg.min_part_coverage:.0f} %)",
-                T,
-                contacts,
-                confidence,
-                corr.residual_m,
-                n_vis,
-                timing,
-                from_template,
-            )
-        if confidence < self.cfg.min_confidence:
-            return TransferResult(
-                False,
-                f"correspondence confidence {confidence:.2f} below {self.cfg.min_confidence}",
-                T,
-                contacts,
-                confidence,
-                corr.residual_m,
-                n_vis,
-                timing,
-                from_template,
-            )
-        return TransferResult(True, "ok", T, contacts, confidence, corr.residual_m, n_vis, timing, from_template)
+            why = f"correspondence residual {1e3 * corr.residual_m:.1f} mm too large"
+        elif coverage is not None and self.cfg.min_part_coverage is not None and coverage < self.cfg.min_part_coverage:
+            why = f"grasped part {100 * coverage:.0f} % seen (need {100 * self.cfg.min_part_coverage:.0f} %)"
+        elif confidence < self.cfg.min_confidence:
+            why = f"correspondence confidence {confidence:.2f} below {self.cfg.min_confidence}"
+        return TransferResult(
+            why is None, why or "ok", T, contacts, confidence, corr.residual_m, n_vis, timing, from_template
+        )
 
 
 def _resolve_transfer(mode: str, ck: Checkpoint) -> str:
