@@ -21,5 +21,17 @@ if variant == "nogate":  # the dataclass's own default, replaced before any conf
     assert tracker.TrackerConfig().min_part_coverage is None
 from dualmanip.cli import main  # noqa: E402
 
-sys.argv = ["dualmanip", "bench", "--task", "toy-positioning", "--method", "dualmanip", "--workers", "1", "--out", out, *rest]
+sys.argv = [
+    "dualmanip",
+    "bench",
+    "--task",
+    "toy-positioning",
+    "--method",
+    "dualmanip",
+    "--workers",
+    "1",
+    "--out",
+    out,
+    *rest,
+]
 main()
