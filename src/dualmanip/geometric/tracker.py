@@ -112,7 +112,8 @@ class TrackerConfig:
     # refused, and its 7 contacts over 2 cm (seeds 100, 103, 125, 129: coverage 0.22-0.37) are not caught
     # (`results/dm_s17/dev_routed.py`). Confirmed on corr-eval's 8 seeds: continuous, 2 of 32 frames refused, one
     # with both contacts 22-24 mm off (coverage 0.144) and one good (contacts over 2 cm passed: 3 -> 1 of 64);
-    # single-change, none refused (its two wrong contacts, seed 1006, have 0.24-0.26 of the torso seen).
+    # single-change, none refused (its two wrong contacts, seed 1006, have 0.24-0.26 of the torso seen). The check
+    # costs 0.17 ms a toy frame (a k-d tree of the 1024-point cloud, queried by the torso's 278 points).
     min_part_coverage: float | None = 0.15
     part_coverage_radius_m: float = 0.005
     # "part-rigid": iterations of the whole template's refinement, which only seeds the part's (None: those of
