@@ -91,9 +91,13 @@ def chromaticity(rgb: np.ndarray) -> FloatArray:
 
 def _skin(x: FloatArray, nodes: KDTree, k: int) -> tuple[np.ndarray, FloatArray]:
     """The ``k`` nodes nearest to each point (N, k) and their weights (N, k), (1 − d/d_{k+1})² normalised;
-    ``nodes``: a k-d tree of the nodes' rest positions."""
+    ``nodes``: a k-d tree of the nodes' rest positions. These are the node indices the compiled kernels take
+    (besides the graph's edges, valid by construction), and the kernels check no bounds: an index past the nodes
+    (a non-finite point's query) is refused here, once per frame, not in every kernel call."""
     d, i = nodes.query(np.ascontiguousarray(x, np.float64), k=k + 1)
     d, i = d.reshape(len(d), k + 1), i.reshape(len(i), k + 1)
+    if i.size and i.max() >= nodes.n:
+        raise InvalidInputError(f"a point has no nearest node among {nodes.n} (a non-finite point?)")
     w = np.maximum(0.0, 1.0 - d[:, :k] / np.maximum(d[:, k:], 1e-12)) ** 2 + 1e-9
     return i[:, :k].astype(np.int64), w / w.sum(axis=1, keepdims=True)
 
@@ -167,7 +171,7 @@ class DeformationGraph:
     ) -> tuple[FloatArray, FloatArray]:
         """Blended positions (n, 3) of template-frame points ``x`` and their per-node lever arms (n, k, 3)
         about the nodes' ``centres`` (:meth:`centres`), R_k (x − g_k)."""
-        return blend(_real(x), _index(nodes, self.K), _real(w), _real(self.R), _real(self.g), _real(centres))
+        return blend(_real(x), _index(nodes), _real(w), _real(self.R), _real(self.g), _real(centres))
 
     def anchor(self, points_world_m: FloatArray) -> Anchors:
         """Fix world points (P, 3) in the template's frame under the current fit: each takes the blend of its
@@ -383,18 +387,16 @@ def _normal_equations(blocks: list[_Block | _PointBlock], K: int) -> tuple[Float
     H, g = np.zeros((n, n)), np.zeros(n)
     for b in blocks:
         if isinstance(b, _PointBlock):
-            add_point_rows(H, g, _index(b.nodes, K), _real(b.u), _real(b.arm), _real(b.r), float(b.weight))
+            add_point_rows(H, g, _index(b.nodes), _real(b.u), _real(b.arm), _real(b.r), float(b.weight))
         else:
-            add_dense_rows(H, g, _index(b.nodes, K), _real(b.vals), _real(b.r), float(b.weight))
+            add_dense_rows(H, g, _index(b.nodes), _real(b.vals), _real(b.r), float(b.weight))
     return H, g
 
 
-def _index(a: np.ndarray, K: int) -> np.ndarray:
-    """Node indices for the compiled kernels, which do not check bounds: one signature (int64), all in [0, K)."""
-    a = np.ascontiguousarray(a, np.int64)
-    if a.size and (a.min() < 0 or a.max() >= K):
-        raise InvalidInputError(f"node index out of range [0, {K}) (a non-finite point's nearest-neighbour query?)")
-    return a
+def _index(a: np.ndarray) -> np.ndarray:
+    """Node indices as the compiled kernels take them (one signature: int64); their bounds are checked where they
+    are made (:func:`_skin`)."""
+    return np.ascontiguousarray(a, np.int64)
 
 
 def _real(a: FloatArray) -> FloatArray:

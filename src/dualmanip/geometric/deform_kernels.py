@@ -11,7 +11,7 @@ compiled: the normal equations 1.41 against 0.17 ms, the blend of 256 points 0.0
 template's 1024 points and normals 0.108 against 0.024 ms; the same to 1e-14 (a whole step's nodes to 9e-15 m).
 
 ``cache=True``: compiled once per machine (about 2.5 s), then loaded from Numba's cache (0.25 s, at the grasp's
-first fit). The kernels do not check bounds: their callers (:mod:`.deform`) check the node indices.
+first fit). The kernels do not check bounds: :mod:`.deform` checks the node indices where it makes them (``_skin``).
 """
 
 from __future__ import annotations
