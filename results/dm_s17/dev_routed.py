@@ -20,12 +20,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from pykdtree.kdtree import KDTree
 
 from dualmanip.geometric.checkpoint import default_path, load_checkpoint
 from dualmanip.geometric.evaluate import make_sequences, track
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
-from dualmanip.sim.geometry import transform_points
 
 _spec = importlib.util.spec_from_file_location(
     "dev_variant", Path(__file__).resolve().parents[1] / "dm_s14_scoring" / "dev_variant.py"
@@ -43,10 +41,7 @@ def frames(seqs: list) -> list[tuple[int, bool, float, float, np.ndarray]]:
 
     def recorded(corr, *, fresh=False):
         T_world_norm, rms_m = rigid_pose(corr, fresh=fresh)
-        cov[0] = 1.0
-        if path.part is not None:
-            part_m = transform_points(T_world_norm, path.refiner.points[path.part.mask])
-            cov[0] = float((KDTree(np.ascontiguousarray(corr.points_m)).query(part_m)[0] < 0.005).mean())
+        cov[0] = 1.0 if path.part is None else path.part.coverage(T_world_norm, corr.points_m, 0.005)
         return T_world_norm, rms_m
 
     path._rigid_pose = recorded
