@@ -3,9 +3,9 @@
 A cube texture on a primitive geom is looked up by direction in the geom's own frame, so a face of the cube
 paints one side of the geom: on a capsule along its local z, the ``R`` face (+x) covers the middle of the
 cylinder's +x side, and a strip across that face's rows a narrow stripe along the capsule's axis
-(``snake-placement`` draws the snake's dorsal stripe so). The image is
-one PNG in MuJoCo's ``gridsize="3 4"`` layout (:data:`GRID_LAYOUT`), passed to the model compiler as an
-in-memory asset (``SceneExtras.files``): nothing is read from or written to disk.
+(``snake-placement`` draws the snake's dorsal stripes so). The image is one PNG in MuJoCo's ``gridsize="3 4"``
+layout (:data:`GRID_LAYOUT`), passed to the model compiler as an in-memory asset (``SceneExtras.files``):
+nothing is read from or written to disk.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def cube_texture_png(
     """PNG bytes of a cube texture: every face ``base_rgb``, but for a centred strip of rows on each face named in
     ``stripes`` (``{"R": (rgb, width)}``, ``width`` the strip's share of the face, 1 = the whole face), with a
     seeded ``mark_fraction`` of pixels ``mark_rgb`` (a fabric-like speckle, as MuJoCo's ``mark="random"``).
-    Colours are linear 0-1 RGB."""
+    Colours are RGB in 0-1."""
     import cv2
 
     stripes = dict(stripes or {})

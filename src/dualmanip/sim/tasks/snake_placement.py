@@ -1,8 +1,8 @@
 """snake-placement — "put a soft snake into a bowl".
 
 Task description
-    A soft plush toy snake (40 cm long, 2.7 cm thick, 90 g; green and yellow bands, a red-brown dorsal stripe,
-    tapered tail, eyes)
+    A soft plush toy snake (40 cm long, 2.7 cm thick, 90 g; green and yellow bands with a red-brown or
+    blue dorsal stripe on each, tapered tail, eyes)
     lies curved on the table; the robot pinches it at the middle, lifts it (both halves dangle) and lowers
     it into a wide flared bowl (radius 11 cm at the floor, 13.3 cm inside the rim, 7 cm tall), where it piles.
     The snake is a chain of 13 capsules on ball joints (MuJoCo 4 has no ``<composite>``); the root body
@@ -58,14 +58,15 @@ JOINT_ATTRS = 'stiffness="0.005" damping="0.005" armature="2e-6"'
 SEGS = tuple(f"snake_seg{i}" for i in range(N_SEG))
 JOINTS = {i: f"snake_j{i}" for i in range(N_SEG) if i != MID}
 HEAD = SEGS[0]
-# Colours (linear RGB). The bands alternate by segment; the red-brown dorsal stripe (a quarter of the
-# circumference on the back of every segment) makes a segment's spin about its own axis visible: without it
-# the snake looks the same however each capsule has rolled, and no camera can tell where its material went.
+# Colours (RGB, 0-1). The bands alternate by segment. The dorsal stripes (over the middle of every segment's back,
+# in a colour of their own per band) make a segment's spin about its own axis visible: without them the snake
+# looks the same however each capsule has rolled, and no camera can tell where its material went. Two stripe
+# colours, not one: with one red-brown stripe on every segment a dev episode's fit slid by two segments.
 GREEN_RGB = (0.2, 0.6, 0.15)
 YELLOW_RGB = (0.95, 0.85, 0.2)
 GREEN_STRIPE_RGB = (0.55, 0.14, 0.1)  # red-brown
 YELLOW_STRIPE_RGB = (0.15, 0.25, 0.7)  # blue
-STRIPE_WIDTH = 1 / 3  # of the cube face: about 50 degrees of the circumference, over the middle of each segment
+STRIPE_WIDTH = 1 / 3  # of the cube face: 2 atan(1/3), about 37 degrees of the circumference
 BOWL_RADIUS_M = 0.11  # floor radius
 BOWL_HEIGHT_M = 0.07
 BOWL_FLARE_RAD = 0.35
@@ -177,7 +178,7 @@ class SnakePlacement(Task):
                         Region("head", "the snake's head, with its eyes", SEGS[:2]),
                         Region("tail", "the snake's thin tail end", SEGS[-2:]),
                     ),
-                    "a soft, floppy plush toy snake with green and yellow bands and a red-brown stripe along its back",
+                    "a soft, floppy plush toy snake with green and yellow bands and stripes along its back",
                     axisymmetric_bodies=SEGS[1:],  # the head carries its eyes
                 ),
                 ObjectEntry(
