@@ -2,7 +2,11 @@
 # run from a worktree of each revision with PYTHONPATH=WORKTREE/src:
 #     MUJOCO_GL=egl python results/dm_s18/diag/loop_updates.py single-change 0 6
 # Per episode: success, updates, deform refits, median confidence, and why frames were refused.
-import sys, collections, numpy as np
+import collections
+import sys
+
+import numpy as np
+
 from dualmanip.geometric import tracker as tr
 from dualmanip.methods.registry import get_method
 from dualmanip.runtime.episode import run_episode
