@@ -41,7 +41,7 @@ def frames(seqs: list) -> list[tuple[int, bool, float, float, np.ndarray]]:
 
     def recorded(corr, *, fresh=False):
         T_world_norm, rms_m = rigid_pose(corr, fresh=fresh)
-        cov[0] = 1.0 if path.part is None else path.part.coverage(T_world_norm, corr.points_m, 0.005)
+        cov[0] = 1.0 if path.part is None else path.part.coverage(T_world_norm, corr.points_tree, 0.005)
         return T_world_norm, rms_m
 
     path._rigid_pose = recorded

@@ -7,20 +7,14 @@ the source grasp's (straight down), and between its closing axis and the table p
 
 from __future__ import annotations
 
-import importlib.util
 import sys
-from pathlib import Path
 
+import dev_snake as ds  # beside this script: its directory is on the path when it is run as a script
 import numpy as np
 
 from dualmanip.geometric.checkpoint import default_path, load_checkpoint
 from dualmanip.geometric.evaluate import track
 from dualmanip.geometric.tracker import GeometricPath
-
-_spec = importlib.util.spec_from_file_location("dev_snake", Path(__file__).resolve().parent / "dev_snake.py")
-assert _spec is not None and _spec.loader is not None
-ds = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(ds)
 
 
 def main() -> None:

@@ -143,13 +143,12 @@ class PartRefiner:
         self.whole, self.mask, self.margin_m = whole, np.asarray(part_mask, bool), margin_m
         self.part = TemplateRefiner(whole.points[self.mask], whole.normals[self.mask], whole.scale_m, cfg)
 
-    def coverage(self, T_world_norm: FloatArray, cloud_world_m: FloatArray, radius_m: float) -> float:
+    def coverage(self, T_world_norm: FloatArray, cloud_tree: KDTree, radius_m: float) -> float:
         """The share of the part's template points, posed by ``T_world_norm``, that have an observed point within
-        ``radius_m``: how much of the part this frame sees."""
+        ``radius_m`` (``cloud_tree``: a k-d tree of the observed cloud, world): how much of the part this frame
+        sees."""
         part_world = transform_points(np.asarray(T_world_norm, np.float64), self.part.points)
-        d, _ = KDTree(np.ascontiguousarray(cloud_world_m, np.float64)).query(
-            part_world, k=1, distance_upper_bound=radius_m
-        )
+        d, _ = cloud_tree.query(part_world, k=1, distance_upper_bound=radius_m)
         return float(np.mean(d < radius_m))
 
     def fit(self, whole: RefinedPose, cloud_world_m: FloatArray) -> RefinedPose:

@@ -113,7 +113,9 @@ class TrackerConfig:
     # (`results/dm_s17/dev_routed.py`). Confirmed on corr-eval's 8 seeds: continuous, 2 of 32 frames refused, one
     # with both contacts 22-24 mm off (coverage 0.144) and one good (contacts over 2 cm passed: 3 -> 1 of 64);
     # single-change, none refused (its two wrong contacts, seed 1006, have 0.24-0.26 of the torso seen). The check
-    # costs 0.17 ms a toy frame (a k-d tree of the 1024-point cloud, queried by the torso's 278 points).
+    # cost 0.17 ms a toy frame in session 17, building a k-d tree of the 1024-point cloud and querying it with the
+    # torso's points; it now queries pre-processing's own tree (`Correspondence.points_tree`): 0.085 -> 0.055 ms
+    # (min of 7 x 300 calls, session 18, the same coverage to the bit).
     min_part_coverage: float | None = 0.15
     part_coverage_radius_m: float = 0.005
     # "part-rigid": iterations of the whole template's refinement, which only seeds the part's (None: those of
@@ -153,6 +155,7 @@ class _Prepared:
     neighbours: torch.Tensor  # (1, N, k) nearest first, the point itself included
     normals_m: FloatArray | None
     chroma: FloatArray | None  # (N, 2) the points' chromaticity (`deform.chromaticity`), None without colours
+    tree: KDTree  # of points_m: built once per frame here, for the k-NN graph and the read-outs' queries
 
 
 @dataclass(frozen=True)
@@ -174,6 +177,13 @@ class Correspondence:
     # colours given: None), for the "deform" read-out's fit.
     normals_m: FloatArray | None = None
     chroma: FloatArray | None = None
+    # A k-d tree of points_m, the one pre-processing built (None for a correspondence built elsewhere: `points_tree`)
+    tree: KDTree | None = None
+
+    @property
+    def points_tree(self) -> KDTree:
+        """A k-d tree of the observed points: the frame's own, or one built now."""
+        return self.tree if self.tree is not None else KDTree(np.ascontiguousarray(self.points_m, np.float64))
 
     @cached_property
     def A(self) -> FloatArray:
@@ -330,6 +340,7 @@ class GeometricPath:
                     None if deformed is None else deformed[i].numpy(),
                     obs.normals_m,
                     obs.chroma,
+                    obs.tree,
                 )
             )
         t4 = time.perf_counter()
@@ -392,7 +403,8 @@ class GeometricPath:
         k = self.net.encoder.neighbourhood(len(pts))
         if self.net.cfg.normals:
             k = max(k, normal_neighbours(len(pts)))
-        nb = KDTree(pts).query(pts, k=k)[1].reshape(len(pts), k)
+        tree = KDTree(pts)
+        nb = tree.query(pts, k=k)[1].reshape(len(pts), k)
         normals = None
         if self.net.cfg.normals:
             if viewpoints_world_m is None:
@@ -407,7 +419,7 @@ class GeometricPath:
         chroma = None
         if colors_rgb is not None and self.graph is not None:  # only the "deform" read-out uses colour
             chroma = chromaticity(_per_point(np.asarray(colors_rgb), cloud_world_m, prep.source_index, "colours"))
-        return _Prepared(pts, prep.n_visible, torch.as_tensor(nb.astype(np.int64)).unsqueeze(0), normals, chroma)
+        return _Prepared(pts, prep.n_visible, torch.as_tensor(nb.astype(np.int64)).unsqueeze(0), normals, chroma, tree)
 
     def correspond(
         self,
@@ -616,7 +628,7 @@ class GeometricPath:
             # is not the object's motion.
             T_world_norm, rms_m = self._rigid_pose(corr, fresh="reinitialised" in timing)
             if self.part is not None and self.cfg.min_part_coverage is not None:
-                coverage = self.part.coverage(T_world_norm, corr.points_m, self.cfg.part_coverage_radius_m)
+                coverage = self.part.coverage(T_world_norm, corr.points_tree, self.cfg.part_coverage_radius_m)
             contacts = transform_points(T_world_norm @ self._T_norm_world_s, self.source.contacts_world_m)
             cos = np.full(len(contacts), self._fit_confidence(rms_m))
             mass = 1.0
