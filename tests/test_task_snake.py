@@ -184,3 +184,42 @@ def test_rest_shape_straight_layout_curved(env: TaskEnv) -> None:
     assert np.abs(p[:, :2] - expected[:, :2]).max() < 0.01  # settled where laid out
     chord = np.linalg.norm(p[0, :2] - p[-1, :2])
     assert chord < 12 * 0.029 - 0.005  # curved, not straight
+
+
+def _root_chroma(env: TaskEnv) -> tuple[np.ndarray, int]:
+    """Chromaticities of the root segment's pixels in the wrist camera (robot at home), and their count."""
+    from dualmanip.geometric.deform import chromaticity
+    from dualmanip.sim.cameras import CameraRig
+
+    assert env.sim is not None
+    with CameraRig(env.sim.model, shadows=False) as rig:
+        frame = rig.render(env.sim.data, rig.cameras[0])
+    assert frame.rgb is not None
+    on = frame.segmentation == env.sim.id("geom", f"{SEGS[MID]}_geom")
+    return chromaticity(frame.rgb[on].astype(float)), int(on.sum())
+
+
+def test_a_segments_spin_about_its_axis_shows_in_its_colours(env: TaskEnv) -> None:
+    """The dorsal stripes are what let a camera see a capsule roll: rolled half a turn about its own axis the
+    root segment fills the same pixels (its surface is axisymmetric) but shows no stripe."""
+    from dualmanip.geometric.deform import chromaticity
+    from dualmanip.sim.tasks import snake_placement as sp
+
+    colours = chromaticity(255 * np.array([sp.GREEN_RGB, sp.YELLOW_RGB, sp.GREEN_STRIPE_RGB, sp.YELLOW_STRIPE_RGB]))
+    gaps = np.linalg.norm(colours[:, None] - colours[None], axis=2)[np.triu_indices(4, 1)]
+    assert gaps.min() > 0.3  # the two bands and their two stripes all read apart (8-bit chromaticity, as rendered)
+    stripe = colours[2]  # the root segment is a green one
+    env.reset(0)
+    assert env.sim is not None
+    _pose_snake(env, np.array([0.5, 0.0]), RADII_M[MID] + 0.001, np.zeros(N_SEG - 1))
+    up, n_up = _root_chroma(env)
+    free = env.sim.model.jnt_qposadr[env.sim.id("joint", "snake_free")]
+    env.sim.data.qpos[free + 3 : free + 7] = [0, 1, 0, 0]  # half a turn about the root's x, its axis
+    mujoco.mj_forward(env.sim.model, env.sim.data)
+    down, n_down = _root_chroma(env)
+
+    def stripe_share(c: np.ndarray) -> float:
+        return float(np.mean(np.linalg.norm(c - stripe, axis=1) < 0.1))
+
+    assert abs(n_up - n_down) < 0.1 * n_up
+    assert stripe_share(up) > 0.1 and stripe_share(down) < 0.01, (stripe_share(up), stripe_share(down))

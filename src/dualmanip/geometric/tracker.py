@@ -27,6 +27,7 @@ from dualmanip.geometric.deform import Anchors, DeformationGraph, DeformConfig, 
 from dualmanip.geometric.normals import estimate_normals, normal_neighbours
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
 from dualmanip.geometric.refine import PartRefiner, RefineConfig, TemplateRefiner
+from dualmanip.geometric.roll import RoundnessConfig, is_round, roll_to_source
 from dualmanip.geometric.samples import normalizer
 from dualmanip.geometric.sinkhorn import ScaledKernel
 from dualmanip.geometric.transfer import (
@@ -80,6 +81,9 @@ class TrackerConfig:
     # Chosen by `dualmanip corr-eval` measurements (see the closing notes / README).
     transfer: Literal["auto", "canonical", "affinity", "local-rigid", "rigid", "part-rigid", "deform"] = "auto"
     deform: DeformConfig = field(default_factory=DeformConfig)  # "deform": the graph and its fit
+    # "deform": when the template fitted to the grasp's frame is a round tube about the pads' axis, the grasp is
+    # rebuilt from the contacts turned back about the tube's axis (`roll.py`); None: always from the contacts
+    roll_round_parts: RoundnessConfig | None = field(default_factory=RoundnessConfig)
     # "rigid": trimmed point-to-plane ICP of the observation onto the template from the network's pose (None:
     # the network's pose as it is)
     refine: RefineConfig | None = field(default_factory=RefineConfig)
@@ -255,6 +259,7 @@ class GeometricPath:
             else None
         )
         self.anchors: Anchors | None = None
+        self.roll_anchors: Anchors | None = None  # "deform" about a round part: two points on its axis
         self._T_norm_tmpl = np.linalg.inv(self.T_tmpl_norm)
         self.T_world_norm: FloatArray | None = None
         self.source: SourceGrasp | None = None
@@ -472,7 +477,7 @@ class GeometricPath:
         self._refined_offset = None
         self.T_world_norm, self.source, self.rows_s, self.last = None, None, None, None
         self.z_s, self.last_canonical, self.fits_s, self.part = None, None, [], None
-        self.anchors = None
+        self.anchors = self.roll_anchors = None
 
     # -- grasp -------------------------------------------------------------------------------------------
     def set_grasp(
@@ -510,6 +515,14 @@ class GeometricPath:
             # template's frame under it.
             self.graph.fit_grasp(self._T_world_tmpl(corr), _observation(corr, Z_s))
             self.anchors = self.graph.anchor(contacts_world_m)
+            self.roll_anchors = None
+            rc = self.cfg.roll_round_parts
+            x_s = T_world_grasp[:3, 0]
+            if rc is not None and is_round(self.graph.deformed()[0], contacts_world_m, x_s, rc):
+                mid = contacts_world_m.mean(axis=0)
+                self.roll_anchors = self.graph.anchor(
+                    np.stack([mid - rc.axis_anchor_m * x_s, mid + rc.axis_anchor_m * x_s])
+                )
         return corr
 
     def _T_world_tmpl(self, corr: Correspondence) -> FloatArray:
@@ -586,6 +599,7 @@ class GeometricPath:
         self.last_canonical = canonical_coords(corr, self.template.points_m)
         assert self.z_s is not None
         coverage: float | None = None  # "part-rigid": the share of the grasped part seen (`min_part_coverage`)
+        grasp_contacts: FloatArray | None = None  # "deform" about a round part: the pair the grasp is rebuilt from
         if self.transfer == "local-rigid":
             fits_t = [self._local_fit(corr, self.last_canonical, z) for z in self.z_s]
             contacts, seen = transfer_contacts_local(self.fits_s, self.source.contacts_world_m, fits_t)
@@ -613,6 +627,9 @@ class GeometricPath:
             except InvalidInputError as exc:
                 return TransferResult(False, str(exc), None, None, 0.0, corr.residual_m, n_vis, timing)
             contacts = self.graph.place(self.anchors)
+            if self.roll_anchors is not None:
+                ends = self.graph.place(self.roll_anchors)
+                grasp_contacts = roll_to_source(contacts, ends[1] - ends[0], self.source.T_world_grasp[:3, 1])
             # Trusted as far as the fit is: the median distance of the observed points to the bent template (at the
             # last step's start: its own query, no extra one).
             cos = np.full(len(contacts), self._fit_confidence(self.graph.last_residual_m))
@@ -657,7 +674,10 @@ class GeometricPath:
         try:
             R_rel = _rotation_of(corr.T_world_norm) @ self._R_world_norm_s.T
             T = reconstruct_grasp(
-                self.source, contacts, R_world_rel=R_rel, min_separation_m=self.cfg.min_contact_separation_m
+                self.source,
+                contacts if grasp_contacts is None else grasp_contacts,
+                R_world_rel=R_rel,
+                min_separation_m=self.cfg.min_contact_separation_m,
             )
         except InvalidInputError as exc:
             return TransferResult(False, str(exc), None, contacts, 0.0, corr.residual_m, n_vis, timing, from_template)

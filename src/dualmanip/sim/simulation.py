@@ -27,7 +27,7 @@ class Simulation:
         self.world = world
         self.rates = rates if rates is not None else Rates(physics_dt_s=world.timestep_s)
         self.xml = build_world_xml(world, extras, model_name=model_name)
-        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.model = mujoco.MjModel.from_xml_string(self.xml, dict(extras.files))
         self.model.opt.timestep = self.rates.physics_dt_s
         self.data = mujoco.MjData(self.model)
         self.reset()

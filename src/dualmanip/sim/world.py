@@ -55,6 +55,9 @@ class SceneExtras:
     contact: str = ""
     tendons: str = ""
     sensors: str = ""
+    # Asset files the fragments name (``file="…"``), in memory: (name, bytes) pairs handed to the compiler
+    # (``sim.textures`` draws the snake's textures this way); nothing is read from disk.
+    files: tuple[tuple[str, bytes], ...] = ()
 
 
 @dataclass(frozen=True)

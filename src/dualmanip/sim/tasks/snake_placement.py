@@ -1,7 +1,8 @@
 """snake-placement — "put a soft snake into a bowl".
 
 Task description
-    A soft plush toy snake (40 cm long, 2.7 cm thick, 90 g; green and yellow bands, tapered tail, eyes)
+    A soft plush toy snake (40 cm long, 2.7 cm thick, 90 g; green and yellow bands with a red-brown or
+    blue dorsal stripe on each, tapered tail, eyes)
     lies curved on the table; the robot pinches it at the middle, lifts it (both halves dangle) and lowers
     it into a wide flared bowl (radius 11 cm at the floor, 13.3 cm inside the rim, 7 cm tall), where it piles.
     The snake is a chain of 13 capsules on ball joints (MuJoCo 4 has no ``<composite>``); the root body
@@ -39,6 +40,7 @@ from dualmanip.sim.tasks.common import (
     quat_attr,
 )
 from dualmanip.sim.tasks.registry import register_task
+from dualmanip.sim.textures import cube_texture_png
 from dualmanip.sim.world import SceneExtras
 from dualmanip.types import FloatArray
 
@@ -56,6 +58,15 @@ JOINT_ATTRS = 'stiffness="0.005" damping="0.005" armature="2e-6"'
 SEGS = tuple(f"snake_seg{i}" for i in range(N_SEG))
 JOINTS = {i: f"snake_j{i}" for i in range(N_SEG) if i != MID}
 HEAD = SEGS[0]
+# Colours (RGB, 0-1). The bands alternate by segment. The dorsal stripes (over the middle of every segment's back,
+# in a colour of their own per band) make a segment's spin about its own axis visible: without them the snake
+# looks the same however each capsule has rolled, and no camera can tell where its material went. Two stripe
+# colours, not one: with one red-brown stripe on every segment a dev episode's fit slid by two segments.
+GREEN_RGB = (0.2, 0.6, 0.15)
+YELLOW_RGB = (0.95, 0.85, 0.2)
+GREEN_STRIPE_RGB = (0.55, 0.14, 0.1)  # red-brown
+YELLOW_STRIPE_RGB = (0.15, 0.25, 0.7)  # blue
+STRIPE_WIDTH = 1 / 3  # of the cube face: 2 atan(1/3), about 37 degrees of the circumference
 BOWL_RADIUS_M = 0.11  # floor radius
 BOWL_HEIGHT_M = 0.07
 BOWL_FLARE_RAD = 0.35
@@ -100,6 +111,23 @@ def _point_segment_dist(p: FloatArray, a: FloatArray, b: FloatArray) -> float:
     ab = b - a
     t = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0))
     return float(np.linalg.norm(p - a - t * ab))
+
+
+def _texture_files() -> tuple[tuple[str, bytes], ...]:
+    """The bands' cube textures: band colour all round but for the dorsal stripe across the ``R`` face (a
+    capsule laid along its body's x has its local +x, the cube's right face, pointing up at rest)."""
+    return tuple(
+        (
+            f"snake_{band}.png",
+            cube_texture_png(rgb, {"R": (stripe, STRIPE_WIDTH)}, mark_rgb=mark, mark_fraction=0.25, seed=k),
+        )
+        for k, (band, rgb, stripe, mark) in enumerate(
+            (
+                ("green", GREEN_RGB, GREEN_STRIPE_RGB, (0.05, 0.2, 0.05)),
+                ("yellow", YELLOW_RGB, YELLOW_STRIPE_RGB, (0.55, 0.35, 0.05)),
+            )
+        )
+    )
 
 
 def _segment_xml(i: int, inner: str, T_world_root: FloatArray | None = None) -> str:
@@ -150,7 +178,7 @@ class SnakePlacement(Task):
                         Region("head", "the snake's head, with its eyes", SEGS[:2]),
                         Region("tail", "the snake's thin tail end", SEGS[-2:]),
                     ),
-                    "a soft, floppy plush toy snake with green and yellow bands",
+                    "a soft, floppy plush toy snake with green and yellow bands and stripes along its back",
                     axisymmetric_bodies=SEGS[1:],  # the head carries its eyes
                 ),
                 ObjectEntry(
@@ -224,15 +252,15 @@ class SnakePlacement(Task):
         )
         pw, pe = perturber_xml(HEAD)
         assets = """
-    <texture name="snake_green_tex" type="2d" builtin="checker" rgb1="0.2 0.6 0.15" rgb2="0.12 0.45 0.1"
-             width="64" height="64" mark="random" random="0.25" markrgb="0.05 0.2 0.05"/>
-    <texture name="snake_yellow_tex" type="2d" builtin="checker" rgb1="0.95 0.85 0.2" rgb2="0.9 0.7 0.1"
-             width="64" height="64" mark="random" random="0.25" markrgb="0.55 0.35 0.05"/>
-    <material name="snake_green" texture="snake_green_tex" texrepeat="2 2" specular="0.05"/>
-    <material name="snake_yellow" texture="snake_yellow_tex" texrepeat="2 2" specular="0.05"/>
+    <texture name="snake_green_tex" type="cube" file="snake_green.png" gridsize="3 4" gridlayout=".U..LFRB.D.."/>
+    <texture name="snake_yellow_tex" type="cube" file="snake_yellow.png" gridsize="3 4" gridlayout=".U..LFRB.D.."/>
+    <material name="snake_green" texture="snake_green_tex" specular="0.05"/>
+    <material name="snake_yellow" texture="snake_yellow_tex" specular="0.05"/>
     <material name="bowl_mat" rgba="0.92 0.93 0.95 1" specular="0.4"/>"""
         defaults = '<default class="snake"><geom condim="3" friction="1.5 0.01 0.001"/></default>'
-        return SceneExtras(assets=assets, defaults=defaults, worldbody=snake + bowl + pw, equality=pe)
+        return SceneExtras(
+            assets=assets, defaults=defaults, worldbody=snake + bowl + pw, equality=pe, files=_texture_files()
+        )
 
     # -- perturbation ---------------------------------------------------------------------------------
     def perturbation_body(self) -> str:
