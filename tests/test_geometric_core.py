@@ -453,3 +453,23 @@ def test_corr_eval_reports_the_share_of_frames_passed_on_and_their_wrong_contact
     assert r["passed_over_2cm_pct"] == 50.0
     assert r["passed"]["n_contacts"] == 4
     assert _routed([False], [])["passed_over_2cm_pct"] == 0.0  # nothing passed: nothing wrong passed
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 10_000))
+def test_reconstruction_keeps_the_source_grasp_when_its_contacts_do_not_lie_on_its_closing_axis(seed):
+    # Contacts read off a cloud seen from above: across a tube the far pad's point sits higher than the near one's.
+    rng = np.random.default_rng(seed)
+    T_s = np.eye(4)
+    T_s[:3, :3] = np.diag([-1.0, 1.0, -1.0])
+    T_s[:3, 3] = [0.5, 0.0, 0.03]
+    contacts = np.array([[0.5, -0.012, 0.016], [0.5, 0.012, 0.023]]) + rng.normal(scale=0.002, size=(2, 3))
+    src = make_source_grasp(T_s, contacts)
+    np.testing.assert_allclose(reconstruct_grasp(src, contacts), T_s, atol=1e-9)  # nothing moved: the same grasp
+    R = Rotation.random(random_state=seed).as_matrix()
+    moved = contacts @ R.T + rng.normal(scale=0.01, size=3)
+    T_t = reconstruct_grasp(src, moved)
+    np.testing.assert_allclose(T_t[:3, :3].T @ T_t[:3, :3], np.eye(3), atol=1e-9)
+    u_s = (contacts[1] - contacts[0]) / np.linalg.norm(contacts[1] - contacts[0])
+    u_t = (moved[1] - moved[0]) / np.linalg.norm(moved[1] - moved[0])
+    assert abs(T_t[:3, 1] @ u_t) == pytest.approx(abs(T_s[:3, 1] @ u_s), abs=1e-9)  # its angle to the line is kept

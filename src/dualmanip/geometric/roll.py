@@ -3,12 +3,15 @@
 When a tube (the snake's segment) rolls about its own axis, the material the pads first touched turns with it,
 and contacts tracked faithfully (the deformation read-out, with colour) turn too. A grasp rebuilt from them
 then tilts out of the source grasp's orientation by the roll, and a tilted pinch of a tube lying on a table
-drives the lower finger towards the table. For a round cross-section every diameter is the same pinch, so the
-grasp is rebuilt from the contact pair turned back about the part's axis to the closing direction nearest the
-source grasp's; the transferred contacts themselves (what corr-eval scores) are left as they are.
+drives the lower finger towards the table or slips. For a round cross-section every turn of the pinch about the
+tube's axis is as good a pinch, so the grasp is rebuilt from the contact pair turned about the tube's axis back
+to where the source pinch sat relative to the source grasp's closing direction; the transferred contacts
+themselves (what corr-eval scores) are left as they are.
 
-Whether the part is round is decided once per grasp, on the template fitted to the grasp's frame: its points in
-a thin slice across the pads' axis must lie at one distance from the contacts' midpoint, all round.
+The pads need not pinch a diameter: a pinch from above takes a chord above the axis (the snake's grasps in the
+loop sit 5-7 mm above it). So the tube's axis is a circle fitted to the template's slice through the contacts,
+not the contacts' midpoint, and the turn restores the pinch's offset from the axis as well as its direction.
+Both are decided once per grasp, on the template fitted to the grasp's frame.
 """
 
 from __future__ import annotations
@@ -23,57 +26,109 @@ from dualmanip.types import FloatArray
 @dataclass(frozen=True)
 class RoundnessConfig:
     slice_m: float = 0.005  # half-thickness of the slice across the axis through the contacts' midpoint
-    # std of the slice's radii over their mean: a square section's is 0.105; the snake's fitted template at the grasp
-    # 0.014-0.075 on the dev episodes (seeds 100-105)
-    max_spread: float = 0.09
-    # |mean radius - half the contacts' separation| over half the separation (the snake's: 0.03-0.21 on the dev
-    # episodes: the contacts are read off a noisy cloud)
-    max_radius_error: float = 0.3
+    # std of the slice's radii about the fitted circle's centre over its radius: a square section's is about
+    # 0.10, a sampled round tube's under 0.05
+    max_spread: float = 0.07
+    # |contact's distance from the centre - radius| over the radius, for both contacts: the pads touch the tube
+    # (the contacts are read off a noisy cloud)
+    max_contact_error: float = 0.3
     min_arc_deg: float = 300.0  # the slice's points must cover this much of the circle (a whole tube, not a plate)
-    axis_anchor_m: float = 0.01  # the axis is followed by two anchors this far either side of the midpoint
+    axis_anchor_m: float = 0.01  # the axis is followed by two anchors this far either side of the centre
 
 
-def is_round(points_m: FloatArray, contacts_m: FloatArray, axis: FloatArray, cfg: RoundnessConfig) -> bool:
-    """Whether the surface ``points_m`` (N, 3) around the contacts (2, 3) is a round tube about ``axis`` (3,)
-    through their midpoint."""
+@dataclass(frozen=True)
+class Tube:
+    """A round part at a pinch: a point on its axis (in the contacts' slice), the axis and the radius."""
+
+    centre_m: FloatArray  # (3,)
+    axis: FloatArray  # (3,), unit
+    radius_m: float
+
+
+def _plane(axis: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Two unit vectors spanning the plane normal to ``axis`` (unit)."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(axis, e1)
+
+
+def fit_tube(points_m: FloatArray, contacts_m: FloatArray, axis: FloatArray, cfg: RoundnessConfig) -> Tube | None:
+    """The round tube about ``axis`` (3,) that the surface ``points_m`` (N, 3) forms around the contacts (2, 3),
+    or None when the slice of it through the contacts is not a whole circle with the contacts on it."""
     a = np.asarray(axis, float) / max(float(np.linalg.norm(axis)), 1e-12)
     mid = contacts_m.mean(axis=0)
     half = 0.5 * float(np.linalg.norm(contacts_m[1] - contacts_m[0]))
+    if not np.isfinite(half) or half <= 0:
+        return None
     rel = points_m - mid
     along = rel @ a
-    radial = rel - along[:, None] * a
-    r = np.linalg.norm(radial, axis=1)
-    sel = (np.abs(along) < cfg.slice_m) & (r < 2.0 * max(half, 1e-6))
-    if sel.sum() < 12 or half <= 0:
-        return False
-    rs = r[sel]
-    if rs.std() > cfg.max_spread * rs.mean() or abs(rs.mean() - half) > cfg.max_radius_error * half:
-        return False
-    u = contacts_m[1] - contacts_m[0]
-    u = u - (u @ a) * a
-    u /= max(float(np.linalg.norm(u)), 1e-12)
-    v = np.cross(a, u)
-    ang = np.sort(np.degrees(np.arctan2(radial[sel] @ v, radial[sel] @ u)) % 360.0)
+    e1, e2 = _plane(a)
+    uv = np.stack([rel @ e1, rel @ e2], axis=1)
+    sel = (np.abs(along) < cfg.slice_m) & (np.linalg.norm(uv, axis=1) < 3.0 * half)
+    if sel.sum() < 12:
+        return None
+    xy = uv[sel]
+    # Algebraic circle fit: x^2 + y^2 = 2 cx x + 2 cy y + c
+    M = np.column_stack([2.0 * xy, np.ones(len(xy))])
+    sol, *_ = np.linalg.lstsq(M, (xy**2).sum(axis=1), rcond=None)
+    c2 = sol[:2]
+    r2 = sol[2] + c2 @ c2
+    if not np.isfinite(r2) or r2 <= 0:
+        return None
+    radius = float(np.sqrt(r2))
+    d = xy - c2
+    radii = np.linalg.norm(d, axis=1)
+    if radii.std() > cfg.max_spread * radius:
+        return None
+    centre = mid + c2[0] * e1 + c2[1] * e2
+    for c in contacts_m:
+        q = c - centre
+        r_c = float(np.linalg.norm(q - (q @ a) * a))
+        if abs(r_c - radius) > cfg.max_contact_error * radius:
+            return None
+    ang = np.sort(np.degrees(np.arctan2(d[:, 1], d[:, 0])) % 360.0)
     gaps = np.diff(np.concatenate([ang, ang[:1] + 360.0]))
-    return bool(360.0 - gaps.max() >= cfg.min_arc_deg)
+    if 360.0 - gaps.max() < cfg.min_arc_deg:
+        return None
+    return Tube(centre, a, radius)
 
 
-def roll_to_source(contacts_m: FloatArray, axis: FloatArray, closing_source: FloatArray) -> FloatArray:
-    """The contact pair (2, 3) turned about ``axis`` (3,) through its midpoint so that its direction is the one
-    nearest ``closing_source`` (3,) that a turn about the axis can reach. Unchanged when the source closing
-    direction is along the axis (no turn is defined)."""
+def pinch_about_axis(
+    contacts_m: FloatArray, point_m: FloatArray, axis: FloatArray, closing: FloatArray
+) -> FloatArray | None:
+    """The contacts (2, 3) as (2, 2) coordinates about the axis line through ``point_m`` along ``axis``, in the
+    plane normal to it, on the basis (``closing`` projected into that plane, axis × that). None when ``closing``
+    runs along the axis (no basis)."""
     a = np.asarray(axis, float) / max(float(np.linalg.norm(axis)), 1e-12)
-    mid = contacts_m.mean(axis=0)
-    d = contacts_m[1] - contacts_m[0]
-    d_perp = d - (d @ a) * a
-    s_perp = closing_source - (closing_source @ a) * a
-    n_d, n_s = float(np.linalg.norm(d_perp)), float(np.linalg.norm(s_perp))
-    if n_d < 1e-9 or n_s < 1e-9:
+    b1 = closing - (closing @ a) * a
+    n = float(np.linalg.norm(b1))
+    if n < 1e-6:
+        return None
+    b1 = b1 / n
+    b2 = np.cross(a, b1)
+    rel = contacts_m - point_m
+    return np.stack([rel @ b1, rel @ b2], axis=1)
+
+
+def roll_to_source(
+    contacts_m: FloatArray,
+    point_m: FloatArray,
+    axis: FloatArray,
+    closing_source: FloatArray,
+    source_pinch: FloatArray,
+) -> FloatArray:
+    """The contact pair (2, 3) turned about the axis line (through ``point_m`` along ``axis``) by the angle that
+    best brings it onto ``source_pinch`` (2, 2: :func:`pinch_about_axis` of the source pair in the source frame,
+    on the basis of ``closing_source``): each contact keeps its distance from the axis and its place along it,
+    and the pair comes back to where the source pinch sat about the tube relative to the closing direction.
+    Unchanged when the closing direction runs along the axis."""
+    a = np.asarray(axis, float) / max(float(np.linalg.norm(axis)), 1e-12)
+    q = pinch_about_axis(contacts_m, point_m, a, closing_source)
+    if q is None:
         return np.array(contacts_m, float)
-    if d_perp @ s_perp < 0:  # a pinch is the same with its jaws swapped: turn by less than a half turn
-        s_perp = -s_perp
-    e1, e2 = d_perp / n_d, s_perp / n_s
-    angle = np.arctan2(np.cross(e1, e2) @ a, e1 @ e2)
+    p = np.asarray(source_pinch, float)
+    angle = np.arctan2(float(np.sum(q[:, 0] * p[:, 1] - q[:, 1] * p[:, 0])), float(np.sum(q * p)))
     K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
     R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
-    return mid + (contacts_m - mid) @ R.T
+    return point_m + (contacts_m - point_m) @ R.T

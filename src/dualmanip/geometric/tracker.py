@@ -27,7 +27,7 @@ from dualmanip.geometric.deform import Anchors, DeformationGraph, DeformConfig, 
 from dualmanip.geometric.normals import estimate_normals, normal_neighbours
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
 from dualmanip.geometric.refine import PartRefiner, RefineConfig, TemplateRefiner
-from dualmanip.geometric.roll import RoundnessConfig, is_round, roll_to_source
+from dualmanip.geometric.roll import RoundnessConfig, fit_tube, pinch_about_axis, roll_to_source
 from dualmanip.geometric.samples import normalizer
 from dualmanip.geometric.sinkhorn import ScaledKernel
 from dualmanip.geometric.transfer import (
@@ -260,6 +260,7 @@ class GeometricPath:
         )
         self.anchors: Anchors | None = None
         self.roll_anchors: Anchors | None = None  # "deform" about a round part: two points on its axis
+        self.roll_pinch: FloatArray | None = None  # and the source pinch about that axis (`roll.pinch_about_axis`)
         self._T_norm_tmpl = np.linalg.inv(self.T_tmpl_norm)
         self.T_world_norm: FloatArray | None = None
         self.source: SourceGrasp | None = None
@@ -477,7 +478,7 @@ class GeometricPath:
         self._refined_offset = None
         self.T_world_norm, self.source, self.rows_s, self.last = None, None, None, None
         self.z_s, self.last_canonical, self.fits_s, self.part = None, None, [], None
-        self.anchors = self.roll_anchors = None
+        self.anchors = self.roll_anchors = self.roll_pinch = None
 
     # -- grasp -------------------------------------------------------------------------------------------
     def set_grasp(
@@ -515,14 +516,16 @@ class GeometricPath:
             # template's frame under it.
             self.graph.fit_grasp(self._T_world_tmpl(corr), _observation(corr, Z_s))
             self.anchors = self.graph.anchor(contacts_world_m)
-            self.roll_anchors = None
+            self.roll_anchors = self.roll_pinch = None
             rc = self.cfg.roll_round_parts
-            x_s = T_world_grasp[:3, 0]
-            if rc is not None and is_round(self.graph.deformed()[0], contacts_world_m, x_s, rc):
-                mid = contacts_world_m.mean(axis=0)
-                self.roll_anchors = self.graph.anchor(
-                    np.stack([mid - rc.axis_anchor_m * x_s, mid + rc.axis_anchor_m * x_s])
-                )
+            tube = (
+                None if rc is None else fit_tube(self.graph.deformed()[0], contacts_world_m, T_world_grasp[:3, 0], rc)
+            )
+            if rc is not None and tube is not None:
+                self.roll_pinch = pinch_about_axis(contacts_world_m, tube.centre_m, tube.axis, T_world_grasp[:3, 1])
+                if self.roll_pinch is not None:
+                    step = rc.axis_anchor_m * tube.axis
+                    self.roll_anchors = self.graph.anchor(np.stack([tube.centre_m - step, tube.centre_m + step]))
         return corr
 
     def _T_world_tmpl(self, corr: Correspondence) -> FloatArray:
@@ -627,9 +630,11 @@ class GeometricPath:
             except InvalidInputError as exc:
                 return TransferResult(False, str(exc), None, None, 0.0, corr.residual_m, n_vis, timing)
             contacts = self.graph.place(self.anchors)
-            if self.roll_anchors is not None:
+            if self.roll_anchors is not None and self.roll_pinch is not None:
                 ends = self.graph.place(self.roll_anchors)
-                grasp_contacts = roll_to_source(contacts, ends[1] - ends[0], self.source.T_world_grasp[:3, 1])
+                grasp_contacts = roll_to_source(
+                    contacts, ends.mean(axis=0), ends[1] - ends[0], self.source.T_world_grasp[:3, 1], self.roll_pinch
+                )
             # Trusted as far as the fit is: the median distance of the observed points to the bent template (at the
             # last step's start: its own query, no extra one).
             cos = np.full(len(contacts), self._fit_confidence(self.graph.last_residual_m))

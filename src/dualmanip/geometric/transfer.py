@@ -60,6 +60,19 @@ def make_source_grasp(T_world_grasp: FloatArray, contacts_world_m: FloatArray) -
     return SourceGrasp(T_world_grasp.copy(), np.asarray(contacts_world_m, float).copy(), offset)
 
 
+def _smallest_turn(u: FloatArray, v: FloatArray) -> FloatArray:
+    """The rotation (3, 3) by the smallest angle taking the direction of ``u`` (3,) onto that of ``v`` (3,) or of
+    ``-v``, whichever is nearer (a pinch is the same with its jaws swapped; the caller keeps the jaws' sides)."""
+    a = u / np.linalg.norm(u)
+    b = v / np.linalg.norm(v)
+    if a @ b < 0:
+        b = -b
+    k = np.cross(a, b)
+    c = float(a @ b)
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + K + (K @ K) / (1.0 + c)
+
+
 def reconstruct_grasp(
     source: SourceGrasp,
     contacts_t_world_m: FloatArray,
@@ -73,19 +86,29 @@ def reconstruct_grasp(
     closer together than their transfer error, so the line between them says nothing about the closing
     direction: when they are less than ``min_separation_m`` apart and the object's rotation since the
     source frame ``R_world_rel`` (3, 3; the network's rigid estimate) is given, the closing axis is the
-    source's rotated by it instead. The centre is the contacts' midpoint either way."""
+    source's rotated by it instead. The centre is the contacts' midpoint either way.
+
+    Otherwise the closing axis is the source's, carried by the smallest turn that takes the source contacts'
+    line onto the transferred one (the paper's ``(c2 - c1) / |c2 - c1|`` when the source contacts lie along the
+    source closing axis). Contacts read off a cloud seen from above rarely do: across a tube the far pad's
+    outermost seen point sits higher than the near pad's, and the line between a level pinch's contacts tilts by
+    15-20 degrees on the snake. Taking that line itself as the closing axis rebuilt a grasp tilted by as much on
+    a frame where nothing had moved."""
     c1, c2 = contacts_t_world_m
     d = c2 - c1
     n = float(np.linalg.norm(d))
     if not np.isfinite(n) or (n < 1e-6 and R_world_rel is None):
         raise InvalidInputError("transferred contacts coincide: cannot rebuild a closing axis")
-    src_sep = float(np.linalg.norm(source.contacts_world_m[1] - source.contacts_world_m[0]))
-    if R_world_rel is not None and min(n, src_sep) < min_separation_m:
-        y = R_world_rel @ source.T_world_grasp[:3, 1]
+    d_s = source.contacts_world_m[1] - source.contacts_world_m[0]
+    src_sep = float(np.linalg.norm(d_s))
+    R_s = source.T_world_grasp[:3, :3]
+    if R_world_rel is not None and (min(n, src_sep) < min_separation_m or n < 1e-6):
+        y = R_world_rel @ R_s[:, 1]
         y /= np.linalg.norm(y)
+    elif src_sep > 1e-9:
+        y = _smallest_turn(d_s, d) @ R_s[:, 1]
     else:
         y = d / n
-    R_s = source.T_world_grasp[:3, :3]
     if y @ R_s[:, 1] < 0:  # the same jaw stays on the same side
         y = -y
     z = R_s[:, 2] - (R_s[:, 2] @ y) * y
