@@ -26,8 +26,9 @@ from dualmanip.types import FloatArray
 @dataclass(frozen=True)
 class RoundnessConfig:
     slice_m: float = 0.005  # half-thickness of the slice across the axis through the contacts' midpoint
-    # std of the slice's radii about the fitted circle's centre over its radius: a square section's is about
-    # 0.10, a sampled round tube's under 0.05
+    # std of the slice's radii about the fitted circle's centre over its radius: a square section's is 0.107
+    # (tests/test_roll.py's box); the snake's fitted template at the loop's grasps 0.003-0.013 (radius 13.5 mm,
+    # centre 13.3-13.8 mm above the table; single-change seeds 0-2)
     max_spread: float = 0.07
     # |contact's distance from the centre - radius| over the radius, for both contacts: the pads touch the tube
     # (the contacts are read off a noisy cloud)
