@@ -517,16 +517,21 @@ class GeometricPath:
             self.graph.fit_grasp(self._T_world_tmpl(corr), _observation(corr, Z_s))
             self.anchors = self.graph.anchor(contacts_world_m)
             self.roll_anchors = self.roll_pinch = None
-            rc = self.cfg.roll_round_parts
-            tube = (
-                None if rc is None else fit_tube(self.graph.deformed()[0], contacts_world_m, T_world_grasp[:3, 0], rc)
-            )
-            if rc is not None and tube is not None:
-                self.roll_pinch = pinch_about_axis(contacts_world_m, tube.centre_m, tube.axis, T_world_grasp[:3, 1])
-                if self.roll_pinch is not None:
-                    step = rc.axis_anchor_m * tube.axis
-                    self.roll_anchors = self.graph.anchor(np.stack([tube.centre_m - step, tube.centre_m + step]))
+            if self.cfg.roll_round_parts is not None:
+                self._set_roll(self.cfg.roll_round_parts, contacts_world_m, T_world_grasp)
         return corr
+
+    def _set_roll(self, rc: RoundnessConfig, contacts_world_m: FloatArray, T_world_grasp: FloatArray) -> None:
+        """ "deform" about a round part (`roll.py`): the tube's axis at the pinch, followed through the graph by two
+        anchors on it, and the source pinch about it. Nothing when the template fitted here is not a round tube."""
+        assert self.graph is not None
+        tube = fit_tube(self.graph.deformed()[0], contacts_world_m, T_world_grasp[:3, 0], rc)
+        if tube is None:
+            return
+        self.roll_pinch = pinch_about_axis(contacts_world_m, tube.centre_m, tube.axis, T_world_grasp[:3, 1])
+        if self.roll_pinch is not None:
+            step = rc.axis_anchor_m * tube.axis
+            self.roll_anchors = self.graph.anchor(np.stack([tube.centre_m - step, tube.centre_m + step]))
 
     def _T_world_tmpl(self, corr: Correspondence) -> FloatArray:
         """The network's rigid estimate of the template's pose (template frame → world): the similarity's scale is
