@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from dualmanip.types import FloatArray
 
@@ -46,12 +47,15 @@ class Tube:
     radius_m: float
 
 
-def _plane(axis: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Two unit vectors spanning the plane normal to ``axis`` (unit)."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(axis, e1)
+def _basis(axis: FloatArray, toward: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+    """Unit vectors (b1, b2) spanning the plane normal to ``axis`` (unit): b1 along ``toward`` projected into it,
+    b2 = axis × b1. None when ``toward`` runs along the axis."""
+    b1 = toward - (toward @ axis) * axis
+    n = float(np.linalg.norm(b1))
+    if n < 1e-6:
+        return None
+    b1 = b1 / n
+    return b1, np.cross(axis, b1)
 
 
 def fit_tube(points_m: FloatArray, contacts_m: FloatArray, axis: FloatArray, cfg: RoundnessConfig) -> Tube | None:
@@ -62,9 +66,12 @@ def fit_tube(points_m: FloatArray, contacts_m: FloatArray, axis: FloatArray, cfg
     half = 0.5 * float(np.linalg.norm(contacts_m[1] - contacts_m[0]))
     if not np.isfinite(half) or half <= 0:
         return None
+    basis = _basis(a, contacts_m[1] - contacts_m[0])
+    if basis is None:  # the contacts lie along the axis: no pinch across it
+        return None
+    e1, e2 = basis
     rel = points_m - mid
     along = rel @ a
-    e1, e2 = _plane(a)
     uv = np.stack([rel @ e1, rel @ e2], axis=1)
     sel = (np.abs(along) < cfg.slice_m) & (np.linalg.norm(uv, axis=1) < 3.0 * half)
     if sel.sum() < 12:
@@ -102,14 +109,11 @@ def pinch_about_axis(
     plane normal to it, on the basis (``closing`` projected into that plane, axis × that). None when ``closing``
     runs along the axis (no basis)."""
     a = np.asarray(axis, float) / max(float(np.linalg.norm(axis)), 1e-12)
-    b1 = closing - (closing @ a) * a
-    n = float(np.linalg.norm(b1))
-    if n < 1e-6:
+    basis = _basis(a, closing)
+    if basis is None:
         return None
-    b1 = b1 / n
-    b2 = np.cross(a, b1)
     rel = contacts_m - point_m
-    return np.stack([rel @ b1, rel @ b2], axis=1)
+    return np.stack([rel @ basis[0], rel @ basis[1]], axis=1)
 
 
 def roll_to_source(
@@ -130,6 +134,4 @@ def roll_to_source(
         return np.array(contacts_m, float)
     p = np.asarray(source_pinch, float)
     angle = np.arctan2(float(np.sum(q[:, 0] * p[:, 1] - q[:, 1] * p[:, 0])), float(np.sum(q * p)))
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
-    return point_m + (contacts_m - point_m) @ R.T
+    return point_m + Rotation.from_rotvec(angle * a).apply(contacts_m - point_m)

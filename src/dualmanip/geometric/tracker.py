@@ -258,9 +258,10 @@ class GeometricPath:
             if self.transfer == "deform"
             else None
         )
+        # "deform": the contacts fixed in the template's frame, and about a round part two points on its axis after
+        # them (`roll_pinch` set: the source pinch about that axis, `roll.pinch_about_axis`)
         self.anchors: Anchors | None = None
-        self.roll_anchors: Anchors | None = None  # "deform" about a round part: two points on its axis
-        self.roll_pinch: FloatArray | None = None  # and the source pinch about that axis (`roll.pinch_about_axis`)
+        self.roll_pinch: FloatArray | None = None
         self._T_norm_tmpl = np.linalg.inv(self.T_tmpl_norm)
         self.T_world_norm: FloatArray | None = None
         self.source: SourceGrasp | None = None
@@ -478,7 +479,7 @@ class GeometricPath:
         self._refined_offset = None
         self.T_world_norm, self.source, self.rows_s, self.last = None, None, None, None
         self.z_s, self.last_canonical, self.fits_s, self.part = None, None, [], None
-        self.anchors = self.roll_anchors = self.roll_pinch = None
+        self.anchors = self.roll_pinch = None
 
     # -- grasp -------------------------------------------------------------------------------------------
     def set_grasp(
@@ -515,23 +516,29 @@ class GeometricPath:
             # The grasp's fit starts from the network's rigid estimate and the contacts are fixed in the
             # template's frame under it.
             self.graph.fit_grasp(self._T_world_tmpl(corr), _observation(corr, Z_s))
-            self.anchors = self.graph.anchor(contacts_world_m)
-            self.roll_anchors = self.roll_pinch = None
-            if self.cfg.roll_round_parts is not None:
-                self._set_roll(self.cfg.roll_round_parts, contacts_world_m, T_world_grasp)
+            roll = self._roll_about_tube(contacts_world_m, T_world_grasp)
+            self.roll_pinch = None if roll is None else roll[0]
+            self.anchors = self.graph.anchor(
+                contacts_world_m if roll is None else np.concatenate([contacts_world_m, roll[1]])
+            )
         return corr
 
-    def _set_roll(self, rc: RoundnessConfig, contacts_world_m: FloatArray, T_world_grasp: FloatArray) -> None:
-        """ "deform" about a round part (`roll.py`): the tube's axis at the pinch, followed through the graph by two
-        anchors on it, and the source pinch about it. Nothing when the template fitted here is not a round tube."""
+    def _roll_about_tube(
+        self, contacts_world_m: FloatArray, T_world_grasp: FloatArray
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """ "deform" about a round part (`roll.py`): the source pinch about the tube's axis (2, 2) and two points on
+        that axis (2, 3) for the graph to follow. None when the template fitted here is not a round tube, or the
+        turn is off (`TrackerConfig.roll_round_parts`)."""
         assert self.graph is not None
-        tube = fit_tube(self.graph.deformed()[0], contacts_world_m, T_world_grasp[:3, 0], rc)
-        if tube is None:
-            return
-        self.roll_pinch = pinch_about_axis(contacts_world_m, tube.centre_m, tube.axis, T_world_grasp[:3, 1])
-        if self.roll_pinch is not None:
-            step = rc.axis_anchor_m * tube.axis
-            self.roll_anchors = self.graph.anchor(np.stack([tube.centre_m - step, tube.centre_m + step]))
+        rc = self.cfg.roll_round_parts
+        tube = None if rc is None else fit_tube(self.graph.deformed()[0], contacts_world_m, T_world_grasp[:3, 0], rc)
+        if rc is None or tube is None:
+            return None
+        pinch = pinch_about_axis(contacts_world_m, tube.centre_m, tube.axis, T_world_grasp[:3, 1])
+        if pinch is None:
+            return None
+        step = rc.axis_anchor_m * tube.axis
+        return pinch, np.stack([tube.centre_m - step, tube.centre_m + step])
 
     def _T_world_tmpl(self, corr: Correspondence) -> FloatArray:
         """The network's rigid estimate of the template's pose (template frame → world): the similarity's scale is
@@ -634,9 +641,9 @@ class GeometricPath:
                     timing["deform_refit"] = 1.0
             except InvalidInputError as exc:
                 return TransferResult(False, str(exc), None, None, 0.0, corr.residual_m, n_vis, timing)
-            contacts = self.graph.place(self.anchors)
-            if self.roll_anchors is not None and self.roll_pinch is not None:
-                ends = self.graph.place(self.roll_anchors)
+            placed = self.graph.place(self.anchors)  # the contacts, then the axis points about a round part
+            contacts, ends = placed[:2], placed[2:]
+            if self.roll_pinch is not None:
                 grasp_contacts = roll_to_source(
                     contacts, ends.mean(axis=0), ends[1] - ends[0], self.source.T_world_grasp[:3, 1], self.roll_pinch
                 )

@@ -67,10 +67,11 @@ def _smallest_turn(u: FloatArray, v: FloatArray) -> FloatArray:
     b = v / np.linalg.norm(v)
     if a @ b < 0:
         b = -b
+    # Rodrigues' formula for the turn about a x b, written out: scipy's Rotation.align_vectors gives the same to
+    # 3e-16 but takes 150 us against 20 us, and this runs every frame
     k = np.cross(a, b)
-    c = float(a @ b)
     K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + K + (K @ K) / (1.0 + c)
+    return np.eye(3) + K + (K @ K) / (1.0 + float(a @ b))
 
 
 def reconstruct_grasp(
