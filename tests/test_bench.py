@@ -42,6 +42,9 @@ def _row(task="block-placement", setting="static", method="dualmanip", seed=0, s
         list(lat),
         [],
         [],
+        [],
+        {},
+        {"mode": "measured"},
         "abc",
         "now",
     )

@@ -19,7 +19,6 @@ from typing import cast
 from dualmanip.bench.grid import EpisodeSpec
 from dualmanip.bench.store import EpisodeRow, git_revision, now_iso
 from dualmanip.errors import ConfigError
-from dualmanip.runtime.method import LatencyPolicy
 
 
 def run_spec(spec: EpisodeSpec, git_rev: str = "unknown") -> EpisodeRow:
@@ -33,7 +32,7 @@ def run_spec(spec: EpisodeSpec, git_rev: str = "unknown") -> EpisodeRow:
     env = None
     try:
         env = TaskEnv(spec.task, spec.setting, EnvConfig(max_episode_s=spec.max_episode_s))
-        r = run_episode(env, get_method(spec.method), spec.seed, latency=LatencyPolicy())
+        r = run_episode(env, get_method(spec.method), spec.seed, latency=spec.latency)
         return _row(
             spec,
             git_rev,
@@ -49,6 +48,9 @@ def run_spec(spec: EpisodeSpec, git_rev: str = "unknown") -> EpisodeRow:
             adaptation_latency_s=r.adaptation_latency_s,
             perturbation_events=r.perturbation_events,
             notes=r.notes[-20:],
+            adaptations=r.adaptations,
+            timeline=r.timeline,
+            latency=r.latency,
         )
     except Exception as exc:  # recorded as a failure with its reason; the run goes on
         return crashed_row(spec, f"{type(exc).__name__}: {exc}", git_rev)
@@ -85,6 +87,9 @@ def crashed_row(spec: EpisodeSpec, why: str, git_rev: str) -> EpisodeRow:
         adaptation_latency_s=[],
         perturbation_events=[],
         notes=[],
+        adaptations=[],
+        timeline={},
+        latency=spec.latency.describe(),
     )
 
 

@@ -13,9 +13,10 @@ Seeds are ``seed_offset + 0 … trials-1`` for every cell, so a larger ``--trial
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 from dualmanip.errors import ConfigError, UnknownNameError
+from dualmanip.runtime.method import LatencyPolicy
 from dualmanip.sim.tasks.base import SETTINGS
 
 STATIC_METHODS = ("rekep", "omnimanip", "clea", "dualmanip")
@@ -26,13 +27,15 @@ DYNAMIC_SETTINGS = ("single-change", "continuous")
 
 @dataclass(frozen=True, order=True)
 class EpisodeSpec:
-    """One benchmark episode. ``max_episode_s`` None: the task's own time limit."""
+    """One benchmark episode. ``max_episode_s`` None: the task's own time limit; ``latency``: how its
+    computation is charged (the same for every episode of a store)."""
 
     task: str
     setting: str
     method: str
     seed: int
     max_episode_s: float | None = None
+    latency: LatencyPolicy = field(default_factory=LatencyPolicy, compare=False)
 
     @property
     def key(self) -> tuple[str, str, str, int]:
@@ -107,12 +110,18 @@ def paper_cells(
 
 
 def episodes(
-    cells: Iterable[tuple[str, str, str]], trials: int, *, seed_offset: int = 0, max_episode_s: float | None = None
+    cells: Iterable[tuple[str, str, str]],
+    trials: int,
+    *,
+    seed_offset: int = 0,
+    max_episode_s: float | None = None,
+    latency: LatencyPolicy = LatencyPolicy(),
 ) -> list[EpisodeSpec]:
     if trials < 1:
         raise ConfigError(f"--trials must be at least 1, got {trials}")
+    cells = list(cells)
     return [
-        EpisodeSpec(t, s, m, seed_offset + i, max_episode_s) for i in range(trials) for (t, s, m) in cells
+        EpisodeSpec(t, s, m, seed_offset + i, max_episode_s, latency) for i in range(trials) for (t, s, m) in cells
     ]  # trial-major: an interrupted run has a few trials of every cell rather than every trial of a few
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from dualmanip.errors import ConfigError, DualManipError
 
-SCHEMA = "dualmanip-bench/1"
+SCHEMA = "dualmanip-bench/2"
 
 
 class StoreError(DualManipError):
@@ -43,10 +43,13 @@ _COLUMNS = (
     ("adaptation_latency_s", "TEXT NOT NULL"),  # JSON list of seconds
     ("perturbation_events", "TEXT NOT NULL"),  # JSON list
     ("notes", "TEXT NOT NULL"),  # JSON list
+    ("adaptations", "TEXT NOT NULL"),  # JSON list of {frame_s, start_s, ready_s, latency_s, outcome}
+    ("timeline", "TEXT NOT NULL"),  # JSON object: plan_ready_s, first_grasp_approved_s, … (None: never)
+    ("latency", "TEXT NOT NULL"),  # JSON object: how computation was charged (mode, profile digest)
     ("git_rev", "TEXT NOT NULL"),
     ("finished_at", "TEXT NOT NULL"),
 )
-_JSON = {"adaptation_latency_s", "perturbation_events", "notes"}
+_JSON = {"adaptation_latency_s", "perturbation_events", "notes", "adaptations", "timeline", "latency"}
 
 
 @dataclass(frozen=True)
@@ -67,6 +70,9 @@ class EpisodeRow:
     adaptation_latency_s: list[float]
     perturbation_events: list[str]
     notes: list[str]
+    adaptations: list[dict[str, object]]
+    timeline: dict[str, float | None]
+    latency: dict[str, object]
     git_rev: str
     finished_at: str
 

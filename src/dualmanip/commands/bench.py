@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from dualmanip.commands.runtime import LATENCY_HELP, PROFILE_HELP
 
 console = Console()
 DEFAULT_DIR = Path("outputs/bench")
@@ -58,12 +59,14 @@ def register(app: typer.Typer) -> None:
             None, help="Cap on simulated seconds per episode (default: each task's own limit)."
         ),
         report_only: bool = typer.Option(False, "--report-only", help="Rebuild tables and plots from the store."),
+        latency: str = typer.Option("measured", "--latency", help=LATENCY_HELP),
+        latency_profile: Path | None = typer.Option(None, "--latency-profile", help=PROFILE_HELP),
     ) -> None:
         """Run the benchmark grid (resuming a stopped run), then write Tables I–III and the plots."""
         from dualmanip.bench.executor import run_local, run_ray
         from dualmanip.bench.grid import QUICK_CELLS, episodes, paper_cells
         from dualmanip.bench.store import ResultStore, check_writable
-        from dualmanip.runtime.method import LatencyPolicy
+        from dualmanip.commands.runtime import latency_policy
 
         if quick:
             cells, trials = QUICK_CELLS, 1
@@ -72,8 +75,9 @@ def register(app: typer.Typer) -> None:
             cells = paper_cells(task or None, setting or None, method or None)
         store = store or out / "results.sqlite"
         check_writable(store)
-        specs = episodes(cells, trials, seed_offset=seed_offset, max_episode_s=max_episode_s)
-        run_config = {"max_episode_s": max_episode_s, "latency": asdict(LatencyPolicy()), "env": "EnvConfig()"}
+        policy = latency_policy(latency, latency_profile)
+        specs = episodes(cells, trials, seed_offset=seed_offset, max_episode_s=max_episode_s, latency=policy)
+        run_config = {"max_episode_s": max_episode_s, "latency": policy.describe(), "env": "EnvConfig()"}
         db = ResultStore(store, run_config)
         wanted = {s.key for s in specs}
         done = db.keys() & wanted

@@ -9,6 +9,8 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from dualmanip.commands.runtime import LATENCY_HELP, PROFILE_HELP
+
 console = Console()
 
 
@@ -86,7 +88,10 @@ def register(app: typer.Typer) -> None:
     def corr_eval(
         object: str = typer.Option(..., "--object", "-o"),
         setting: str = typer.Option("single-change", "--setting", "-s"),
-        seeds: int = typer.Option(5, min=1, help="Episodes (seeds 1000 … 1000+N-1, disjoint from training)."),
+        seeds: int = typer.Option(5, min=1, help="Episodes: seeds seed-offset … seed-offset+N-1."),
+        seed_offset: int = typer.Option(
+            1000, "--seed-offset", help="First seed (default 1000: the development range; report on others)."
+        ),
         checkpoint: Path | None = typer.Option(None),
         no_baselines: bool = typer.Option(False, "--no-baselines", help="Skip ICP and CPD."),
         sinkhorn: str = typer.Option("dustbin", help="dustbin (default) | balanced: the measured comparison."),
@@ -124,7 +129,7 @@ def register(app: typer.Typer) -> None:
                 ck,
                 task,
                 setting,
-                range(1000, 1000 + seeds),
+                range(seed_offset, seed_offset + seeds),
                 baselines=not no_baselines,
                 sinkhorn=sinkhorn,
                 transfers=tuple(transfer),
@@ -148,8 +153,20 @@ def register(app: typer.Typer) -> None:
             "--methods",
             help="Time these methods side by side in one episode each (comma list, or 'all'): ratios to DualManip.",
         ),
-        task: str = typer.Option("block-placement", "--task", help="With --methods: the episode's task."),
-        seed: int = typer.Option(0, "--seed", help="With --methods: the episode's seed."),
+        task: list[str] = typer.Option(
+            [], "--task", "-t", help="With --methods: the episodes' tasks (repeatable; default block-placement)."
+        ),
+        seed_offset: int | None = typer.Option(
+            None, "--seed-offset", help="First seed (default: 0 with --methods, 2000 per stage)."
+        ),
+        episodes: int = typer.Option(1, min=1, help="With --methods: episodes per method and task."),
+        latency: str = typer.Option("measured", "--latency", help=LATENCY_HELP),
+        latency_profile: Path | None = typer.Option(None, "--latency-profile", help=PROFILE_HELP),
+        save_profile: Path | None = typer.Option(
+            None,
+            "--save-profile",
+            help="With --methods: write the latency profile of the work done (default tasks: all six).",
+        ),
         json_out: bool = typer.Option(False, "--json"),
     ) -> None:
         """Adaptation latency: the geometric path per stage (default), or every method side by side (--methods)."""
@@ -158,31 +175,61 @@ def register(app: typer.Typer) -> None:
         from dualmanip.geometric.latency import measure
 
         if methods is not None:
-            from dualmanip.bench.latency import SIDE_BY_SIDE, render, side_by_side
-            from dualmanip.errors import UnknownNameError
+            from dualmanip.bench.grid import PAPER_ORDER
+            from dualmanip.bench.latency import PROFILE_METHODS, SIDE_BY_SIDE, profile_from, render, side_by_side
+            from dualmanip.bench.store import git_revision
+            from dualmanip.commands.runtime import latency_policy
+            from dualmanip.errors import ConfigError, UnknownNameError
             from dualmanip.methods.registry import METHODS
             from dualmanip.sim.tasks.registry import check_setting, get_task
 
-            names = SIDE_BY_SIDE if methods == "all" else tuple(m.strip() for m in methods.split(",") if m.strip())
+            default = PROFILE_METHODS if save_profile else SIDE_BY_SIDE
+            names = default if methods == "all" else tuple(m.strip() for m in methods.split(",") if m.strip())
             for m in names:
                 if m not in METHODS:
                     raise UnknownNameError("method", m, METHODS)
-            get_task(task)
-            sett = check_setting(setting or "single-change")
-            with console.status("running one episode per method …") as st:
-                rep = side_by_side(names, task, sett, seed, updates, on_method=lambda m: st.update(f"timing {m} …"))
+            tasks = task or (list(PAPER_ORDER) if save_profile else ["block-placement"])
+            for t in tasks:
+                get_task(t)
+            sett = check_setting(setting) if setting else (None if save_profile else "single-change")
+            policy = latency_policy(latency, latency_profile)
+            if save_profile and policy.mode != "measured":
+                raise ConfigError("--save-profile measures the work: run it with --latency measured")
+            first = 0 if seed_offset is None else seed_offset
+            seeds = list(range(first, first + episodes))
+            with console.status("running the episodes …") as st:
+                rep, work = side_by_side(
+                    names,
+                    tasks,
+                    sett,
+                    seeds,
+                    updates,
+                    latency=policy,
+                    on_episode=lambda m, t, s: st.update(f"timing {m} on {t}, seed {s} …"),
+                )
+            if save_profile:
+                rep["profile"] = str(profile_from(work, git_revision()).save(save_profile))
             if json_out:
                 print(json.dumps(rep, indent=2))
             else:
                 console.print(render(rep), highlight=False)
+                if save_profile:
+                    console.print(f"wrote the latency profile {save_profile}")
             return
         setting = setting or "continuous"
 
-        task = _task_for_object(object)
-        obj = object_of_task(task)
+        task_name = _task_for_object(object)
+        obj = object_of_task(task_name)
         ck = load_checkpoint(checkpoint or default_path(obj), expect_object=obj)
         with console.status("timing the geometric path …"):
-            report = measure(ck, task, setting, updates=updates, threads=threads)
+            report = measure(
+                ck,
+                task_name,
+                setting,
+                updates=updates,
+                threads=threads,
+                seed=2000 if seed_offset is None else seed_offset,
+            )
         if json_out:
             print(json.dumps(report, indent=2))
         else:

@@ -10,12 +10,35 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from dualmanip.runtime.method import LatencyPolicy
+
 console = Console()
 DEFAULT_OUT = Path("outputs")
 
 
+def latency_policy(mode: str, profile: Path | None) -> LatencyPolicy:
+    """The ``--latency`` / ``--latency-profile`` options as a policy (the profile is checked now)."""
+    from dualmanip.runtime.latency import check_mode
+
+    policy = LatencyPolicy(mode=check_mode(mode), profile_path=str(profile) if profile else None)
+    policy.model  # noqa: B018 (loads and validates the profile: a bad file is a one-line error here)
+    return policy
+
+
+LATENCY_HELP = "How local computation is charged: measured (wall time) | modelled (the latency profile)."
+PROFILE_HELP = "Latency profile for --latency modelled (default: the shipped 2-core CPU profile)."
+
+
 def run_one(
-    task: str, setting: str, method_name: str, seed: int, *, record: bool, out: Path, show_progress: bool = True
+    task: str,
+    setting: str,
+    method_name: str,
+    seed: int,
+    *,
+    record: bool,
+    out: Path,
+    show_progress: bool = True,
+    latency: LatencyPolicy | None = None,
 ) -> tuple[dict[str, object], list[Path]]:
     from dualmanip.methods.registry import get_method
     from dualmanip.runtime.episode import run_episode
@@ -75,7 +98,7 @@ def run_one(
                         t_now, transform_points(T, path.template.points_m), corr.points_m, corr.A.argmax(axis=1)
                     )
 
-        result = run_episode(env, method, seed, on_tick=on_tick)
+        result = run_episode(env, method, seed, latency=latency or LatencyPolicy(), on_tick=on_tick)
     env.close()
     files = rec.close() if rec is not None else []
     return result.to_dict(), files
@@ -103,9 +126,14 @@ def register(app: typer.Typer) -> None:
         record: bool = typer.Option(False, "--record", help="Write a rerun .rrd and an MP4 of the episode."),
         out: Path = typer.Option(DEFAULT_OUT),
         json_out: bool = typer.Option(False, "--json"),
+        latency: str = typer.Option("measured", "--latency", help=LATENCY_HELP),
+        latency_profile: Path | None = typer.Option(None, "--latency-profile", help=PROFILE_HELP),
     ) -> None:
         """Run one episode and print success, reason, geometric updates, replans and adaptation latency."""
-        result, files = run_one(task, setting, method, seed, record=record, out=out, show_progress=not json_out)
+        policy = latency_policy(latency, latency_profile)
+        result, files = run_one(
+            task, setting, method, seed, record=record, out=out, show_progress=not json_out, latency=policy
+        )
         if json_out:
             print(json.dumps({**result, "files": [str(f) for f in files]}, indent=2))
         else:
@@ -116,9 +144,17 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(1)
 
     @app.command()
-    def demo(out: Path = typer.Option(DEFAULT_OUT), seed: int = typer.Option(0)) -> None:
+    def demo(
+        out: Path = typer.Option(DEFAULT_OUT),
+        seed: int = typer.Option(0),
+        latency: str = typer.Option("measured", "--latency", help=LATENCY_HELP),
+        latency_profile: Path | None = typer.Option(None, "--latency-profile", help=PROFILE_HELP),
+    ) -> None:
         """DualManip on snake-placement under continuous change (embedded defaults), recorded."""
-        result, files = run_one("snake-placement", "continuous", "dualmanip", seed, record=True, out=out)
+        policy = latency_policy(latency, latency_profile)
+        result, files = run_one(
+            "snake-placement", "continuous", "dualmanip", seed, record=True, out=out, latency=policy
+        )
         console.print(_summary(result))
         for f in files:
             console.print(f"  wrote {f}")

@@ -32,6 +32,7 @@ from dualmanip.sim.material import MaterialMap
 from dualmanip.sim.world import CAMERAS
 
 TARGET_TIMES_S = {"static": (1.0, 2.0), "single-change": (8.0, 9.5), "continuous": (2.0, 4.0, 6.0, 8.0)}
+SINGLE_CHANGE_AT_S = 6.0  # the single change of a sequence starts here; its target frames come after it
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,7 @@ def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 
         env = TaskEnv(task, setting, EnvConfig(render=False))
         env.reset(seed)
         assert env.sim is not None  # reset() built it
+        env.perturber.start_at(SINGLE_CHANGE_AT_S)  # the robot stays at home: the change comes on the clock
         obj = env.task.catalogue().get(env.task.active_object)
         mat = MaterialMap(env.sim.model, obj)
         rng = np.random.default_rng([seed, 7])

@@ -29,7 +29,6 @@ snapshot's object cloud against the latest scene cloud).
 
 from __future__ import annotations
 
-import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
@@ -49,8 +48,9 @@ from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.pick import PickPhase, PickPrimitive
 from dualmanip.runtime.async_worker import AsyncWorker
-from dualmanip.runtime.clock import Latency, LatencyScheduler
+from dualmanip.runtime.latency import FEASIBILITY, Work, WorkMeter, feasibility_kind
 from dualmanip.runtime.method import MethodContext, MethodStats
+from dualmanip.runtime.occupancy import AdaptationRecord, OccupancyWorker
 from dualmanip.semantic.planner import get_planner
 from dualmanip.semantic.segmentation import prompt_for
 from dualmanip.types import FloatArray, Observation
@@ -179,11 +179,15 @@ class BaselineMethod(ABC):
     def reset(self, ctx: MethodContext, obs: Observation) -> None:
         self.ctx = ctx
         self._stats, self._done, self._failure, self.events = MethodStats(), False, "", []
+        self.adaptations: list[AdaptationRecord] = []
         self.pursuing, self.result, self.pending_snapshot = None, None, None
+        self.meter = WorkMeter()  # the work of the frame being adapted to (see _update)
+        self._adapt_work: Work | None = None
+        self._last_outcome = ""
         self.kin = ctx.kinematics
         self.checker = FeasibilityChecker(self.kin, self.config.feasibility)
         self.gate = GraspGate(self.checker)
-        self.worker: AsyncWorker[SemanticResult] = AsyncWorker()
+        self.worker: AsyncWorker[SemanticResult] = AsyncWorker(sequenced=ctx.latency.model.sequenced)
         # A second checker with its own MjData for the worker thread (thread-safe).
         self.worker_checker = FeasibilityChecker(ArmKinematics(self.kin.model), self.config.feasibility)
         self.robot_lut = robot_geom_lut(self.kin.model)
@@ -198,6 +202,7 @@ class BaselineMethod(ABC):
             self.worker.close()
             return
         self.entry = ctx.catalogue.get(self.grasp_stage.active.name)
+        self.meter = WorkMeter(self.entry.name)
         self.object_prompt = prompt_for(self.grasp_stage.active, region=False)
         self._prev_width: float | None = None
         self._gen = self._run(obs)
@@ -221,7 +226,13 @@ class BaselineMethod(ABC):
 
     def current_view(self, obs: Observation) -> ObjectView:
         """The active object's fused cloud on this observation (object mask only; no region segmentation)."""
-        return object_view(obs.frames, self.ctx.segmenter, self.object_prompt, None)
+        with self.meter.work("segmentation"):
+            return object_view(obs.frames, self.ctx.segmenter, self.object_prompt, None)
+
+    def rename_work(self, kind: str) -> None:
+        """Name the adaptation's own work on this frame (``omnimanip.adapt-retry``: a second ICP start)."""
+        if self._adapt_work is not None:
+            self._adapt_work.kind = kind
 
     def planned_proposal(self, obs: Observation) -> Proposal:
         """The current plan's grasp, unchanged, checked against this observation's object cloud with the
@@ -231,7 +242,8 @@ class BaselineMethod(ABC):
         assert self.result is not None
         v = self.result.snapshot.view
         pts = self.current_view(obs).points_m
-        region = carry_region(v.points_m[v.in_region], np.eye(4), pts, self.config.region_radius_m)
+        with self.meter.work("region.carry"):
+            region = carry_region(v.points_m[v.in_region], np.eye(4), pts, self.config.region_radius_m)
         return Proposal(self.result.verdict.T_world_grasp, pts, region, 1.0)
 
     def semantic_job(self, obs: Observation, checker: FeasibilityChecker) -> Callable[[], SemanticResult]:
@@ -285,7 +297,8 @@ class BaselineMethod(ABC):
                 if r.error is not None:
                     self.event(obs.time_s, f"semantic path failed: {r.error}")
                     return None, obs
-                self.event(obs.time_s, f"semantic result after {r.latency_s:.2f} s (wall {r.wall_s:.2f} s)")
+                self.event(obs.time_s, f"semantic result after {r.latency_s:.2f} s")
+                self.ctx.timeline.mark("plan_ready", obs.time_s)
                 return r.value, obs
             obs = yield hold
 
@@ -294,47 +307,50 @@ class BaselineMethod(ABC):
         assert obs.proprio is not None and self.result is not None
         opening = self.result.grasp.opening_m  # the planned opening: adaptation moves the grasp, not the hand
         try:
-            verdict = self.checker.check(
-                p.T_world_grasp,
-                opening,
-                scene_points=scene_cloud(obs.frames, self.robot_lut),
-                object_points=p.object_points_m,
-                region_mask=p.in_region,
-                confidence=p.confidence,
-                q_seed=obs.proprio.q_rad,
-            )
+            with self.meter.work(FEASIBILITY) as w:
+                verdict = self.checker.check(
+                    p.T_world_grasp,
+                    opening,
+                    scene_points=scene_cloud(obs.frames, self.robot_lut),
+                    object_points=p.object_points_m,
+                    region_mask=p.in_region,
+                    confidence=p.confidence,
+                    q_seed=obs.proprio.q_rad,
+                )
+                w.kind = feasibility_kind(verdict)
         except DualManipError as exc:  # empty or NaN clouds, a non-rigid pose: refused with the reason
             return None, f"not checkable: {exc}"
         approved = self.gate.approve(p.T_world_grasp, opening, verdict, obs.time_s)
         return approved, ("feasible" if approved else "; ".join(verdict.reasons) or "refused by the gate")
 
-    def _update(self, obs: Observation) -> tuple[ApprovedGrasp | str | None, float]:
-        """One frame of adaptation + feasibility + gate; the payload to deliver and its wall-clock seconds.
-
-        The whole update is what the robot waits for, so that is the latency charged. The adaptation latency
-        reported in the stats is the adaptation alone (tracking and grasp reconstruction), as the paper's
-        Table III measures it: the shared feasibility check (IK restarts on an unreachable grasp take up to
-        a second) is excluded there."""
-        t0 = time.perf_counter()
-        a = self.adapt(obs)
-        adapt_s = time.perf_counter() - t0
+    def _update(self, obs: Observation, meter: WorkMeter) -> tuple[ApprovedGrasp | str | None, bool]:
+        """One frame of adaptation + feasibility + gate, its work recorded in ``meter``: the payload to
+        deliver and whether the adaptation proposed a grasp (its latency is then an adaptation latency)."""
+        self.meter = meter
+        with meter.work(f"{self.name}.adapt") as w:
+            self._adapt_work = w
+            a = self.adapt(obs)
+            self._adapt_work = None
         payload: ApprovedGrasp | str | None = None
+        why = ""
         if isinstance(a, Proposal):
             if self.tracks_geometry and a.T_world_grasp[2, 3] < self.config.min_tcp_z_m:
                 T = a.T_world_grasp.copy()
                 T[2, 3] = self.config.min_tcp_z_m
                 a = a._replace(T_world_grasp=T)
-            approved, _ = self.approve(a, obs)
+            approved, why = self.approve(a, obs)
             payload = approved if approved is not None else _FAILED
         elif isinstance(a, Lost):
-            payload = _FAILED
-        wall = time.perf_counter() - t0
+            payload, why = _FAILED, f"lost: {a.reason}"
         if a is not None and self.tracks_geometry:
             self._stats.geometric_updates += 1
-            self._stats.adaptation_latency_s.append(adapt_s)
         if payload == _FAILED:
             self._stats.rejected_grasps += 1
-        return payload, wall
+        self._last_outcome = "approved" if isinstance(payload, ApprovedGrasp) else (why or "nothing to update")
+        if payload == _FAILED and not why.startswith("lost"):
+            self._last_outcome = f"refused: {why}"
+        self.meter = WorkMeter(self.entry.name)
+        return payload, a is not None and self.tracks_geometry and isinstance(a, Proposal)
 
     def _finger_speed(self, obs: Observation) -> float:
         w = obs.proprio.gripper_width_m if obs.proprio else 0.0
@@ -379,31 +395,49 @@ class BaselineMethod(ABC):
             approved, why = self.approve(self.planned_proposal(obs), obs)
             if approved is None:
                 self.event(obs.time_s, f"initial grasp rejected on the latest scene: {why}")
+            else:
+                self.ctx.timeline.mark("first_grasp_approved", obs.time_s, approved.T_world_grasp)
             assert obs.proprio is not None
             pick.reset(approved.T_world_grasp if approved else result.verdict.T_world_grasp, obs.proprio)
             self.pursuing = approved
             hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), 0.14)
-            pending: LatencyScheduler[ApprovedGrasp | str | None] = LatencyScheduler()
+            self.meter = WorkMeter(self.entry.name)
+            worker: OccupancyWorker[ApprovedGrasp | str | None] = OccupancyWorker()
             failures = 0
             # A tracker kept up with the scene while the plan was being made: adapt on this very frame.
-            last_frame = -np.inf if self.tracks_geometry else _frame_time(obs)
+            if not self.tracks_geometry:
+                worker.skip_to(_frame_time(obs))
             replan = False
+            model = self.ctx.latency.model
             while not pick.finished:
                 if self.pursuing is not None and self.wants_hold():
                     self.pursuing = None
                     hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), 0.14)
                 holding = self.pursuing is None
+                if not holding:
+                    self.ctx.timeline.mark("approach_started", obs.time_s, pick.T_world_grasp)
                 obs = yield (hold_cmd if holding else pick.step(obs.proprio, self._finger_speed(obs), dt))
                 assert obs.proprio is not None
                 frame_t = _frame_time(obs)
-                if frame_t > last_frame and pick.phase in _ADAPTING:
-                    last_frame = frame_t
-                    payload, wall = self._update(obs)
-                    if payload is not None:
-                        pending.submit(payload, frame_t, Latency.measured(wall, self.name))
-                for d in pending.poll(obs.time_s):
+                for when in ("before", "after"):  # a result due now frees the worker for this frame
+                    if when == "after" and pick.phase in _ADAPTING and worker.wants(frame_t):
+                        meter = WorkMeter(self.entry.name)
+                        payload, proposed = self._update(obs, meter)
+                        job = worker.start(
+                            payload, frame_s=frame_t, start_s=obs.time_s, latency_s=model.charge_s(meter)
+                        )
+                        lat = (job.start_s - frame_t + model.charge_s(meter.until_proposal())) if proposed else None
+                        self.adaptations.append(
+                            AdaptationRecord(job.frame_s, job.start_s, job.ready_s, lat, self._last_outcome)
+                        )
+                        if lat is not None:
+                            self._stats.adaptation_latency_s.append(lat)
+                    d = worker.poll(obs.time_s)
+                    if d is None or d.payload is None:
+                        continue
                     if isinstance(d.payload, ApprovedGrasp):
                         failures = 0
+                        self.ctx.timeline.mark("first_grasp_approved", obs.time_s, d.payload.T_world_grasp)
                         if self.pursuing is None:  # held (nothing approved yet, or the method asked to stop)
                             pick.reset(d.payload.T_world_grasp, obs.proprio)
                         else:
@@ -443,6 +477,7 @@ class BaselineMethod(ABC):
             self.entry,
             pick.q_cmd,
             self.ctx.rates.control_dt_s,
+            latency=self.ctx.latency.model,
         )
         if why is not None:
             self._fail(why)

@@ -39,6 +39,7 @@ from dualmanip.methods.semantic_job import SemanticResult
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.runtime.async_worker import AsyncWorker
 from dualmanip.runtime.method import MethodContext
+from dualmanip.runtime.occupancy import AdaptationRecord
 from dualmanip.types import FloatArray, Observation
 
 Profile = Literal["gpt", "qwen"]
@@ -129,7 +130,7 @@ class CLEA(BaselineMethod):
     def reset(self, ctx: MethodContext, obs: Observation) -> None:
         if getattr(self, "_calls", None) is not None:
             self._calls.close()
-        self._calls: AsyncWorker[object] = AsyncWorker("clea")
+        self._calls: AsyncWorker[object] = AsyncWorker("clea", sequenced=ctx.latency.model.sequenced)
         self._generation, self._n_verify, self._n_broken = 0, 0, 0
         self._in_flight, self._hold = False, False
         super().reset(ctx, obs)
@@ -205,7 +206,11 @@ class CLEA(BaselineMethod):
                 result = r.value
                 assert isinstance(result, SemanticResult)
                 self._stats.replans += 1
-                self._stats.adaptation_latency_s.append(r.ready_time_s - self._verified_at_s)
+                lat = r.ready_time_s - self._verified_at_s
+                self._stats.adaptation_latency_s.append(lat)
+                self.adaptations.append(
+                    AdaptationRecord(self._verified_at_s, self._verified_at_s, r.ready_time_s, lat, "replanned")
+                )
                 self.event(obs.time_s, f"re-plan arrived {r.ready_time_s - self._verified_at_s:.2f} s after the check")
                 self.result, self._planned_m, self._hold = result, result.snapshot.view.points_m, False
                 out = self.planned_proposal(obs)

@@ -16,7 +16,6 @@ Per episode:
 
 from __future__ import annotations
 
-import time
 from collections.abc import Generator
 from dataclasses import dataclass, field
 
@@ -37,8 +36,9 @@ from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.pick import PickPhase, PickPrimitive
 from dualmanip.runtime.async_worker import AsyncWorker
-from dualmanip.runtime.clock import Latency, LatencyScheduler
+from dualmanip.runtime.latency import FEASIBILITY, WorkMeter, feasibility_kind
 from dualmanip.runtime.method import MethodContext, MethodStats
+from dualmanip.runtime.occupancy import AdaptationRecord, Job, OccupancyWorker
 from dualmanip.semantic.planner import get_planner
 from dualmanip.semantic.segmentation import prompt_for
 from dualmanip.types import FloatArray, Observation
@@ -133,10 +133,12 @@ class DualManip:
     def reset(self, ctx: MethodContext, obs: Observation) -> None:
         self.ctx = ctx
         self._stats, self._done, self._failure, self.events = MethodStats(), False, "", []
+        self.adaptations: list[AdaptationRecord] = []
+        self._model = ctx.latency.model
         self.kin = ctx.kinematics
         self.checker = FeasibilityChecker(self.kin, self.config.feasibility)
         self.gate = GraspGate(self.checker)
-        self.worker: AsyncWorker[SemanticResult] = AsyncWorker()
+        self.worker: AsyncWorker[SemanticResult] = AsyncWorker(sequenced=self._model.sequenced)
         self.worker_checker = FeasibilityChecker(ArmKinematics(self.kin.model), self.config.feasibility)  # own MjData
         self.robot_lut = robot_geom_lut(self.kin.model)
         self.planner = get_planner(self.config.planner)
@@ -203,7 +205,8 @@ class DualManip:
                 if r.error is not None:
                     self._event(obs.time_s, f"semantic path failed: {r.error}")
                     return None, obs
-                self._event(obs.time_s, f"semantic result after {r.latency_s:.2f} s (wall {r.wall_s:.2f} s)")
+                self._event(obs.time_s, f"semantic result after {r.latency_s:.2f} s")
+                self.ctx.timeline.mark("plan_ready", obs.time_s)
                 return r.value, obs
             obs = yield hold
 
@@ -214,19 +217,22 @@ class DualManip:
         obs: Observation,
         view_pts: FloatArray,
         in_region: np.ndarray,
-        scene: FloatArray,
         confidence: float,
+        meter: WorkMeter | None = None,
     ) -> tuple[ApprovedGrasp | None, str]:
         assert obs.proprio is not None
-        verdict = self.checker.check(
-            T,
-            opening,
-            scene_points=scene,
-            object_points=view_pts,
-            region_mask=in_region,
-            confidence=confidence,
-            q_seed=obs.proprio.q_rad,
-        )
+        meter = meter if meter is not None else WorkMeter(self.entry.name)
+        with meter.work(FEASIBILITY) as w:
+            verdict = self.checker.check(
+                T,
+                opening,
+                scene_points=scene_cloud(obs.frames, self.robot_lut),
+                object_points=view_pts,
+                region_mask=in_region,
+                confidence=confidence,
+                q_seed=obs.proprio.q_rad,
+            )
+            w.kind = feasibility_kind(verdict)
         approved = self.gate.approve(T, opening, verdict, obs.time_s)
         reason = "feasible" if approved else "; ".join(verdict.reasons) or "refused by the gate"
         self.last_verdict = (T, None, approved is not None, reason)
@@ -287,44 +293,57 @@ class DualManip:
             )
             if len(latest.points_m) < 32:
                 latest = snap.view
-            approved, why = self._approve(
-                src, opening, obs, latest.points_m, latest.in_region, scene_cloud(obs.frames, self.robot_lut), 1.0
-            )
+            approved, why = self._approve(src, opening, obs, latest.points_m, latest.in_region, 1.0)
             if approved is None:
                 self._event(obs.time_s, f"initial grasp rejected on the latest scene: {why}")
+            else:
+                self.ctx.timeline.mark("first_grasp_approved", obs.time_s, approved.T_world_grasp)
             self._ref_tree = cKDTree(latest.points_m) if approved is not None else None
             assert obs.proprio is not None
             pick.reset(approved.T_world_grasp if approved else src, obs.proprio)
             holding = approved is None  # nothing approved yet: hold until the geometric path approves one
-            pending: LatencyScheduler[ApprovedGrasp | object | None] = LatencyScheduler()
+            worker: OccupancyWorker[ApprovedGrasp | object | None] = OccupancyWorker()
             failures = 0
-            last_frame = max((f.time_s for f in obs.frames.values()), default=-1.0)
+            worker.skip_to(max((f.time_s for f in obs.frames.values()), default=-1.0))
             hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), 0.14)
             replan = False
+            adapting = (PickPhase.PREGRASP, PickPhase.APPROACH)
             while not pick.finished:
+                if not holding:
+                    self.ctx.timeline.mark("approach_started", obs.time_s, pick.T_world_grasp)
                 obs = yield (hold_cmd if holding else pick.step(obs.proprio, self._finger_speed(obs), dt))
                 assert obs.proprio is not None
                 frame_t = max((f.time_s for f in obs.frames.values()), default=-1.0)
-                if frame_t > last_frame and pick.phase in (PickPhase.PREGRASP, PickPhase.APPROACH):
-                    last_frame = frame_t
-                    update = self._geometric_update(obs, opening, region_tree, None if holding else pick.T_world_grasp)
-                    pending.submit(update[0], frame_t, Latency.measured(update[1], "geometric"))
-                for d in pending.poll(obs.time_s):
-                    if d.payload is _BLIND:
+                for when in ("before", "after"):  # a result due now frees the worker for this frame
+                    if when == "after" and pick.phase in adapting and worker.wants(frame_t):
+                        meter = WorkMeter(self.entry.name)
+                        payload, proposed = self._geometric_update(
+                            obs, opening, region_tree, None if holding else pick.T_world_grasp, meter
+                        )
+                        job = worker.start(
+                            payload, frame_s=frame_t, start_s=obs.time_s, latency_s=self._model.charge_s(meter)
+                        )
+                        lat = (
+                            (job.start_s - frame_t + self._model.charge_s(meter.until_proposal())) if proposed else None
+                        )
+                        self._record(job, lat, payload)
+                    done = worker.poll(obs.time_s)
+                    if done is None:
+                        continue
+                    job = done
+                    if job.payload is _BLIND:
                         continue  # no information: keep going to the last approved grasp
-                    if isinstance(d.payload, ApprovedGrasp):
+                    if isinstance(job.payload, ApprovedGrasp):
                         failures = 0
+                        self.ctx.timeline.mark("first_grasp_approved", obs.time_s, job.payload.T_world_grasp)
                         if holding:
-                            pick.reset(d.payload.T_world_grasp, obs.proprio)
+                            pick.reset(job.payload.T_world_grasp, obs.proprio)
                             holding = False
                         else:
-                            pick.update_grasp(d.payload.T_world_grasp)
+                            pick.update_grasp(job.payload.T_world_grasp)
                     else:
                         failures += 1
-                if failures >= self.config.failures_to_replan and pick.phase in (
-                    PickPhase.PREGRASP,
-                    PickPhase.APPROACH,
-                ):
+                if failures >= self.config.failures_to_replan and pick.phase in adapting:
                     replan = True
                     break
             if pick.phase is PickPhase.DONE:
@@ -347,7 +366,7 @@ class DualManip:
         # Placement (semantic path's constraint solver, local computation charged by its wall time).
         passive = self.refined_passive or result.snapshot.passive
         failure, obs = yield from place_steps(
-            obs, self.ctx.segmenter, self.move_stage, passive, self.kin, self.entry, pick.q_cmd, dt
+            obs, self.ctx.segmenter, self.move_stage, passive, self.kin, self.entry, pick.q_cmd, dt, latency=self._model
         )
         if failure is not None:
             self._fail(failure)
@@ -371,79 +390,99 @@ class DualManip:
         self._prev_width = w
         return abs(w - prev) / self.ctx.rates.control_dt_s
 
+    def _record(self, job: Job[ApprovedGrasp | object | None], latency_s: float | None, payload: object) -> None:
+        """Log one tracking job (``run --json``'s ``adaptations``); a proposal's latency is the adaptation
+        latency of the stats (frame arrival → proposed grasp)."""
+        if payload is _BLIND:
+            outcome = "blind"
+        elif isinstance(payload, ApprovedGrasp):
+            outcome = "approved"
+        else:
+            outcome = f"refused: {self.last_verdict[3] if self.last_verdict else 'no grasp'}"
+        self.adaptations.append(AdaptationRecord(job.frame_s, job.start_s, job.ready_s, latency_s, outcome))
+        if latency_s is not None:
+            self._stats.adaptation_latency_s.append(latency_s)
+
     def _geometric_update(
-        self, obs: Observation, opening: float, region_tree: cKDTree, T_pursued: FloatArray | None = None
-    ) -> tuple[ApprovedGrasp | object | None, float]:
-        """One frame of the geometric path + feasibility + gate; returns the approval (None: refused;
-        ``_BLIND``: too few object points to say anything while a grasp is pursued, see
-        ``min_visible_points``) and the
-        wall-clock seconds it took (the latency charged before it may act). A rebuilt grasp within the
-        deadband of ``T_pursued`` (see :class:`DualManipConfig`) is replaced by ``T_pursued`` itself."""
-        t0 = time.perf_counter()
-        view = object_view(obs.frames, self.ctx.segmenter, prompt_for(self.grasp_stage.active, region=False), None)
+        self,
+        obs: Observation,
+        opening: float,
+        region_tree: cKDTree,
+        T_pursued: FloatArray | None,
+        meter: WorkMeter,
+    ) -> tuple[ApprovedGrasp | object | None, bool]:
+        """One frame of the geometric path + feasibility + gate, its work recorded in ``meter``; returns the
+        approval (None: refused; ``_BLIND``: too few object points to say anything while a grasp is pursued,
+        see ``min_visible_points``) and whether the geometric path proposed a grasp from a new
+        correspondence. A rebuilt grasp within the deadband of ``T_pursued`` (see :class:`DualManipConfig`)
+        is replaced by ``T_pursued`` itself."""
+        with meter.work("segmentation"):
+            view = object_view(obs.frames, self.ctx.segmenter, prompt_for(self.grasp_stage.active, region=False), None)
         if len(view.points_m) < self.config.min_visible_points and T_pursued is not None:
             self._stats.geometric_updates += 1
             self.last_verdict = (np.eye(4), None, False, f"object hardly visible ({len(view.points_m)} points)")
-            return _BLIND, time.perf_counter() - t0
-        if T_pursued is not None and unchanged_since(
-            self._ref_tree, view.points_m, self.config.unchanged_tol_m, self.config.unchanged_fraction
-        ):
+            return _BLIND, False
+        if T_pursued is not None:
+            with meter.work("dualmanip.unchanged"):
+                same = unchanged_since(
+                    self._ref_tree, view.points_m, self.config.unchanged_tol_m, self.config.unchanged_fraction
+                )
+            if same:
+                self._stats.geometric_updates += 1
+                approved, _ = self._approve(
+                    np.array(T_pursued, float),
+                    opening,
+                    obs,
+                    view.points_m,
+                    np.ones(len(view.points_m), bool),
+                    1.0,
+                    meter,
+                )
+                if approved is None:
+                    self._stats.rejected_grasps += 1
+                return approved, False
+        with meter.work("dualmanip.warm") as w:
+            res = self.path.update(view.points_m, view.viewpoints_m, view.colors_rgb)
+            if "reinitialised" in res.timings_ms:
+                w.kind = "dualmanip.search"
             self._stats.geometric_updates += 1
-            approved, _ = self._approve(
-                np.array(T_pursued, float),
-                opening,
-                obs,
-                view.points_m,
-                np.ones(len(view.points_m), bool),
-                scene_cloud(obs.frames, self.robot_lut),
-                1.0,
-            )
-            if approved is None:
-                self._stats.rejected_grasps += 1
-            return approved, time.perf_counter() - t0
-        res = self.path.update(view.points_m, view.viewpoints_m, view.colors_rgb)
-        self._stats.geometric_updates += 1
-        approved = None
-        if (
-            res.ok
-            and res.T_world_grasp is not None
-            and self.path.last is not None
-            and self.path.last_canonical is not None
-        ):
-            assert self.path.source is not None
-            T_src = self.path.source.T_world_grasp
-            T_rel = level_small_tilt(
-                res.T_world_grasp @ np.linalg.inv(T_src), T_src[:3, 3], np.deg2rad(self.config.min_tilt_deg)
-            )
-            T_new = T_rel @ T_src
-            T_new[2, 3] = max(T_new[2, 3], self.config.min_tcp_z_m)
-            confidence = res.confidence
-            if T_pursued is not None and within_deadband(
-                T_new, T_pursued, self.config.deadband_m, np.deg2rad(self.config.deadband_deg)
+            proposal = None
+            if (
+                res.ok
+                and res.T_world_grasp is not None
+                and self.path.last is not None
+                and self.path.last_canonical is not None
             ):
-                # The scene has not changed beyond the transfer's noise: re-check the pursued grasp itself on
-                # this frame (collision, reachability, object between the pads). Its region verdict and its
-                # confidence are those it was approved with — they came from the correspondence, and
-                # re-deriving them from a noisier one would only add that noise.
-                T_new = np.array(T_pursued, float)
-                in_region = np.ones(len(view.points_m), bool)
-                confidence = 1.0
-            else:
-                Z = self.path.last_canonical  # computed once this frame by the transfer
-                d, _ = region_tree.query(Z)
-                # The grounded region, carried through the template: no re-segmentation of the region.
-                in_region = np.zeros(len(view.points_m), bool)
-                src_idx = cKDTree(view.points_m).query(self.path.last.points_m)[1]
-                in_region[src_idx[d < self.config.region_radius_m]] = True
-            approved, why = self._approve(
-                T_new,
-                opening,
-                obs,
-                view.points_m,
-                in_region,
-                scene_cloud(obs.frames, self.robot_lut),
-                confidence,
-            )
+                assert self.path.source is not None
+                T_src = self.path.source.T_world_grasp
+                T_rel = level_small_tilt(
+                    res.T_world_grasp @ np.linalg.inv(T_src), T_src[:3, 3], np.deg2rad(self.config.min_tilt_deg)
+                )
+                T_new = T_rel @ T_src
+                T_new[2, 3] = max(T_new[2, 3], self.config.min_tcp_z_m)
+                confidence = res.confidence
+                if T_pursued is not None and within_deadband(
+                    T_new, T_pursued, self.config.deadband_m, np.deg2rad(self.config.deadband_deg)
+                ):
+                    # The scene has not changed beyond the transfer's noise: re-check the pursued grasp itself on
+                    # this frame (collision, reachability, object between the pads). Its region verdict and its
+                    # confidence are those it was approved with — they came from the correspondence, and
+                    # re-deriving them from a noisier one would only add that noise.
+                    T_new = np.array(T_pursued, float)
+                    in_region = np.ones(len(view.points_m), bool)
+                    confidence = 1.0
+                else:
+                    Z = self.path.last_canonical  # computed once this frame by the transfer
+                    d, _ = region_tree.query(Z)
+                    # The grounded region, carried through the template: no re-segmentation of the region.
+                    in_region = np.zeros(len(view.points_m), bool)
+                    src_idx = cKDTree(view.points_m).query(self.path.last.points_m)[1]
+                    in_region[src_idx[d < self.config.region_radius_m]] = True
+                proposal = (T_new, in_region, confidence)
+        approved = None
+        if proposal is not None:
+            T_new, in_region, confidence = proposal
+            approved, why = self._approve(T_new, opening, obs, view.points_m, in_region, confidence, meter)
             if approved is not None and (T_pursued is None or not np.array_equal(T_new, T_pursued)):
                 self._ref_tree = cKDTree(view.points_m)  # a fresh transfer was approved on this frame
         else:
@@ -455,9 +494,4 @@ class DualManip:
             )
         if approved is None:
             self._stats.rejected_grasps += 1
-        wall = time.perf_counter() - t0
-        if "total" in res.timings_ms:
-            # The paper's adaptation latency: segmented cloud → reconstructed grasp. The robot still waits
-            # for the whole update (segmentation, feasibility and gate included): `wall` is what is charged.
-            self._stats.adaptation_latency_s.append(res.timings_ms["total"] / 1e3)
-        return approved, wall
+        return approved, True

@@ -7,7 +7,6 @@ generated and solved for the release pose with the arm's IK (see :mod:`dualmanip
 
 from __future__ import annotations
 
-import time
 from collections.abc import Generator
 from dataclasses import dataclass
 from typing import TypeVar
@@ -17,6 +16,7 @@ import numpy as np
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
 from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
+from dualmanip.runtime.latency import LatencyModel, WorkMeter
 from dualmanip.semantic.active_perception import (
     PerceptionConfig,
     inspect_in_hand_steps,
@@ -159,9 +159,11 @@ def place_steps(
     entry: ObjectEntry,
     q_cmd: FloatArray | None,
     dt_s: float,
+    *,
+    latency: LatencyModel,
 ) -> Generator[RobotCommand | None, Observation, tuple[str | None, Observation]]:
     """The placement every method shares, after a successful pick: settle, inspect the held part for a
-    precision stage, plan the release (local computation charged by its wall time, the arm held meanwhile)
+    precision stage, plan the release (local computation, charged by ``latency``; the arm held meanwhile)
     and run the place primitive. Returns the failure reason (None: placed) and the last observation."""
     hold = RobotCommand(q_cmd.copy(), 0.0) if q_cmd is not None else None
     for _ in range(int(0.3 / dt_s)):
@@ -172,12 +174,13 @@ def place_steps(
         hold = RobotCommand(q_cmd.copy(), 0.0)
         for _ in range(int(0.3 / dt_s)):
             obs = yield hold
-    t0 = time.perf_counter()
+    meter = WorkMeter(entry.name)
     try:
-        release = plan_release(obs, segmenter, stage, passive, kin, entry, views=views)
+        with meter.work("placement.solve"):
+            release = plan_release(obs, segmenter, stage, passive, kin, entry, views=views)
     except Exception as exc:  # a typed grounding/solver failure ends the episode with its reason
         return f"no release pose: {exc}", obs
-    t_ready = obs.time_s + (time.perf_counter() - t0)
+    t_ready = obs.time_s + latency.charge_s(meter)
     while obs.time_s < t_ready:
         obs = yield hold
     assert obs.proprio is not None

@@ -7,6 +7,11 @@ time has reached ``input_time + latency`` where latency is the declared figure f
 endpoint is never hidden.
 
 Jobs must not touch live simulator state: snapshot what they need (frames, masks) when submitting.
+
+``sequenced=True`` (``--latency modelled``) runs each job to completion when it is submitted, in the
+loop's own thread, and hands its result back exactly at ``input_time + latency`` of simulated time: the
+job's wall time then never decides *when* its result arrives, so an episode is reproducible. A job with
+no declared latency (a real endpoint) is still charged its measured wall time.
 """
 
 from __future__ import annotations
@@ -44,8 +49,9 @@ class _Job(Generic[T]):
 
 
 class AsyncWorker(Generic[T]):
-    def __init__(self, name: str = "semantic") -> None:
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=name)
+    def __init__(self, name: str = "semantic", *, sequenced: bool = False) -> None:
+        self.sequenced = sequenced
+        self._pool = None if sequenced else ThreadPoolExecutor(max_workers=1, thread_name_prefix=name)
         self._jobs: list[_Job[T]] = []
 
     @staticmethod
@@ -59,7 +65,11 @@ class AsyncWorker(Generic[T]):
     def submit(
         self, fn: Callable[[], T], *, input_time_s: float, declared_latency_s: float | None = None, label: str = ""
     ) -> None:
-        fut = self._pool.submit(self._timed, fn)
+        if self._pool is None:  # sequenced: run it now; its result waits for its simulated ready time
+            fut: Future[tuple[T | None, BaseException | None, float]] = Future()
+            fut.set_result(self._timed(fn))
+        else:
+            fut = self._pool.submit(self._timed, fn)
         self._jobs.append(_Job(label, fut, input_time_s, declared_latency_s))
 
     @property
@@ -82,5 +92,6 @@ class AsyncWorker(Generic[T]):
         return ready
 
     def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
         self._jobs.clear()

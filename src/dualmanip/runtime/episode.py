@@ -16,6 +16,7 @@ import numpy as np
 
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.runtime.method import LatencyPolicy, Method, MethodContext
+from dualmanip.runtime.timeline import Timeline
 from dualmanip.sim.env import TaskEnv
 
 
@@ -38,6 +39,10 @@ class EpisodeResult:
     perturbation_events: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     adaptation_latency_s: list[float] = field(default_factory=list)  # every adaptation, seconds
+    # every job of the method's tracking worker (and CLEA's re-plan cycles): AdaptationRecord.to_dict()
+    adaptations: list[dict[str, object]] = field(default_factory=list)
+    latency: dict[str, object] = field(default_factory=dict)  # how computation was charged (LatencyPolicy)
+    timeline: dict[str, float | None] = field(default_factory=dict)  # Timeline.to_dict(): the milestones
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -58,6 +63,8 @@ def run_episode(
     obs, _ = env.reset(seed)
     assert env.sim is not None
     cat = env.task.catalogue()
+    timeline = Timeline()
+    env.attach(timeline)
     ctx = MethodContext(
         kinematics=ArmKinematics(env.sim.model),
         segmenter=OracleSegmenter(env.sim.model, env.sim.data, cat),
@@ -66,6 +73,7 @@ def run_episode(
         rates=env.config.rates,
         latency=latency,
         seed=seed,
+        timeline=timeline,
     )
     method.reset(ctx, obs)
     truncated = False
@@ -105,4 +113,7 @@ def run_episode(
         perturbation_events=[f"{t:.2f}s {e}" for t, e in env.perturber.events],
         notes=list(st.notes),
         adaptation_latency_s=[round(float(x), 6) for x in st.adaptation_latency_s],
+        adaptations=[a.to_dict() for a in getattr(method, "adaptations", [])],
+        latency=latency.describe(),
+        timeline=timeline.to_dict(),
     )

@@ -14,24 +14,47 @@ acted on only at ``t + latency_s``.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.runtime.clock import Rates
+from dualmanip.runtime.latency import LatencyMode, LatencyModel, LatencyProfile
+from dualmanip.runtime.timeline import Timeline
 from dualmanip.sim.tasks.base import Catalogue
 from dualmanip.types import Observation
 
 
 @dataclass(frozen=True)
 class LatencyPolicy:
-    """How model calls are charged: a declared figure per call kind (the paper's measurements by
-    default) or the measured wall-clock time of a real endpoint (``declared=None``)."""
+    """How computation is charged to simulated time. Model calls: a declared figure per call kind (the
+    paper's measurements by default) or the measured wall-clock time of a real endpoint
+    (``vlm_call_s=None``). Local computation: ``mode`` (see :mod:`dualmanip.runtime.latency`) —
+    ``measured`` wall time, or ``modelled`` from a latency profile (``profile_path``; None: the shipped
+    profile of the 2-core reference CPU)."""
 
     vlm_call_s: float | None = 6.376  # GPT-5.6 call, the paper's Table III
     local_vlm_call_s: float = 4.329  # Qwen3.5-2B local
-    charge_local_compute: bool = True  # local computation is charged by its measured wall-clock time
+    mode: LatencyMode = "measured"
+    profile_path: str | None = None
+
+    @property
+    def model(self) -> LatencyModel:
+        """The :class:`~dualmanip.runtime.latency.LatencyModel` that charges local work (profile loaded once)."""
+        return _latency_model(self.mode, self.profile_path)
+
+    def describe(self) -> dict[str, object]:
+        """What a stored row records about how its latency was charged."""
+        return {"vlm_call_s": self.vlm_call_s, "local_vlm_call_s": self.local_vlm_call_s, **self.model.describe()}
+
+
+@functools.lru_cache(maxsize=8)
+def _latency_model(mode: LatencyMode, profile_path: str | None) -> LatencyModel:
+    profile = LatencyProfile.load(Path(profile_path)) if profile_path and mode == "modelled" else None
+    return LatencyModel(mode, profile)
 
 
 @dataclass
@@ -43,6 +66,7 @@ class MethodContext:
     rates: Rates
     latency: LatencyPolicy = field(default_factory=LatencyPolicy)
     seed: int = 0
+    timeline: Timeline = field(default_factory=Timeline)  # the loop marks its milestones here
 
 
 @dataclass

@@ -16,6 +16,7 @@ import numpy as np
 
 from dualmanip.robot.io import RobotCommand, SimRobotIO
 from dualmanip.runtime.clock import Rates
+from dualmanip.runtime.timeline import Timeline
 from dualmanip.sim.cameras import CameraRig
 from dualmanip.sim.depth_noise import StereoDepthNoise
 from dualmanip.sim.gl import configure_gl
@@ -25,7 +26,7 @@ from dualmanip.sim.simulation import Simulation
 from dualmanip.sim.tasks.base import Layout, Setting, SuccessResult, Task, TaskState
 from dualmanip.sim.tasks.registry import check_setting, get_task
 from dualmanip.sim.world import CAMERAS
-from dualmanip.types import CameraFrame, Observation
+from dualmanip.types import CameraFrame, FloatArray, Observation
 
 
 @dataclass(frozen=True)
@@ -80,6 +81,7 @@ class TaskEnv:
         self._noise = StereoDepthNoise() if self.config.depth_noise else None
         self.frames = {}
         self._tick = 0
+        self.timeline: Timeline | None = None
         self._settle()
         if self.config.render:
             self.rig = CameraRig(
@@ -102,10 +104,29 @@ class TaskEnv:
         self.sim.data.time = 0.0
         self.io.last_command = None
 
+    def attach(self, timeline: Timeline) -> None:
+        """Follow an episode's timeline (a single change waits for the first approved grasp) and mark the
+        world's milestones on it: the change's start and end, and when both pads first touch the object."""
+        self.timeline = timeline
+
+        def heard(name: str, time_s: float, T_world_grasp: FloatArray | None) -> None:
+            self.perturber.on_milestone(name, time_s, T_world_grasp, self.io.proprio().T_world_tcp[:3, 3])
+
+        timeline.subscribe(heard)
+
     def step(self, command: RobotCommand | None = None) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         assert self.sim is not None, "call reset() first"
         self.io.apply(command if command is not None else self.io.hold())
-        self.perturber.update(self.sim.time_s, self.io.proprio().T_world_tcp[:3, 3], self.object_grasped())
+        grasped = self.object_grasped()
+        self.perturber.update(self.sim.time_s, self.io.proprio().T_world_tcp[:3, 3], grasped)
+        if self.timeline is not None:
+            now = self.sim.time_s
+            if grasped:
+                self.timeline.mark("grasped", now)
+            if self.perturber.started_at_s is not None:
+                self.timeline.mark("change_started", self.perturber.started_at_s)
+            if self.perturber.ended_at_s is not None:
+                self.timeline.mark("change_ended", self.perturber.ended_at_s)
         self.sim.step_control()
         self._tick += 1
         period = max(1, round(self.config.rates.control_hz / self.config.rates.camera_hz))

@@ -14,6 +14,7 @@ import numpy as np
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.pick import PickPhase, PickPrimitive
 from dualmanip.robot.place import PlacePhase, PlacePrimitive
+from dualmanip.runtime.timeline import Timeline
 from dualmanip.sim.env import EnvConfig, TaskEnv
 from dualmanip.sim.geometry import invert_T
 
@@ -52,7 +53,11 @@ def run_oracle(
         return OracleResult(task.name, env.setting, seed, ok, reason, env.sim.time_s if env.sim else 0.0)
 
     pick = PickPrimitive(kin)
-    pick.reset(task.oracle_grasp(state), io.proprio())
+    T_grasp = task.oracle_grasp(state)
+    pick.reset(T_grasp, io.proprio())
+    timeline = Timeline()  # the oracle commits to its grasp at once: a single change is armed now
+    env.attach(timeline)
+    timeline.mark("first_grasp_approved", env.sim.time_s, T_grasp)
     truncated = False
     while not pick.finished and not truncated:
         pick.update_grasp(task.oracle_grasp(state))  # privileged tracking: the true pose every tick

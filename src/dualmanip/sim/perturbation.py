@@ -2,9 +2,12 @@
 articulated objects) re-poses it, as a person nudging the object would.
 
 * ``static`` — nothing happens.
-* ``single-change`` — once the robot's TCP first comes within ``trigger_distance_m`` of the active
-  object's root body (i.e. while the gripper is closing in on it), or at ``trigger_time_s`` at the latest, the object is displaced by ``displacement_m`` and turned by
-  ``yaw_rad`` over ``duration_s`` (min-jerk), optional joint targets are ramped, then it is let go.
+* ``single-change`` — *during execution*: armed when the method's first approved grasp is pursued (the
+  episode's timeline says so, :meth:`Perturber.on_milestone`; never before a plan exists), it starts
+  once the arm has covered ``trigger_fraction`` of its way from where it stood then to that grasp, or
+  its TCP comes within ``trigger_distance_m`` of the active object's root body, whichever is first. The
+  object is then displaced by ``displacement_m`` and turned by ``yaw_rad`` over ``duration_s``
+  (min-jerk), optional joint targets are ramped, then it is let go.
 * ``continuous`` — from ``start_s`` the object follows a smooth seeded path (sum of sinusoids around its
   start, plus a yaw oscillation and oscillating joint targets) until it is grasped.
 
@@ -43,7 +46,7 @@ class PerturbationPlan:
     body: str
     # single-change
     trigger_distance_m: float = 0.25
-    trigger_time_s: float = 6.0
+    trigger_fraction: float = 0.7  # of the arm's way to the first approved grasp
     displacement_m: tuple[float, float] = (0.0, 0.0)
     yaw_rad: float = 0.0
     duration_s: float = 1.0
@@ -87,6 +90,7 @@ class PerturbationPlan:
                 # Close enough that the robot is committed to its approach (the pre-grasp stands 12 cm off).
                 trigger_distance_m=float(rng.uniform(0.08, 0.16)),
                 joint_targets={j: float(rng.uniform(-joint_range_rad, joint_range_rad)) for j in joints},
+                trigger_fraction=float(rng.uniform(0.5, 0.9)),  # drawn last: the other draws keep their values
             )
         return cls(
             setting,
@@ -120,7 +124,11 @@ class Perturber:
         self.active = False
         self.finished = plan.setting == "static"
         self.started_at_s: float | None = None
+        self.ended_at_s: float | None = None
         self.events: list[tuple[float, str]] = []
+        # single-change: armed at the first approved grasp, with where the TCP stood then and the grasp's target
+        self._armed: tuple[FloatArray, FloatArray] | None = None
+        self._start_at_s: float | None = None  # start_at(): a scheduled single change
         self._T0: FloatArray | None = None
         self._q0: dict[str, float] = {}
         if plan.setting != "static":
@@ -135,6 +143,17 @@ class Perturber:
     def happened(self) -> bool:
         return self.started_at_s is not None
 
+    def start_at(self, time_s: float) -> None:
+        """Start a single change at ``time_s`` whatever the arm does (harnesses that keep the robot at home:
+        ``corr-eval``'s sequences, the change-size report)."""
+        self._start_at_s = float(time_s)
+
+    def on_milestone(self, name: str, time_s: float, T_world_grasp: FloatArray | None, tcp_world_m: FloatArray) -> None:
+        """The episode's timeline: the first approved grasp arms a single change (see the module docstring)."""
+        if name == "first_grasp_approved" and T_world_grasp is not None and self._armed is None:
+            self._armed = (np.array(tcp_world_m, float), np.array(T_world_grasp[:3, 3], float))
+            self.events.append((time_s, "single change armed (first approved grasp)"))
+
     def _grab(self, t: float) -> None:
         T = self.state.T_world(self.plan.body)
         self._T0 = T
@@ -148,6 +167,7 @@ class Perturber:
         if self.active:
             self.data.eq_active[self._eq] = 0
         self.active, self.finished = False, True
+        self.ended_at_s = t
         self.events.append((t, f"perturbation ended ({why})"))
 
     def _set_mocap(self, T: FloatArray) -> None:
@@ -167,10 +187,19 @@ class Perturber:
                 self.finished = True
             return
         if not self.active:
+            if p.setting == "continuous":
+                if t >= p.start_s:
+                    self._grab(t)
+                return
+            if self._start_at_s is not None and t >= self._start_at_s:
+                self._grab(t)
+                return
+            if self._armed is None:
+                return  # no approved grasp yet: the arm is not executing anything
+            tcp0, goal = self._armed
+            covered = 1.0 - np.linalg.norm(goal - tcp_world_m) / max(float(np.linalg.norm(goal - tcp0)), 1e-6)
             near = np.linalg.norm(self.state.pos(self.trigger_body) - tcp_world_m) < p.trigger_distance_m
-            if (p.setting == "single-change" and (near or t >= p.trigger_time_s)) or (
-                p.setting == "continuous" and t >= p.start_s
-            ):
+            if near or covered >= p.trigger_fraction:
                 self._grab(t)
             return
         assert self._T0 is not None and self.started_at_s is not None
