@@ -183,6 +183,7 @@ class BaselineMethod(ABC):
         self.pursuing, self.result, self.pending_snapshot = None, None, None
         self.meter = WorkMeter()  # the work of the frame being adapted to (see _update)
         self._adapt_work: Work | None = None
+        self._view: tuple[Observation, ObjectView] | None = None  # current_view()'s observation and view
         self._last_outcome = ""
         self.kin = ctx.kinematics
         self.checker = FeasibilityChecker(self.kin, self.config.feasibility)
@@ -225,9 +226,12 @@ class BaselineMethod(ABC):
         self._stats.notes.append(f"{t:.2f}s {text}")
 
     def current_view(self, obs: Observation) -> ObjectView:
-        """The active object's fused cloud on this observation (object mask only; no region segmentation)."""
-        with self.meter.work("segmentation"):
-            return object_view(obs.frames, self.ctx.segmenter, self.object_prompt, None)
+        """The active object's fused cloud on this observation (object mask only; no region segmentation),
+        segmented once per observation however often it is asked for."""
+        if self._view is None or self._view[0] is not obs:
+            with self.meter.work("segmentation"):
+                self._view = (obs, object_view(obs.frames, self.ctx.segmenter, self.object_prompt, None))
+        return self._view[1]
 
     def rename_work(self, kind: str) -> None:
         """Name the adaptation's own work on this frame (``omnimanip.adapt-retry``: a second ICP start)."""
