@@ -354,7 +354,7 @@ class BaselineMethod(ABC):
         if payload == _FAILED and not why.startswith("lost"):
             self._last_outcome = f"refused: {why}"
         self.meter = WorkMeter(self.entry.name)
-        return payload, a is not None and self.tracks_geometry and isinstance(a, Proposal)
+        return payload, a is not None and self.tracks_geometry and isinstance(a, Proposal | Lost)
 
     def _finger_speed(self, obs: Observation) -> float:
         w = obs.proprio.gripper_width_m if obs.proprio else 0.0
