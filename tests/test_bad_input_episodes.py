@@ -25,11 +25,9 @@ class _TimingOut:
 
 @pytest.mark.parametrize("name", sorted(METHODS))
 def test_a_planner_that_times_out_ends_the_episode_with_the_reason(name, monkeypatch):
-    import dualmanip.methods.base as base
-    import dualmanip.methods.dualmanip as dm
+    import dualmanip.methods.interaction as interaction
 
-    for mod in (base, dm):
-        monkeypatch.setattr(mod, "get_planner", lambda _name: _TimingOut())
+    monkeypatch.setattr(interaction, "get_planner", lambda _name: _TimingOut())
     method = get_method(name)
     r = run_episode(TaskEnv("block-placement", "static", FAST_ENV), method, 0, latency=FAST_LATENCY, settle_s=0.1)
     assert not r.success and "planner failed" in r.reason and "did not answer" in r.reason
@@ -53,8 +51,7 @@ def test_an_object_out_of_view_ends_the_episode_with_the_reason_and_commands_not
 def test_a_semantic_path_that_finds_no_grasp_is_asked_again_by_every_method_that_may_replan(name, monkeypatch):
     """The shared grasp initialisation gets the same retry everywhere: the first semantic result has no
     feasible grasp, so the method backs off and asks again (Open-loop, which never re-plans, ends instead)."""
-    import dualmanip.methods.base as base
-    import dualmanip.methods.dualmanip as dm
+    import dualmanip.methods.interaction as interaction
     from dualmanip.methods.semantic_job import SemanticFailure, initial_grasp
 
     calls = []
@@ -65,8 +62,7 @@ def test_a_semantic_path_that_finds_no_grasp_is_asked_again_by_every_method_that
             raise SemanticFailure("no feasible grasp among 48 candidates (injected)")
         return initial_grasp(*args, **kwargs)
 
-    for mod in (base, dm):
-        monkeypatch.setattr(mod, "initial_grasp", first_fails)
+    monkeypatch.setattr(interaction, "initial_grasp", first_fails)
     method = get_method(name)
     env = EnvConfig(rates=Rates(camera_hz=4.0), max_episode_s=6.0)
     r = run_episode(TaskEnv("block-placement", "static", env), method, 0, latency=FAST_LATENCY, settle_s=0.1)
@@ -80,8 +76,8 @@ def test_a_semantic_path_that_finds_no_grasp_is_asked_again_by_every_method_that
 @pytest.mark.parametrize("name", ["rekep", "omnimanip"])
 def test_a_baseline_backs_off_before_it_replans_after_lost_updates(name, monkeypatch):
     """Lost tracking on every frame: the re-plan looks at the scene from the ready posture, as DualManip's."""
-    import dualmanip.methods.base as base
-    from dualmanip.methods.base import Lost
+    import dualmanip.methods.interaction as base
+    from dualmanip.methods.adapter import Lost
 
     backed_off = []
     real = base.back_off_steps
@@ -92,7 +88,7 @@ def test_a_baseline_backs_off_before_it_replans_after_lost_updates(name, monkeyp
 
     monkeypatch.setattr(base, "back_off_steps", recording)
     method = get_method(name)
-    monkeypatch.setattr(type(method), "adapt", lambda self, obs: Lost("injected"))
+    monkeypatch.setattr(type(method.adapter), "adapt", lambda self, obs, T: Lost("injected"))
     env = EnvConfig(rates=Rates(camera_hz=4.0), max_episode_s=6.0)
     run_episode(TaskEnv("block-placement", "static", env), method, 0, latency=FAST_LATENCY, settle_s=0.1)
     assert method.stats.replans >= 1 and len(backed_off) >= 1, method.stats.notes

@@ -203,6 +203,8 @@ def _register_commands() -> None:
     from dualmanip.commands import bench, geometric, runtime, semantic
 
     bench.register(app)
+    bench.register_compare(app)
+    bench.register_change_report(app)
     geometric.register(app)
     runtime.register(app)
     semantic.register(app)

@@ -175,6 +175,27 @@ class ResultStore:
         self._db.close()
 
 
+def read_store(path: Path) -> tuple[dict[str, object], list[EpisodeRow]]:
+    """A store's run configuration and rows, read-only, whatever configuration it was made under."""
+    path = Path(path)
+    if not path.is_file():
+        raise StoreError(f"no benchmark store at {path}")
+    try:
+        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        meta = dict(db.execute("SELECT key, value FROM meta").fetchall())
+        db.close()
+    except sqlite3.DatabaseError as exc:
+        raise StoreError(f"{path} is not a benchmark store ({exc})") from exc
+    if meta.get("schema") != SCHEMA:
+        raise StoreError(f"{path} has schema {meta.get('schema', 'none')!r}, this version reads {SCHEMA!r}")
+    config = json.loads(meta["run_config"])
+    store = ResultStore(path, config)
+    try:
+        return config, store.rows()
+    finally:
+        store.close()
+
+
 def check_writable(path: Path) -> None:
     if path.exists() and path.is_dir():
         raise ConfigError(f"--store {path} is a directory; give a file path such as outputs/bench/results.sqlite")

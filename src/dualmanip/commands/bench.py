@@ -118,3 +118,91 @@ def register(app: typer.Typer) -> None:
         console.print((out if not quick else out / "quick").joinpath("tables.md").read_text())
         for f in files:
             console.print(f"  wrote {f}")
+
+
+def register_compare(app: typer.Typer) -> None:
+    @app.command()
+    def compare(
+        store_a: Path = typer.Argument(..., help="First result store (.sqlite)."),
+        store_b: Path = typer.Argument(..., help="Second result store."),
+        exact: bool = typer.Option(
+            False, "--exact", help="Also list paired rows that differ in any field (wall-clock fields aside)."
+        ),
+        ignore: list[str] = typer.Option([], "--ignore", help="With --exact: also ignore this field (repeatable)."),
+        json_out: bool = typer.Option(False, "--json"),
+    ) -> None:
+        """Two stores seed by seed: per cell the successes, discordant pairs and the sign-test p-value."""
+        import json
+        from dataclasses import asdict
+
+        from dualmanip.bench.compare import WALL_FIELDS, compare_cells, render, row_differences
+        from dualmanip.bench.store import read_store
+
+        (cfg_a, rows_a), (cfg_b, rows_b) = read_store(store_a), read_store(store_b)
+        cells = compare_cells(rows_a, rows_b)
+        diffs = row_differences(rows_a, rows_b, ignore=(*WALL_FIELDS, *ignore)) if exact else {}
+        if json_out:
+            out = {
+                "a": {"store": str(store_a), "run_config": cfg_a},
+                "b": {"store": str(store_b), "run_config": cfg_b},
+                "cells": [asdict(c) for c in cells],
+            }
+            if exact:
+                out["differing_rows"] = [{"key": list(k), "fields": v} for k, v in diffs.items()]
+            print(json.dumps(out, indent=2))
+        else:
+            console.print(render(cells, store_a.parent.name or "A", store_b.parent.name or "B"), highlight=False)
+            if exact:
+                n = sum(c.pairs for c in cells)
+                console.print(
+                    f"{n - len(diffs)} of {n} paired rows identical (ignoring {', '.join((*WALL_FIELDS, *ignore))})"
+                )
+                for k, v in diffs.items():
+                    console.print(f"  {' '.join(map(str, k))}: {', '.join(v)}")
+
+
+def register_change_report(app: typer.Typer) -> None:
+    @app.command("change-report")
+    def change_report(
+        task: list[str] = typer.Option([], "--task", "-t", help="Tasks (repeatable; default: the three general ones)."),
+        setting: list[str] = typer.Option([], "--setting", "-s", help="single-change | continuous (default both)."),
+        seeds: int = typer.Option(8, min=1, help="Seeds per task and setting."),
+        seed_offset: int = typer.Option(0, "--seed-offset", help="First seed."),
+        json_out: bool = typer.Option(False, "--json"),
+    ) -> None:
+        """How large each task's scene change is at the grasp contacts: displacement and non-rigid residual."""
+        import json
+
+        from dualmanip.bench.grid import DYNAMIC_SETTINGS, tasks_by_category
+        from dualmanip.errors import UnknownNameError
+        from dualmanip.sim.change_report import change_size, summary, to_dicts
+        from dualmanip.sim.tasks.registry import get_task
+
+        tasks = task or tasks_by_category()["general"]
+        for t in tasks:
+            get_task(t)
+        for s in setting:
+            if s not in DYNAMIC_SETTINGS:
+                raise UnknownNameError("dynamic setting", s, DYNAMIC_SETTINGS)
+        settings = setting or list(DYNAMIC_SETTINGS)
+        runs = [(t, s, k) for t in tasks for s in settings for k in range(seed_offset, seed_offset + seeds)]
+        rows = []
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console) as prog:
+            bar = prog.add_task("scene changes", total=len(runs))
+            for t, s, k in runs:
+                rows.append(change_size(t, s, k))
+                prog.update(bar, advance=1, description=f"{t} {s} seed {k}")
+        summ = summary(rows)
+        if json_out:
+            print(json.dumps({"summary": summ, "episodes": to_dicts(rows)}, indent=2))
+            return
+        console.print(
+            f"{'task / setting':<34} {'seeds':>5} {'displacement mm':>17} {'rotation deg':>14} "
+            f"{'residual mm':>13} {'part resid. mm':>15}   (median / p90)"
+        )
+        for k, d in summ.items():
+            console.print(
+                f"{k:<34} {d['seeds']:>5.0f} {d['displacement_mm_median']:>8.1f} / {d['displacement_mm_p90']:<6.1f} "
+                f"{d['rotation_deg_median']:>6.1f} / {d['rotation_deg_p90']:<5.1f} {d['residual_mm_median']:>5.1f} / "
+                f"{d['residual_mm_p90']:<5.1f} {d['part_residual_mm_median']:>6.1f} / {d['part_residual_mm_p90']:<5.1f}"
+            )

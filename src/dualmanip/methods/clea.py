@@ -28,19 +28,21 @@ clouds, where the axis is defined). A real VLM verifier plugs in through :class:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Literal, NamedTuple, Protocol
 
 import numpy as np
 
 from dualmanip.errors import ConfigError
 from dualmanip.interaction.feasibility import FeasibilityChecker
-from dualmanip.methods.base import Adaptation, BaselineConfig, BaselineMethod, Proposal
+from dualmanip.methods.adapter import Adaptation, Adapter, Proposal
 from dualmanip.methods.semantic_job import SemanticResult
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.runtime.async_worker import AsyncWorker
-from dualmanip.runtime.method import MethodContext
 from dualmanip.runtime.occupancy import AdaptationRecord
 from dualmanip.types import FloatArray, Observation
+
+if TYPE_CHECKING:
+    from dualmanip.methods.interaction import InteractionMethod
 
 Profile = Literal["gpt", "qwen"]
 
@@ -93,11 +95,10 @@ def _principal_axis(points_m: FloatArray, min_elongation: float) -> FloatArray |
 
 @dataclass(frozen=True)
 class CLEAConfig:
-    base: BaselineConfig = field(default_factory=BaselineConfig)
     verifier: EmbeddedVerifier = field(default_factory=EmbeddedVerifier)
 
 
-class CLEA(BaselineMethod):
+class CLEA(Adapter):
     name = "clea"
     tracks_geometry = False
 
@@ -106,7 +107,6 @@ class CLEA(BaselineMethod):
     ) -> None:
         if profile not in ("gpt", "qwen"):
             raise ConfigError(f"CLEA profile must be 'gpt' or 'qwen', got {profile!r}")
-        super().__init__(config.base)
         self.profile = profile
         self.name = "clea" if profile == "gpt" else "clea-qwen"
         self.verifier: PlanVerifier = verifier or config.verifier
@@ -114,7 +114,7 @@ class CLEA(BaselineMethod):
     def _cycle_s(self) -> float | None:
         """The paper's measured latency of one adaptation (verification + re-planning): 6.376 s with GPT,
         4.329 s with a local Qwen3.5-2B (None: the measured wall time of a real endpoint)."""
-        lat = self.ctx.latency
+        lat = self.loop.ctx.latency
         return lat.vlm_call_s if self.profile == "gpt" else lat.local_vlm_call_s
 
     def _call_s(self) -> float | None:
@@ -127,17 +127,15 @@ class CLEA(BaselineMethod):
         return self._cycle_s()  # a re-plan after a failed pick is a full cycle of CLEA's own model
 
     # -- hooks -------------------------------------------------------------------------------------------------
-    def reset(self, ctx: MethodContext, obs: Observation) -> None:
-        if getattr(self, "_calls", None) is not None:
-            self._calls.close()
-        self._calls: AsyncWorker[object] = AsyncWorker("clea", sequenced=ctx.latency.model.sequenced)
+    def attach(self, loop: InteractionMethod) -> None:
+        super().attach(loop)
+        self._calls: AsyncWorker[object] = AsyncWorker("clea", sequenced=loop.model.sequenced)
         self._generation, self._n_verify, self._n_broken = 0, 0, 0
         self._in_flight, self._hold = False, False
-        super().reset(ctx, obs)
-        # The model calls' own checker (its own MjData): a re-plan may run while the base's worker is busy.
-        self._call_checker = FeasibilityChecker(ArmKinematics(self.kin.model), self.config.feasibility)
+        # The model calls' own checker (its own MjData): a re-plan may run while the loop's worker is busy.
+        self._call_checker = FeasibilityChecker(ArmKinematics(loop.kin.model), loop.config.feasibility)
 
-    def begin_grasp(self, result: SemanticResult, obs: Observation) -> None:
+    def begin(self, result: SemanticResult, obs: Observation) -> None:
         self._generation += 1  # calls about an older plan are ignored when they return
         self._in_flight, self._hold = False, False
         self._planned_m = result.snapshot.view.points_m
@@ -146,7 +144,7 @@ class CLEA(BaselineMethod):
     def wants_hold(self) -> bool:
         return self._hold
 
-    def adapt(self, obs: Observation) -> Adaptation:
+    def adapt(self, obs: Observation, T_pursued: FloatArray | None) -> Adaptation:
         proposal = self._collect(obs)
         if proposal is not None:
             return proposal
@@ -154,19 +152,19 @@ class CLEA(BaselineMethod):
             self._submit_replan(obs)  # the last re-plan failed: try again
         elif not self._in_flight:
             self._submit_verification(obs)
-        if self.pursuing is None and not self._hold:
-            return self.planned_proposal(obs)  # the plan was refused on an earlier frame: check it again
+        if self.loop.pursuing is None and not self._hold:
+            return self.loop.planned_proposal(obs)  # the plan was refused on an earlier frame: check it again
         return None
 
     def finish(self) -> None:
         self._calls.close()
-        self._stats.notes.append(
+        self.loop.stats.notes.append(
             f"{self._n_verify} verification calls returned, {self._n_broken} found the plan broken"
         )
 
     # -- model calls -------------------------------------------------------------------------------------------
     def _submit_verification(self, obs: Observation) -> None:
-        planned, current, verifier = self._planned_m, self.current_view(obs).points_m, self.verifier
+        planned, current, verifier = self._planned_m, self.loop.current_view(obs).points_m, self.verifier
         self._calls.submit(
             lambda: verifier.verify(planned, current),
             input_time_s=obs.time_s,
@@ -176,7 +174,7 @@ class CLEA(BaselineMethod):
         self._in_flight = True
 
     def _submit_replan(self, obs: Observation) -> None:
-        job = self.semantic_job(obs, self._call_checker)
+        job = self.loop.semantic_job(obs, self._call_checker)
         self._calls.submit(
             job, input_time_s=obs.time_s, declared_latency_s=self._call_s(), label=f"replan:{self._generation}"
         )
@@ -191,7 +189,7 @@ class CLEA(BaselineMethod):
                 continue
             self._in_flight = False
             if r.error is not None:
-                self.event(obs.time_s, f"{kind} call failed: {r.error}")  # a failed re-plan is retried
+                self.loop.event(obs.time_s, f"{kind} call failed: {r.error}")  # a failed re-plan is retried
                 continue
             if kind == "verify":
                 self._n_verify += 1
@@ -199,19 +197,21 @@ class CLEA(BaselineMethod):
                 assert isinstance(check, PlanCheck)
                 if not check.holds:
                     self._n_broken += 1
-                    self.event(obs.time_s, f"verification: {check.reason}; re-planning, arm held")
+                    self.loop.event(obs.time_s, f"verification: {check.reason}; re-planning, arm held")
                     self._hold, self._verified_at_s = True, r.input_time_s
                     self._submit_replan(obs)
             else:
                 result = r.value
                 assert isinstance(result, SemanticResult)
-                self._stats.replans += 1
+                self.loop.stats.replans += 1
                 lat = r.ready_time_s - self._verified_at_s
-                self._stats.adaptation_latency_s.append(lat)
-                self.adaptations.append(
+                self.loop.stats.adaptation_latency_s.append(lat)
+                self.loop.adaptations.append(
                     AdaptationRecord(self._verified_at_s, self._verified_at_s, r.ready_time_s, lat, "replanned")
                 )
-                self.event(obs.time_s, f"re-plan arrived {r.ready_time_s - self._verified_at_s:.2f} s after the check")
-                self.result, self._planned_m, self._hold = result, result.snapshot.view.points_m, False
-                out = self.planned_proposal(obs)
+                self.loop.event(
+                    obs.time_s, f"re-plan arrived {r.ready_time_s - self._verified_at_s:.2f} s after the check"
+                )
+                self.loop.result, self._planned_m, self._hold = result, result.snapshot.view.points_m, False
+                out = self.loop.planned_proposal(obs)
         return out

@@ -24,14 +24,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from dualmanip.methods.base import (
-    Adaptation,
-    BaselineConfig,
-    BaselineMethod,
-    Lost,
-    Proposal,
-    carry_region,
-)
+from dualmanip.methods.adapter import Adaptation, Adapter, Lost, Proposal, carry_region
 from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.semantic_job import SemanticResult, Snapshot
 from dualmanip.types import FloatArray, Observation
@@ -50,7 +43,6 @@ class ICPConfig:
 
 @dataclass(frozen=True)
 class OmniManipConfig:
-    base: BaselineConfig = field(default_factory=BaselineConfig)
     icp: ICPConfig = field(default_factory=ICPConfig)
     model_points: int = 4000  # the whole cleaned cloud of the planned view, up to this many points
     observed_points: int = 512
@@ -124,35 +116,35 @@ def invert(T: FloatArray) -> FloatArray:
     return out
 
 
-class OmniManip(BaselineMethod):
+class OmniManip(Adapter):
     name = "omnimanip"
+    adapts_on_plan_frame = True
 
     def __init__(self, config: OmniManipConfig = OmniManipConfig()) -> None:
-        super().__init__(config.base)
         self.om = config
         self._model_snap: Snapshot | None = None
 
     # -- hooks -------------------------------------------------------------------------------------------------
-    def observe_frame(self, obs: Observation) -> None:
-        snap = self.pending_snapshot
+    def observe(self, obs: Observation) -> None:
+        snap = self.loop.pending_snapshot
         if snap is not None:
             if snap is not self._model_snap:
                 self._set_model(snap)
             self._track(obs)
 
-    def begin_grasp(self, result: SemanticResult, obs: Observation) -> None:
+    def begin(self, result: SemanticResult, obs: Observation) -> None:
         if result.snapshot is not self._model_snap:
             self._set_model(result.snapshot)
         self._T_grasp_ref = np.array(result.verdict.T_world_grasp)
 
-    def adapt(self, obs: Observation) -> Adaptation:
+    def adapt(self, obs: Observation, T_pursued: FloatArray | None) -> Adaptation:
         if self._icp is None:
             return Lost("the planned view had too few object points for a pose model")
         tracked = self._track(obs)
         if isinstance(tracked, Lost):
             return tracked
         pts, fit = tracked
-        region = carry_region(self._region_ref, self.T_now_ref, pts, self.config.region_radius_m)
+        region = carry_region(self._region_ref, self.T_now_ref, pts, self.loop.config.region_radius_m)
         return Proposal(self._T_grasp_now @ self._T_grasp_ref, pts, region, fit.fitness)
 
     # -- tracking ----------------------------------------------------------------------------------------------
@@ -171,7 +163,7 @@ class OmniManip(BaselineMethod):
         """Register this frame's object cloud; on success update ``T_now_ref`` and return the full cloud."""
         if self._icp is None:
             return Lost("no pose model")
-        pts = self.current_view(obs).points_m
+        pts = self.loop.current_view(obs).points_m
         sub = _cleaned(pts, self.om.observed_points, self._rng)
         if len(sub) < self.om.min_points:
             return Lost(f"only {len(sub)} object points observed (need {self.om.min_points})")
@@ -183,12 +175,12 @@ class OmniManip(BaselineMethod):
             T1[:3, 3] += self._icp.model.mean(0) - (sub @ T0[:3, :3].T + T0[:3, 3]).mean(0)
             alt = self._icp.fit(sub, T1, normals)
             fit = alt if alt.fitness > fit.fitness else fit
-            self.rename_work(f"{self.name}.adapt-retry")
+            self.loop.rename_work(f"{self.name}.adapt-retry")
         if fit.fitness < self.om.min_fitness:
             return Lost(f"pose tracking lost (fitness {fit.fitness:.2f} < {self.om.min_fitness})")
         self.T_now_ref = invert(fit.T_model_obs)
         self._T_grasp_now = level_small_tilt(
-            self.T_now_ref, self._icp.model.mean(0), np.deg2rad(self.config.min_tilt_deg)
+            self.T_now_ref, self._icp.model.mean(0), np.deg2rad(self.loop.config.min_tilt_deg)
         )
         return pts, fit
 

@@ -9,22 +9,13 @@ a failed pick either (``max_replans=0``), since that would be adaptation by anot
 
 from __future__ import annotations
 
-from dualmanip.methods.base import Adaptation, BaselineConfig, BaselineMethod
-from dualmanip.methods.semantic_job import SemanticResult
-from dualmanip.types import Observation
-
-OPEN_LOOP_CONFIG = BaselineConfig(max_replans=0, failures_to_replan=10)
+from dualmanip.methods.adapter import Adaptation, Adapter
+from dualmanip.types import FloatArray, Observation
 
 
-class OpenLoop(BaselineMethod):
+class OpenLoop(Adapter):
     name = "open-loop"
     tracks_geometry = False
 
-    def __init__(self, config: BaselineConfig = OPEN_LOOP_CONFIG) -> None:
-        super().__init__(config)
-
-    def begin_grasp(self, result: SemanticResult, obs: Observation) -> None:
-        pass  # nothing to track
-
-    def adapt(self, obs: Observation) -> Adaptation:
-        return self.planned_proposal(obs) if self.pursuing is None else None
+    def adapt(self, obs: Observation, T_pursued: FloatArray | None) -> Adaptation:
+        return self.loop.planned_proposal(obs) if self.loop.pursuing is None else None

@@ -30,21 +30,14 @@ gate like every other method's.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from dualmanip.errors import ConfigError
 from dualmanip.geometric.template import farthest_point_indices
-from dualmanip.methods.base import (
-    Adaptation,
-    BaselineConfig,
-    BaselineMethod,
-    Lost,
-    Proposal,
-    carry_region,
-)
+from dualmanip.methods.adapter import Adaptation, Adapter, Lost, Proposal, carry_region
 from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.point_tracker import PointTracker, get_tracker
 from dualmanip.methods.semantic_job import SemanticResult
@@ -55,7 +48,6 @@ from dualmanip.types import CameraFrame, FloatArray, Observation
 
 @dataclass(frozen=True)
 class ReKepConfig:
-    base: BaselineConfig = field(default_factory=BaselineConfig)
     camera: str = FIXED_CAMERA  # the tracker needs a static viewpoint
     tracker: str = "lucas-kanade"  # or "cotracker3" (needs its package and weights)
     n_keypoints: int = 10
@@ -152,23 +144,23 @@ def fit_rigid(
     return T, used
 
 
-class ReKep(BaselineMethod):
+class ReKep(Adapter):
     name = "rekep"
+    adapts_on_plan_frame = True
 
     def __init__(self, config: ReKepConfig = ReKepConfig(), *, tracker: PointTracker | None = None) -> None:
-        super().__init__(config.base)
         self.rk = config
         self._tracker_override = tracker
         self._buffer: list[CameraFrame] = []
 
     # -- hooks -------------------------------------------------------------------------------------------------
-    def observe_frame(self, obs: Observation) -> None:
+    def observe(self, obs: Observation) -> None:
         f = obs.frames.get(self.rk.camera)
         if f is not None:
             self._buffer.append(f)
             self._buffer = self._buffer[-300:]  # 30 s at 10 Hz: longer than any model call
 
-    def begin_grasp(self, result: SemanticResult, obs: Observation) -> None:
+    def begin(self, result: SemanticResult, obs: Observation) -> None:
         snap = result.snapshot
         frame = snap.obs.frames.get(self.rk.camera)
         if frame is None or frame.rgb is None:
@@ -188,14 +180,14 @@ class ReKep(BaselineMethod):
                 self.tracker.track(f.rgb)
         self._buffer = []
 
-    def adapt(self, obs: Observation) -> Adaptation:
+    def adapt(self, obs: Observation, T_pursued: FloatArray | None) -> Adaptation:
         frame = obs.frames.get(self.rk.camera)
         if len(self._kp_ref) == 0:
             return Lost("too few object pixels in the fixed camera to propose keypoints")
         if frame is None or frame.rgb is None:
             return Lost(f"no RGB from the {self.rk.camera!r} camera")
         uv, ok = self.tracker.track(frame.rgb)
-        pts = self.current_view(obs).points_m
+        pts = self.loop.current_view(obs).points_m
         now, lifted = lift_cloud(frame, uv, pts)  # a keypoint that left the object has no point: invalid
         valid = ok & lifted
         T, used = self._fit(now, valid)
@@ -206,14 +198,14 @@ class ReKep(BaselineMethod):
             if self._robot_hides(frame, uv, ~valid):
                 return None  # the gripper itself hides the keypoints: keep the last grasp, not a failure
             return Lost(f"only {int(valid.sum())} of {len(valid)} keypoints tracked")
-        T = level_small_tilt(T, self._centre_ref, np.deg2rad(self.config.min_tilt_deg))
+        T = level_small_tilt(T, self._centre_ref, np.deg2rad(self.loop.config.min_tilt_deg))
         self._T_now_ref = T
-        region = carry_region(self._region_ref, T, pts, self.config.region_radius_m)
+        region = carry_region(self._region_ref, T, pts, self.loop.config.region_radius_m)
         return Proposal(T @ self._T_grasp_ref, pts, region, 1.0)
 
     # -- keypoints ---------------------------------------------------------------------------------------------
     def _object_mask(self, frame: CameraFrame) -> NDArray[np.bool_]:
-        mask: NDArray[np.bool_] = self.ctx.segmenter.segment(frame, self.object_prompt).mask
+        mask: NDArray[np.bool_] = self.loop.ctx.segmenter.segment(frame, self.loop.object_prompt).mask
         return mask & (frame.depth_m > 0)
 
     def _propose(
@@ -295,7 +287,7 @@ class ReKep(BaselineMethod):
         px = np.rint(uv[which]).astype(int)
         inside = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
         seg = frame.segmentation[px[inside, 1], px[inside, 0]]
-        on_robot = (seg >= 0) & self.robot_lut[np.clip(seg, 0, None)]
+        on_robot = (seg >= 0) & self.loop.robot_lut[np.clip(seg, 0, None)]
         return bool(which.sum()) and on_robot.sum() * 2 >= which.sum()
 
 
