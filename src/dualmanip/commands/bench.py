@@ -200,9 +200,9 @@ def register_change_report(app: typer.Typer) -> None:
             f"{'task / setting':<34} {'seeds':>5} {'displacement mm':>17} {'rotation deg':>14} "
             f"{'residual mm':>13} {'part resid. mm':>15}   (median / p90)"
         )
-        for k, d in summ.items():
+        for cell, d in summ.items():
             console.print(
-                f"{k:<34} {d['seeds']:>5.0f} {d['displacement_mm_median']:>8.1f} / {d['displacement_mm_p90']:<6.1f} "
+                f"{cell:<34} {d['seeds']:>5.0f} {d['displacement_mm_median']:>8.1f} / {d['displacement_mm_p90']:<6.1f} "
                 f"{d['rotation_deg_median']:>6.1f} / {d['rotation_deg_p90']:<5.1f} {d['residual_mm_median']:>5.1f} / "
                 f"{d['residual_mm_p90']:<5.1f} {d['part_residual_mm_median']:>6.1f} / {d['part_residual_mm_p90']:<5.1f}"
             )

@@ -37,8 +37,9 @@ from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityCon
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
 from dualmanip.methods.adapter import Adapter, Lost, Proposal, carry_region
 from dualmanip.methods.back_off import back_off_steps
+from dualmanip.methods.holding import HoldMonitor
 from dualmanip.methods.perception import ObjectView, object_view, robot_geom_lut, scene_cloud
-from dualmanip.methods.placement import look_steps, place_steps
+from dualmanip.methods.placement import PlaceResult, look_steps, place_steps
 from dualmanip.methods.semantic_job import SemanticResult, Snapshot, failed_job, initial_grasp, make_plan, snapshot
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
@@ -342,7 +343,7 @@ class InteractionMethod:
                     self.last_verdict = (np.eye(4), None, False, f"object hardly visible ({len(view.points_m)} points)")
                     return _BLIND, False, "blind"
                 if cfg.unchanged:
-                    with meter.work(f"{self.name}.unchanged"):
+                    with meter.work("recheck.unchanged"):
                         same = unchanged_since(
                             self._ref_tree, view.points_m, cfg.unchanged_tol_m, cfg.unchanged_fraction
                         )
@@ -477,20 +478,30 @@ class InteractionMethod:
                 if failures >= self.config.failures_to_replan and pick.phase in _ADAPTING:
                     replan = True
                     break
+            lost = None
             if pick.phase is PickPhase.DONE:
-                break
+                placed, obs = yield from self._place(obs, pick)
+                if not placed.lost:
+                    if placed.failure is not None:
+                        self._fail(placed.failure)
+                    else:
+                        self.event(obs.time_s, "placed")
+                    return
+                lost = placed.failure
+                self.event(obs.time_s, lost or "object lost")
             attempts += 1
             self.pursuing = None
-            why = "lost or infeasible updates" if replan else f"pick failed: {pick.failure_reason}"
+            if lost is not None:
+                why = lost
+            else:
+                why = "lost or infeasible updates" if replan else f"pick failed: {pick.failure_reason}"
             if attempts > self.config.max_replans:
-                self._fail(f"gave up after {self.config.max_replans} replans ({pick.failure_reason or why})")
+                self._fail(f"gave up after {self.config.max_replans} replans ({lost or pick.failure_reason or why})")
                 return
             self._stats.replans += 1
             self.event(obs.time_s, f"replanning: {why}")
             # Back off first, so the re-plan sees the object from where the first plan did.
             result, obs = yield from self._back_off_and_replan(obs, pick.q_cmd)
-
-        yield from self._place(obs, pick)
 
     def _start(
         self,
@@ -508,22 +519,23 @@ class InteractionMethod:
         if lat is not None:
             self._stats.adaptation_latency_s.append(lat)
 
-    def _place(self, obs: Observation, pick: PickPrimitive) -> Gen:
-        """The shared placement (:func:`~dualmanip.methods.placement.place_steps`)."""
+    def _place(
+        self, obs: Observation, pick: PickPrimitive
+    ) -> Generator[RobotCommand | None, Observation, tuple[PlaceResult, Observation]]:
+        """The shared placement (:func:`~dualmanip.methods.placement.place_steps`), watched for a loss."""
         assert self.result is not None
         passive = self.refined_passive or self.result.snapshot.passive
-        why, obs = yield from place_steps(
-            obs,
-            self.ctx.segmenter,
-            self.move_stage,
-            passive,
-            self.kin,
-            self.entry,
-            pick.q_cmd,
-            self.ctx.rates.control_dt_s,
-            latency=self.model,
+        return (
+            yield from place_steps(
+                obs,
+                self.ctx.segmenter,
+                self.move_stage,
+                passive,
+                self.kin,
+                self.entry,
+                pick.q_cmd,
+                self.ctx.rates.control_dt_s,
+                latency=self.model,
+                monitor=HoldMonitor(self.ctx.segmenter, self.object_prompt),
+            )
         )
-        if why is not None:
-            self._fail(why)
-            return
-        self.event(obs.time_s, "placed")

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 from collections.abc import Generator
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 
+from dualmanip.methods.holding import HoldMonitor, ObjectLost, watched
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
 from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
@@ -150,6 +151,14 @@ def plan_release(
     return ReleasePlan(res.T_world_tcp, max(MIN_CLEARANCE_M, top + margin_m - low), res)
 
 
+class PlaceResult(NamedTuple):
+    """How a placement ended: ``failure`` None when placed; ``lost`` when the object left the hand before
+    the release (the interaction loop then backs off and re-plans)."""
+
+    failure: str | None
+    lost: bool = False
+
+
 def place_steps(
     obs: Observation,
     segmenter: Segmenter,
@@ -161,10 +170,40 @@ def place_steps(
     dt_s: float,
     *,
     latency: LatencyModel,
-) -> Generator[RobotCommand | None, Observation, tuple[str | None, Observation]]:
+    monitor: HoldMonitor | None = None,
+) -> Generator[RobotCommand | None, Observation, tuple[PlaceResult, Observation]]:
     """The placement every method shares, after a successful pick: settle, inspect the held part for a
     precision stage, plan the release (local computation, charged by ``latency``; the arm held meanwhile)
-    and run the place primitive. Returns the failure reason (None: placed) and the last observation."""
+    and run the place primitive. Until the release, ``monitor`` watches that the object is still held.
+    Returns how it ended and the last observation."""
+    carry = _carry_steps(obs, segmenter, stage, passive, kin, entry, q_cmd, dt_s, latency)
+    try:
+        failure, place, obs = yield from (watched(carry, monitor.check) if monitor else carry)
+    except ObjectLost as lost:
+        return PlaceResult(f"object lost during the carry: {lost.reason}", lost=True), lost.obs
+    if place is None:
+        return PlaceResult(failure), obs
+    while not place.finished:  # release and retreat: the gripper opens on purpose now
+        assert obs.proprio is not None
+        obs = yield place.step(obs.proprio, dt_s)
+    if place.phase is not PlacePhase.DONE:
+        return PlaceResult(f"place failed: {place.failure_reason}"), obs
+    return PlaceResult(None), obs
+
+
+def _carry_steps(
+    obs: Observation,
+    segmenter: Segmenter,
+    stage: Stage,
+    passive: tuple[Grounding, ...],
+    kin: ArmKinematics,
+    entry: ObjectEntry,
+    q_cmd: FloatArray | None,
+    dt_s: float,
+    latency: LatencyModel,
+) -> Generator[RobotCommand | None, Observation, tuple[str | None, PlacePrimitive | None, Observation]]:
+    """Everything up to the release: (failure, None, obs) when no release pose was found, else (None, the
+    place primitive at its release, obs)."""
     hold = RobotCommand(q_cmd.copy(), 0.0) if q_cmd is not None else None
     for _ in range(int(0.3 / dt_s)):
         obs = yield hold
@@ -179,16 +218,14 @@ def place_steps(
         with meter.work("placement.solve"):
             release = plan_release(obs, segmenter, stage, passive, kin, entry, views=views)
     except Exception as exc:  # a typed grounding/solver failure ends the episode with its reason
-        return f"no release pose: {exc}", obs
+        return f"no release pose: {exc}", None, obs
     t_ready = obs.time_s + latency.charge_s(meter)
     while obs.time_s < t_ready:
         obs = yield hold
     assert obs.proprio is not None
     place = PlacePrimitive(kin, PlaceConfig(clearance_m=release.clearance_m))
     place.reset(release.T_world_tcp, obs.proprio, q_cmd=q_cmd)
-    while not place.finished:
+    while not place.finished and place.phase is not PlacePhase.RELEASE:
         assert obs.proprio is not None
         obs = yield place.step(obs.proprio, dt_s)
-    if place.phase is not PlacePhase.DONE:
-        return f"place failed: {place.failure_reason}", obs
-    return None, obs
+    return None, place, obs

@@ -54,9 +54,10 @@ def change_size(
     env = TaskEnv(task, setting, EnvConfig(render=False))
     try:
         env.reset(seed)
-        assert env.sim is not None
+        sim = env.sim
+        assert sim is not None
         obj = env.task.catalogue().get(env.task.active_object)
-        mat = MaterialMap(env.sim.model, obj)
+        mat = MaterialMap(sim.model, obj)
         _, X, geoms = surface_contacts(
             env, mat, env.task.oracle_grasp(env.task_state()), np.random.default_rng([seed, 11])
         )
@@ -65,19 +66,19 @@ def change_size(
         part, part_geoms = rest[near], rest_geoms[near]
 
         def where() -> tuple[np.ndarray, np.ndarray]:
-            return mat.rest_to_world(env.sim.data, X, geoms), mat.rest_to_world(env.sim.data, part, part_geoms)
+            return mat.rest_to_world(sim.data, X, geoms), mat.rest_to_world(sim.data, part, part_geoms)
 
         if setting == "single-change":
             env.perturber.start_at(SINGLE_AT_S)
-            _run_until(env, lambda: env.sim.time_s >= SINGLE_AT_S - 1e-9)  # type: ignore[union-attr]
-            t0 = env.sim.time_s
+            _run_until(env, lambda: sim.time_s >= SINGLE_AT_S - 1e-9)
+            t0 = sim.time_s
             c0, p0 = where()
             _run_until(env, lambda: env.perturber.finished, limit_s=8.0)
-            _run_until(env, lambda: env.sim.time_s >= env.perturber.ended_at_s + 0.3, limit_s=1.0)  # type: ignore[union-attr, operator]
+            _run_until(env, lambda: sim.time_s >= env.perturber.ended_at_s + 0.3, limit_s=1.0)  # type: ignore[operator]
         else:
-            t0 = env.sim.time_s
+            t0 = sim.time_s
             c0, p0 = where()
-            _run_until(env, lambda: env.sim.time_s >= continuous_end_s - 1e-9, limit_s=continuous_end_s + 1)  # type: ignore[union-attr]
+            _run_until(env, lambda: sim.time_s >= continuous_end_s - 1e-9, limit_s=continuous_end_s + 1)
         c1, p1 = where()
         T = weighted_rigid_fit(p0, p1, np.ones(len(p0)))
         rigid_c = c0 @ T[:3, :3].T + T[:3, 3]
@@ -90,7 +91,7 @@ def change_size(
             float(np.rad2deg(rotation_angle_rad(np.eye(3), T[:3, :3]))),
             float(np.linalg.norm(c1 - rigid_c, axis=1).mean()),
             float(np.sqrt(np.mean(np.sum((p1 - rigid_p) ** 2, axis=1)))),
-            (round(t0, 3), round(env.sim.time_s, 3)),
+            (round(t0, 3), round(sim.time_s, 3)),
         )
     finally:
         env.close()
@@ -108,7 +109,7 @@ def summary(rows: Sequence[ChangeSize]) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     for key in sorted({(r.task, r.setting) for r in rows}):
         sel = [r for r in rows if (r.task, r.setting) == key]
-        d: dict[str, float] = {"seeds": len(sel)}
+        d: dict[str, float] = {"seeds": float(len(sel))}
         for f, scale in (("displacement_m", 1e3), ("rotation_deg", 1.0), ("residual_m", 1e3), ("part_residual_m", 1e3)):
             v = np.array([getattr(r, f) for r in sel]) * scale
             name = f.replace("_m", "_mm")

@@ -27,16 +27,23 @@ from dualmanip.types import FloatArray
 
 PERTURBER_BODY = "perturber"
 PERTURBER_WELD = "perturber_weld"
+SECOND_BODY = "perturber2"  # a second hand, for a change that bends the object between the two
+SECOND_WELD = "perturber2_weld"
 
 
-def perturber_xml(body: str) -> tuple[str, str]:
-    """(worldbody, equality) MJCF fragments: an invisible mocap body and an inactive weld to ``body``."""
-    world = f'<body name="{PERTURBER_BODY}" mocap="true" pos="0 0 -0.5"/>'
-    # A soft weld: it drags the object through contacts and friction rather than teleporting it.
-    eq = (
-        f'<weld name="{PERTURBER_WELD}" body1="{PERTURBER_BODY}" body2="{body}" active="false" '
-        f'relpose="0 0 0 1 0 0 0" solref="0.03 1" solimp="0.9 0.95 0.001"/>'
-    )
+def perturber_xml(body: str, second: str | None = None) -> tuple[str, str]:
+    """(worldbody, equality) MJCF fragments: an invisible mocap body and an inactive weld to ``body`` (and
+    a second pair welded to ``second``)."""
+    world, eq = "", ""
+    for hand, weld, target in ((PERTURBER_BODY, PERTURBER_WELD, body), (SECOND_BODY, SECOND_WELD, second)):
+        if target is None:
+            continue
+        world += f'<body name="{hand}" mocap="true" pos="0 0 -0.5"/>'
+        # A soft weld: it drags the object through contacts and friction rather than teleporting it.
+        eq += (
+            f'<weld name="{weld}" body1="{hand}" body2="{target}" active="false" '
+            f'relpose="0 0 0 1 0 0 0" solref="0.03 1" solimp="0.9 0.95 0.001"/>'
+        )
     return world, eq
 
 
@@ -60,6 +67,19 @@ class PerturbationPlan:
     yaw_period_s: float = 9.0
     joint_amplitudes: dict[str, float] = field(default_factory=dict)
     joint_period_s: float = 5.0
+    # Two hands (a second one on ``second_body``, its weld from perturber_xml(body, second)): both move with
+    # the displacement and turn about the trigger body (the grasped part's centre) by the yaw, and each turns
+    # about it by ``bend_rad`` more, the two in opposite senses: the object bends there, by 2·bend_rad.
+    # Single-change: the final bend; continuous: its amplitude, oscillating with ``bend_period_s``.
+    second_body: str | None = None
+    bend_rad: float = 0.0
+    bend_period_s: float = 5.0
+
+    def path_offsets(self, times_s: FloatArray) -> FloatArray:
+        """(T, 2) a continuous plan's planar offsets at ``times_s`` (before the first second's ease-in)."""
+        a, ph = np.array(self.amplitudes_m)[:, None], np.array(self.phases_rad)[:, None]
+        p = np.array(self.periods_s)[:, None]
+        return (a * (np.sin(2 * np.pi * np.asarray(times_s)[None] / p + ph) - np.sin(ph))).T
 
     @classmethod
     def sample(
@@ -131,13 +151,20 @@ class Perturber:
         self._start_at_s: float | None = None  # start_at(): a scheduled single change
         self._T0: FloatArray | None = None
         self._q0: dict[str, float] = {}
+        self._T0_second: FloatArray | None = None
+        self._centre0: FloatArray | None = None
         if plan.setting != "static":
-            self._eq = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, PERTURBER_WELD)
-            self._mocap = model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PERTURBER_BODY)]
-            if self._eq < 0 or self._mocap < 0:
-                raise ValueError("scene lacks the perturber: add perturber_xml(body) to the task's scene")
+            self._eq, self._mocap = self._hand(PERTURBER_WELD, PERTURBER_BODY)
+            self._eq2, self._mocap2 = self._hand(SECOND_WELD, SECOND_BODY) if plan.second_body else (-1, -1)
             names = list(plan.joint_targets) + list(plan.joint_amplitudes)
             self._act = {n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in names}
+
+    def _hand(self, weld: str, body: str) -> tuple[int, int]:
+        eq = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_EQUALITY, weld)
+        b = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, body)
+        if eq < 0 or b < 0 or self.model.body_mocapid[b] < 0:
+            raise ValueError(f"scene lacks the perturber's {body!r}: add perturber_xml(...) to the task's scene")
+        return eq, int(self.model.body_mocapid[b])
 
     @property
     def happened(self) -> bool:
@@ -159,6 +186,11 @@ class Perturber:
         self._T0 = T
         self._set_mocap(T)
         self.data.eq_active[self._eq] = 1
+        if self.plan.second_body:
+            self._T0_second = self.state.T_world(self.plan.second_body)
+            self._centre0 = self.state.pos(self.trigger_body).copy()
+            self._set_mocap(self._T0_second, self._mocap2)
+            self.data.eq_active[self._eq2] = 1
         self._q0 = {n: float(self.data.ctrl[i]) for n, i in self._act.items()}
         self.active, self.started_at_s = True, t
         self.events.append((t, "perturbation started"))
@@ -166,15 +198,18 @@ class Perturber:
     def _release(self, t: float, why: str) -> None:
         if self.active:
             self.data.eq_active[self._eq] = 0
+            if self.plan.second_body:
+                self.data.eq_active[self._eq2] = 0
         self.active, self.finished = False, True
         self.ended_at_s = t
         self.events.append((t, f"perturbation ended ({why})"))
 
-    def _set_mocap(self, T: FloatArray) -> None:
-        self.data.mocap_pos[self._mocap] = T[:3, 3]
+    def _set_mocap(self, T: FloatArray, mocap: int | None = None) -> None:
+        m = self._mocap if mocap is None else mocap
+        self.data.mocap_pos[m] = T[:3, 3]
         q = np.empty(4)
         mujoco.mju_mat2Quat(q, T[:3, :3].reshape(-1))
-        self.data.mocap_quat[self._mocap] = q
+        self.data.mocap_quat[m] = q
 
     def update(self, t: float, tcp_world_m: FloatArray, object_grasped: bool) -> None:
         p = self.plan
@@ -209,24 +244,25 @@ class Perturber:
             blend = 10 * s**3 - 15 * s**4 + 6 * s**5
             offset = np.array([*p.displacement_m, 0.0]) * blend
             yaw = p.yaw_rad * blend
+            bend = p.bend_rad * blend
             joint = {n: self._q0[n] + (p.joint_targets[n] - self._q0[n]) * blend for n in p.joint_targets}
         else:
             ramp = min(1.0, tau / 1.0)  # ease in so the first tug is gentle
-            offset = ramp * np.array(
-                [
-                    p.amplitudes_m[i]
-                    * (np.sin(2 * np.pi * tau / p.periods_s[i] + p.phases_rad[i]) - np.sin(p.phases_rad[i]))
-                    for i in range(2)
-                ]
-                + [0.0]
-            )
+            offset = ramp * np.array([*p.path_offsets(np.array([tau]))[0], 0.0])
+            bend = ramp * p.bend_rad * np.sin(2 * np.pi * tau / p.bend_period_s)
             yaw = ramp * p.yaw_amplitude_rad * np.sin(2 * np.pi * tau / p.yaw_period_s)
             joint = {
                 n: self._q0[n] + ramp * a * np.sin(2 * np.pi * tau / p.joint_period_s)
                 for n, a in p.joint_amplitudes.items()
             }
-        R = _yaw(yaw) @ self._T0[:3, :3]
-        self._set_mocap(make_T(R, self._T0[:3, 3] + offset))
+        if self._T0_second is None or self._centre0 is None:
+            R = _yaw(yaw) @ self._T0[:3, :3]
+            self._set_mocap(make_T(R, self._T0[:3, 3] + offset))
+        else:  # two hands: turned about the centre by the yaw, and by the bend in opposite senses
+            c = self._centre0
+            for T0, sense, mocap in ((self._T0, 1.0, self._mocap), (self._T0_second, -1.0, self._mocap2)):
+                R = _yaw(yaw + sense * bend)
+                self._set_mocap(make_T(R @ T0[:3, :3], c + R @ (T0[:3, 3] - c) + offset), mocap)
         for n, v in joint.items():
             self.data.ctrl[self._act[n]] = v
         if p.setting == "single-change" and tau > p.duration_s + 0.2:

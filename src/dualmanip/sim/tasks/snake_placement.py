@@ -11,9 +11,10 @@ Task description
 Randomisations
     Snake position, heading and a gentle C or S curve (initial ball-joint angles about the table normal,
     applied through :meth:`Task.initial_joint_qpos`); bowl position, clear of the whole snake.
-    Single-change: once the gripper comes near, the head is dragged 5-20 cm and turned up to 90 degrees,
-    bending the body behind it. Continuous: the head keeps wandering on a smooth seeded path, so the
-    body keeps moving and deforming until the snake is grasped.
+    Single-change: during the approach, two hands on the body 9 cm either side of the middle drag the
+    snake 5-20 cm, turn it up to 90 degrees and bend it at the middle by 40-90 degrees (the curvature at
+    the grasp changes). Continuous: the snake keeps moving and turning on a smooth seeded path while the
+    bend at its middle oscillates (30-60 degrees amplitude), until it is grasped.
 Success conditions
     At least 10 of the 13 segments (75 %), the middle segment among them, lie inside the bowl (centre
     within the rim's inner radius and below the rim), the snake is at rest, and no part of it touches the
@@ -21,6 +22,8 @@ Success conditions
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -58,6 +61,7 @@ JOINT_ATTRS = 'stiffness="0.005" damping="0.005" armature="2e-6"'
 SEGS = tuple(f"snake_seg{i}" for i in range(N_SEG))
 JOINTS = {i: f"snake_j{i}" for i in range(N_SEG) if i != MID}
 HEAD = SEGS[0]
+BEND_ARM = 3  # the perturber's hands hold the segments this far either side of the middle
 # Colours (RGB, 0-1). The bands alternate by segment. The dorsal stripes (over the middle of every segment's back,
 # in a colour of their own per band) make a segment's spin about its own axis visible: without them the snake
 # looks the same however each capsule has rolled, and no camera can tell where its material went. Two stripe
@@ -250,7 +254,7 @@ class SnakePlacement(Task):
             flare_rad=BOWL_FLARE_RAD,
             material="bowl_mat",
         )
-        pw, pe = perturber_xml(HEAD)
+        pw, pe = perturber_xml(SEGS[MID - BEND_ARM], SEGS[MID + BEND_ARM])
         assets = """
     <texture name="snake_green_tex" type="cube" file="snake_green.png" gridsize="3 4" gridlayout=".U..LFRB.D.."/>
     <texture name="snake_yellow_tex" type="cube" file="snake_yellow.png" gridsize="3 4" gridlayout=".U..LFRB.D.."/>
@@ -264,23 +268,39 @@ class SnakePlacement(Task):
 
     # -- perturbation ---------------------------------------------------------------------------------
     def perturbation_body(self) -> str:
-        return HEAD  # dragging the head bends the body behind it, as a person tugging the toy would
+        return SEGS[MID - BEND_ARM]  # one of the two hands (see perturbation)
 
     def perturbation(self, setting: Setting, rng: np.random.Generator, layout: Layout) -> PerturbationPlan:
-        """The default drag/turn of the head; continuous: every point of 40 s of its path is checked."""
-        start = layout.poses[HEAD][:3, 3]
+        """Two hands, on the segments three either side of the middle (9 cm from it), move and turn the
+        snake about its middle as one and bend it there: they turn about the middle in opposite senses, so
+        the body's curvature at the grasp changes by 2·bend. Single-change: dragged 5-20 cm, turned up to 90
+        degrees and bent by 40-90 degrees either way. Continuous: a smooth seeded path with the bend
+        oscillating (amplitude 30-60 degrees). Every point of 40 s of a continuous path is checked."""
+        mid = layout.poses[SEGS[MID]][:2, 3]
+        arms = [layout.poses[SEGS[i]][:2, 3] - mid for i in (MID - BEND_ARM, MID + BEND_ARM)]
         t = np.linspace(0.0, 40.0, 400)
         for _ in range(200):
-            plan = PerturbationPlan.sample(setting, HEAD, rng)
-            if setting != "continuous":
-                ok = self.perturbation_valid(layout, start + np.array([*plan.displacement_m, 0.0]))
+            plan = PerturbationPlan.sample(setting, SEGS[MID - BEND_ARM], rng)
+            bend = rng.uniform(*((0.35, 0.8) if setting == "single-change" else (0.25, 0.5))) * rng.choice((-1, 1))
+            plan = replace(
+                plan, second_body=SEGS[MID + BEND_ARM], bend_rad=float(bend), bend_period_s=float(rng.uniform(4, 7))
+            )
+            if setting == "single-change":
+                shifts = [
+                    _hand_shift(arm, plan.displacement_m, plan.yaw_rad, s * bend)
+                    for arm, s in zip(arms, (1, -1), strict=True)
+                ]
             else:
-                # The head wanders around its start in every direction, so it does press on its own neck;
-                # only reach and the bowl are checked here.
-                a, p, ph = (np.array(v)[:, None] for v in (plan.amplitudes_m, plan.periods_s, plan.phases_rad))
-                off = a * (np.sin(2 * np.pi * t / p + ph) - np.sin(ph))  # (2, T), as the Perturber moves it
-                ok = all(self._shift_clear(layout, d) for d in off.T)
-            if ok:
+                # The body wanders around its start in every direction, so it does press on itself; only
+                # reach and the bowl are checked here (each hand's worst reach at every sampled time).
+                off, a = plan.path_offsets(t), plan.yaw_amplitude_rad
+                shifts = [
+                    _hand_shift(arm, d, y, s * plan.bend_rad)
+                    for arm, s in zip(arms, (1, -1), strict=True)
+                    for d in off
+                    for y in (a, -a)
+                ]
+            if all(self._shift_clear(layout, d) for d in shifts):
                 return plan
         raise LayoutError(f"{self.name}: no valid perturbation for seed {layout.seed}")
 
@@ -348,3 +368,12 @@ class SnakePlacement(Task):
         over = np.linalg.norm(mid[:2] - c[:2]) < 0.03
         z = c[2] + (RELEASE_Z_M if over else CARRY_Z_M)
         return drop_above(np.array([c[0], c[1], z]), T_world_tcp, T_tcp_object)
+
+
+def _hand_shift(
+    arm_m: FloatArray, offset_m: FloatArray | tuple[float, float], yaw_rad: float, bend_rad: float
+) -> FloatArray:
+    """(2,) how far a hand at ``arm_m`` from the middle moves when the snake is shifted by ``offset_m`` and
+    turned about the middle by ``yaw_rad + bend_rad``."""
+    c, s = np.cos(yaw_rad + bend_rad), np.sin(yaw_rad + bend_rad)
+    return np.array([c * arm_m[0] - s * arm_m[1], s * arm_m[0] + c * arm_m[1]]) - arm_m + np.asarray(offset_m)
