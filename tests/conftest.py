@@ -1,9 +1,14 @@
 import os
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+
+# A fixed latency profile for `--latency modelled` in tests: costs rounded from one measurement, so test
+# episodes do not change when the shipped profile is re-measured.
+TEST_PROFILE = Path(__file__).parent / "golden" / "latency_profile_test.json"
 
 
 @pytest.fixture

@@ -4,6 +4,7 @@ nothing), and a planner that times out. Each ends the episode with a clear reaso
 import numpy as np
 import pytest
 
+from conftest import TEST_PROFILE
 from dualmanip.errors import VLMTimeoutError
 from dualmanip.methods.registry import METHODS, get_method
 from dualmanip.runtime.clock import Rates
@@ -13,7 +14,8 @@ from dualmanip.semantic.segmentation import Mask, OracleSegmenter
 from dualmanip.sim.env import EnvConfig, TaskEnv
 
 FAST_ENV = EnvConfig(rates=Rates(camera_hz=4.0), max_episode_s=3.0)
-FAST_LATENCY = LatencyPolicy(vlm_call_s=0.5, local_vlm_call_s=0.5)
+# Modelled latency (a fixed test profile): each episode is the same whatever the machine's load.
+FAST_LATENCY = LatencyPolicy(vlm_call_s=0.5, local_vlm_call_s=0.5, mode="modelled", profile_path=str(TEST_PROFILE))
 
 
 class _TimingOut:
@@ -73,9 +75,12 @@ def test_a_semantic_path_that_finds_no_grasp_is_asked_again_by_every_method_that
         assert method.stats.replans >= 1
 
 
-@pytest.mark.parametrize("name", ["rekep", "omnimanip"])
-def test_a_baseline_backs_off_before_it_replans_after_lost_updates(name, monkeypatch):
-    """Lost tracking on every frame: the re-plan looks at the scene from the ready posture, as DualManip's."""
+@pytest.mark.parametrize("name", ["dualmanip", "rekep", "omnimanip"])
+def test_a_tracker_backs_off_before_it_replans_after_lost_updates(name, monkeypatch):
+    """Lost tracking on every frame: the re-plan looks at the scene from the ready posture. (The scene is
+    static, so the unchanged-scene rule is switched off: it would re-check the grasp without tracking.)"""
+    from dataclasses import replace
+
     import dualmanip.methods.interaction as base
     from dualmanip.methods.adapter import Lost
 
@@ -88,8 +93,9 @@ def test_a_baseline_backs_off_before_it_replans_after_lost_updates(name, monkeyp
 
     monkeypatch.setattr(base, "back_off_steps", recording)
     method = get_method(name)
+    method.config = replace(method.config, unchanged=False, failures_to_replan=4)
     monkeypatch.setattr(type(method.adapter), "adapt", lambda self, obs, T: Lost("injected"))
-    env = EnvConfig(rates=Rates(camera_hz=4.0), max_episode_s=6.0)
+    env = EnvConfig(rates=Rates(camera_hz=4.0), max_episode_s=9.0)
     run_episode(TaskEnv("block-placement", "static", env), method, 0, latency=FAST_LATENCY, settle_s=0.1)
     assert method.stats.replans >= 1 and len(backed_off) >= 1, method.stats.notes
     assert any("replanning: lost or infeasible updates" in n for n in method.stats.notes)

@@ -13,7 +13,7 @@ from dualmanip.methods.interaction import InteractionMethod
 from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.omnimanip import PointToPlaneICP, estimate_normals, invert
 from dualmanip.methods.point_tracker import CoTracker3Tracker, LucasKanadeTracker, get_tracker
-from dualmanip.methods.registry import BASELINE_INTERACTION
+from dualmanip.methods.registry import INTERACTION
 from dualmanip.methods.rekep import fit_rigid
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.episode import run_episode
@@ -180,7 +180,7 @@ class _AlwaysBroken:
 
 def test_clea_holds_and_replans_after_a_failed_verification_charging_both_model_calls():
     call_s = 0.4
-    method = InteractionMethod(CLEA(profile="qwen", verifier=_AlwaysBroken()), BASELINE_INTERACTION)
+    method = InteractionMethod(CLEA(profile="qwen", verifier=_AlwaysBroken()), INTERACTION)
     env = TaskEnv("block-placement", "static", EnvConfig(rates=Rates(camera_hz=5.0), max_episode_s=6.0))
     # The first plan is shared (charged vlm_call_s); CLEA-qwen's own calls are charged local_vlm_call_s. The
     # episode leaves room for the first plan's measured wall time (grasp sampling: seconds on a loaded machine).

@@ -5,10 +5,10 @@ pick primitive towards a grasp the gate did not approve."""
 import numpy as np
 import pytest
 
+from conftest import TEST_PROFILE
 from dualmanip.interaction.feasibility import symmetric_twin
 from dualmanip.methods.registry import METHODS, get_method
 from dualmanip.robot.pick import PickPrimitive
-from dualmanip.runtime.async_worker import AsyncWorker
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.episode import run_episode
 from dualmanip.runtime.method import LatencyPolicy
@@ -17,7 +17,10 @@ from dualmanip.sim.env import EnvConfig, TaskEnv
 # Short and cheap: 2 s of simulated time, camera frames at 4 Hz, 0.5 s model calls (both profiles).
 FAST_ENV = EnvConfig(rates=Rates(camera_hz=4.0), max_episode_s=2.0)
 CALL_S = 0.5
-FAST_LATENCY = LatencyPolicy(vlm_call_s=CALL_S, local_vlm_call_s=CALL_S)
+# Modelled latency (a fixed test profile): each episode is the same whatever the machine's load.
+FAST_LATENCY = LatencyPolicy(
+    vlm_call_s=CALL_S, local_vlm_call_s=CALL_S, mode="modelled", profile_path=str(TEST_PROFILE)
+)
 
 
 def test_every_paper_method_is_registered():
@@ -34,18 +37,6 @@ def test_method_runs_an_episode_and_pursues_only_approved_grasps(name, monkeypat
         return step(self, *args, **kwargs)
 
     monkeypatch.setattr(PickPrimitive, "step", recording_step)
-    # The semantic path's thread races the 2-s episode for the CPU: on a loaded machine it finished after the
-    # episode and nothing reached the gate (seen in a fresh-clone run beside a benchmark). Each poll waits for
-    # the running jobs here, so the contract is tested and not the machine's load; their ready time in
-    # simulated time is unchanged.
-    poll = AsyncWorker.poll
-
-    def waiting_poll(self, now_s):
-        for job in self._jobs:
-            job.future.result()
-        return poll(self, now_s)
-
-    monkeypatch.setattr(AsyncWorker, "poll", waiting_poll)
     method = get_method(name)
     assert method.name == name
     result = run_episode(TaskEnv("block-placement", "static", FAST_ENV), method, 0, latency=FAST_LATENCY, settle_s=0.2)

@@ -60,9 +60,6 @@ class Adapter:
     #: True: the adaptation is geometric tracking, and each of its verdicts is an adaptation (latency and
     #: update counts). False: it records its own adaptations (CLEA's model calls; open loop has none).
     tracks_geometry: ClassVar[bool] = True
-    #: True: the adapter kept up with the frames while the plan was being made (:meth:`observe`), so it
-    #: adapts on the very frame the plan arrives.
-    adapts_on_plan_frame: ClassVar[bool] = False
 
     loop: InteractionMethod
 
@@ -74,7 +71,8 @@ class Adapter:
         """Each new camera frame while the semantic path is pending (trackers keep up with the scene)."""
 
     def begin(self, result: SemanticResult, obs: Observation) -> None:
-        """Anchor the adaptation on a (re)planned grasp: ``result.snapshot`` holds the frames it was planned on."""
+        """Anchor the adaptation on a (re)planned grasp: ``result.snapshot`` holds the frames it was planned on.
+        Runs on the tracking worker when the plan arrives, charged as ``<name>.anchor``."""
 
     def adapt(self, obs: Observation, T_pursued: FloatArray | None) -> Adaptation:
         """One new camera frame while the arm heads for the grasp (``T_pursued``: the grasp it heads for,

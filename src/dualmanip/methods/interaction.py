@@ -9,12 +9,13 @@ Per episode (a generator driven one control tick at a time by :func:`~dualmanip.
    re-checked on the latest frame (``plan_region``: its object cloud with the grounded region segmented
    again, or carried over unmoved) and approved by the gate.
 3. **Adaptation** (the tracking worker, one frame at a time in simulated time, see
-   :mod:`dualmanip.runtime.occupancy`): while the arm heads for the grasp, the worker takes the newest
-   frame and runs, in order, the blind-frame rule (too few object points: keep the last grasp, no
-   failure), the unchanged-scene re-check (the object has not moved since the last fresh approval: the
-   pursued grasp is re-checked, not re-estimated), the adapter's adaptation, the height floor, the
-   deadband (a proposal this close to the pursued grasp is its noise: the pursued grasp is re-checked),
-   then feasibility and the gate. The verdict reaches the robot at ``start + latency``; the latency is the
+   :mod:`dualmanip.runtime.occupancy`): its first job on a plan is the adapter's anchoring and the plan's
+   re-check; then, while the arm heads for the grasp, it takes the newest frame and runs, in order, the
+   blind-frame rule (too few object points: keep the last grasp, no failure), the unchanged-scene
+   re-check (the object has not moved since the last fresh approval: the pursued grasp is re-checked, not
+   re-estimated), the adapter's adaptation, the height floor, the deadband (a proposal this close to the
+   pursued grasp is its noise: the pursued grasp is re-checked), then feasibility and the gate. The three
+   rules act on geometric adaptations (a tracking adapter's); CLEA's and open loop's frames have none. The verdict reaches the robot at ``start + latency``; the latency is the
    frame's work, charged ``measured`` or ``modelled`` (:mod:`dualmanip.runtime.latency`). Consecutive
    failures trigger a re-plan after backing off (open, rise, home); so does a failed pick.
 4. **Placement**: the shared in-hand estimate → constraint solve → place primitive.
@@ -70,28 +71,28 @@ class InteractionConfig:
 
     planner: str = "embedded"
     max_replans: int = 3
-    failures_to_replan: int = 4  # consecutive lost / refused updates before a semantic re-plan
+    failures_to_replan: int = 8  # consecutive lost / refused updates before a semantic re-plan (0.8 s at 10 Hz)
     region_radius_m: float = 0.01  # an observed point this close to the planned region is in the region
     min_tcp_z_m: float = 0.022  # floor for adapted grasps: pads (38 mm long) 3 mm above the table top
     min_tilt_deg: float = 5.0  # an adapted grasp's tilt below this is the tracker's noise (level_small_tilt)
     backoff_m: float = 0.15  # rise this much (gripper open) before a re-plan looks at the scene
     # The plan's grasp re-checked on the latest frame: "resegment" its grounded region there, or "carry"
     # the planned region over unmoved (points within region_radius_m of it)
-    plan_region: Literal["resegment", "carry"] = "carry"
+    plan_region: Literal["resegment", "carry"] = "resegment"
     # Fewer object points than this on a frame (the arm hides the object from the fixed camera, the wrist
     # camera is inside its minimum range): the frame says nothing, the arm keeps to the last approved grasp
     # and the frame does not count towards a re-plan. 0: off.
-    blind_points: int = 0
+    blind_points: int = 64
     # The scene has not changed since the pursued grasp was last approved from a fresh adaptation when at
     # least `unchanged_fraction` of this frame's object points lie within `unchanged_tol_m` of that frame's
     # object cloud (an occluded view is a subset of it; a moved object is not): the pursued grasp is then
     # re-checked on this frame without a new adaptation.
-    unchanged: bool = False
+    unchanged: bool = True
     unchanged_tol_m: float = 0.008
     unchanged_fraction: float = 0.9
     # A proposal this close to the pursued grasp (TCP distance, rotation) is the adaptation's noise, not a
     # change of the scene: the pursued grasp is kept (and re-checked on this frame). 0: off.
-    deadband_m: float = 0.0
+    deadband_m: float = 0.012
     deadband_deg: float = 12.0
     feasibility: FeasibilityConfig = field(default_factory=_default_feasibility)
 
@@ -317,7 +318,10 @@ class InteractionMethod:
         """The plan's grasp on the latest frame (the plan is a model call old), see ``plan_region``."""
         if self.config.plan_region == "carry":
             return self.approve(self.planned_proposal(obs), obs)
-        latest = object_view(obs.frames, self.ctx.segmenter, self.object_prompt, prompt_for(self.grasp_stage.active))
+        with self.meter.work("segmentation"):
+            latest = object_view(
+                obs.frames, self.ctx.segmenter, self.object_prompt, prompt_for(self.grasp_stage.active)
+            )
         if len(latest.points_m) < 32:
             latest = result.snapshot.view
         approved, why = self.approve(
@@ -336,7 +340,7 @@ class InteractionMethod:
         cfg, tracks = self.config, self.adapter.tracks_geometry
         self.meter = meter
         try:
-            if T_pursued is not None and (cfg.blind_points or cfg.unchanged):
+            if tracks and T_pursued is not None and (cfg.blind_points or cfg.unchanged):
                 view = self.current_view(obs)
                 if len(view.points_m) < cfg.blind_points:
                     self._stats.geometric_updates += tracks
@@ -368,7 +372,8 @@ class InteractionMethod:
             fresh = True
             deadband = np.deg2rad(cfg.deadband_deg)
             if (
-                cfg.deadband_m > 0
+                tracks
+                and cfg.deadband_m > 0
                 and T_pursued is not None
                 and within_deadband(a.T_world_grasp, T_pursued, cfg.deadband_m, deadband)
             ):
@@ -431,23 +436,16 @@ class InteractionMethod:
                 result, obs = yield from self._back_off_and_replan(obs, None)
                 continue
             self.result = result
-            self.adapter.begin(result, obs)
-            approved, why = self._check_plan(result, obs)
-            if approved is None:
-                self.event(obs.time_s, f"initial grasp rejected on the latest scene: {why}")
-            else:
-                self.ctx.timeline.mark("first_grasp_approved", obs.time_s, approved.T_world_grasp)
             assert obs.proprio is not None
-            pick.reset(approved.T_world_grasp if approved else result.verdict.T_world_grasp, obs.proprio)
-            self.pursuing = approved
+            pick.reset(result.verdict.T_world_grasp, obs.proprio)
+            self.pursuing = None  # held until the plan's re-check on the latest frame is delivered
             hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), OPEN_M)
-            self.meter = WorkMeter(self.entry.name)
             worker: OccupancyWorker[ApprovedGrasp | str | None] = OccupancyWorker()
-            if not self.adapter.adapts_on_plan_frame:
-                worker.skip_to(_frame_time(obs))
+            self._start_plan_check(worker, result, obs)
             failures = 0
             replan = False
             while not pick.finished:
+                assert obs.proprio is not None
                 if self.pursuing is not None and self.adapter.wants_hold():
                     self.pursuing = None
                     hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), OPEN_M)
@@ -502,6 +500,26 @@ class InteractionMethod:
             self.event(obs.time_s, f"replanning: {why}")
             # Back off first, so the re-plan sees the object from where the first plan did.
             result, obs = yield from self._back_off_and_replan(obs, pick.q_cmd)
+
+    def _start_plan_check(
+        self, worker: OccupancyWorker[ApprovedGrasp | str | None], result: SemanticResult, obs: Observation
+    ) -> None:
+        """The tracking worker's first job on a plan: the adapter anchors on it (once per grasp) and the
+        plan's grasp is re-checked on the latest frame; its approval reaches the robot at start + charge."""
+        frame_t = _frame_time(obs)
+        meter = WorkMeter(self.entry.name)
+        self.meter = meter
+        try:
+            with meter.work(f"{self.name}.anchor"):
+                self.adapter.begin(result, obs)
+            approved, why = self._check_plan(result, obs)
+        finally:
+            self.meter = WorkMeter(self.entry.name)
+        if approved is None:
+            self.event(obs.time_s, f"initial grasp rejected on the latest scene: {why}")
+        job = worker.start(approved, frame_s=frame_t, start_s=obs.time_s, latency_s=self.model.charge_s(meter))
+        outcome = "plan: approved" if approved is not None else f"plan: refused: {why}"
+        self.adaptations.append(AdaptationRecord(job.frame_s, job.start_s, job.ready_s, None, outcome))
 
     def _start(
         self,

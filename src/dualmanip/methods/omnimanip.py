@@ -118,7 +118,6 @@ def invert(T: FloatArray) -> FloatArray:
 
 class OmniManip(Adapter):
     name = "omnimanip"
-    adapts_on_plan_frame = True
 
     def __init__(self, config: OmniManipConfig = OmniManipConfig()) -> None:
         self.om = config

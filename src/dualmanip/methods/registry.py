@@ -12,45 +12,40 @@ from dualmanip.errors import UnknownNameError
 from dualmanip.methods.interaction import InteractionConfig, InteractionMethod
 from dualmanip.runtime.method import Method
 
-# Each method's settings of the interaction module. DualManip's blind-frame, unchanged-scene and deadband
-# rules and its longer failure count are its own (the baselines' adaptations were built without them).
-DUALMANIP_INTERACTION = InteractionConfig(
-    failures_to_replan=8, plan_region="resegment", blind_points=64, unchanged=True, deadband_m=0.012
-)
-BASELINE_INTERACTION = InteractionConfig()
-# Open loop never reacts to a scene change: no re-plan after a failed pick either, which would be
-# adaptation by another name.
-OPEN_LOOP_INTERACTION = InteractionConfig(max_replans=0, failures_to_replan=10)
+# One interaction module for every method: the same settings. Open loop alone never re-plans (a re-plan
+# after a scene change, or after a failed pick, would be adaptation by another name).
+INTERACTION = InteractionConfig()
+OPEN_LOOP_INTERACTION = InteractionConfig(max_replans=0)
 
 
 def _dualmanip() -> Method:
     from dualmanip.methods.dualmanip import DualManipAdapter
 
-    return InteractionMethod(DualManipAdapter(), DUALMANIP_INTERACTION)
+    return InteractionMethod(DualManipAdapter(), INTERACTION)
 
 
 def _rekep() -> Method:
     from dualmanip.methods.rekep import ReKep
 
-    return InteractionMethod(ReKep(), BASELINE_INTERACTION)
+    return InteractionMethod(ReKep(), INTERACTION)
 
 
 def _omnimanip() -> Method:
     from dualmanip.methods.omnimanip import OmniManip
 
-    return InteractionMethod(OmniManip(), BASELINE_INTERACTION)
+    return InteractionMethod(OmniManip(), INTERACTION)
 
 
 def _clea() -> Method:
     from dualmanip.methods.clea import CLEA
 
-    return InteractionMethod(CLEA(profile="gpt"), BASELINE_INTERACTION)
+    return InteractionMethod(CLEA(profile="gpt"), INTERACTION)
 
 
 def _clea_qwen() -> Method:
     from dualmanip.methods.clea import CLEA
 
-    return InteractionMethod(CLEA(profile="qwen"), BASELINE_INTERACTION)
+    return InteractionMethod(CLEA(profile="qwen"), INTERACTION)
 
 
 def _open_loop() -> Method:

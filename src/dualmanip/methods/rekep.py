@@ -146,7 +146,6 @@ def fit_rigid(
 
 class ReKep(Adapter):
     name = "rekep"
-    adapts_on_plan_frame = True
 
     def __init__(self, config: ReKepConfig = ReKepConfig(), *, tracker: PointTracker | None = None) -> None:
         self.rk = config
