@@ -49,8 +49,8 @@ def side_by_side(
     latency: LatencyPolicy = LatencyPolicy(),
     on_episode: Callable[[str, str, int], object] | None = None,
 ) -> tuple[dict[str, object], list[WorkItem]]:
-    """The side-by-side report and every piece of work done. ``setting`` None: each task's grid setting
-    (single-change for the general tasks, static for the assembly ones)."""
+    """The side-by-side report and every piece of work done. ``setting`` None: each task's grid settings
+    (single-change and continuous for the general tasks, static for the assembly ones)."""
     from dualmanip.bench.executor import run_spec
     from dualmanip.bench.grid import tasks_by_category
 
@@ -63,17 +63,18 @@ def side_by_side(
         lat: list[float] = []
         outcomes = []
         for task in tasks:
-            sett = setting or ("single-change" if task in general else "static")
-            for seed in seeds:
-                if on_episode is not None:
-                    on_episode(m, task, seed)
-                with collect_work() as items:
-                    row = run_spec(EpisodeSpec(task, sett, m, seed, latency=latency))
-                if row.crashed:
-                    raise ConfigError(f"{m}'s episode ({task}, {sett}, seed {seed}) crashed: {row.reason}")
-                work += items
-                lat += row.adaptation_latency_s[:updates]
-                outcomes.append("success" if row.success else f"failure: {row.reason}")
+            settings = [setting] if setting else (["single-change", "continuous"] if task in general else ["static"])
+            for sett in settings:
+                for seed in seeds:
+                    if on_episode is not None:
+                        on_episode(m, f"{task} {sett}", seed)
+                    with collect_work() as items:
+                        row = run_spec(EpisodeSpec(task, sett, m, seed, latency=latency))
+                    if row.crashed:
+                        raise ConfigError(f"{m}'s episode ({task}, {sett}, seed {seed}) crashed: {row.reason}")
+                    work += items
+                    lat += row.adaptation_latency_s[:updates]
+                    outcomes.append("success" if row.success else f"failure: {row.reason}")
         v = np.asarray(lat, float) * 1e3
         out[m] = {
             "adaptations": len(v),

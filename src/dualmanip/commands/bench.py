@@ -151,14 +151,14 @@ def register_compare(app: typer.Typer) -> None:
                 out["differing_rows"] = [{"key": list(k), "fields": v} for k, v in diffs.items()]
             print(json.dumps(out, indent=2))
         else:
-            console.print(render(cells, store_a.parent.name or "A", store_b.parent.name or "B"), highlight=False)
+            console.print(
+                render(cells, store_a.parent.name or "A", store_b.parent.name or "B"), highlight=False, soft_wrap=True
+            )
             if exact:
                 n = sum(c.pairs for c in cells)
-                console.print(
-                    f"{n - len(diffs)} of {n} paired rows identical (ignoring {', '.join((*WALL_FIELDS, *ignore))})"
-                )
+                print(f"{n - len(diffs)} of {n} paired rows identical (ignoring {', '.join((*WALL_FIELDS, *ignore))})")
                 for k, v in diffs.items():
-                    console.print(f"  {' '.join(map(str, k))}: {', '.join(v)}")
+                    print(f"  {' '.join(map(str, k))}: {', '.join(v)}")
 
 
 def register_change_report(app: typer.Typer) -> None:
@@ -196,12 +196,12 @@ def register_change_report(app: typer.Typer) -> None:
         if json_out:
             print(json.dumps({"summary": summ, "episodes": to_dicts(rows)}, indent=2))
             return
-        console.print(
+        print(
             f"{'task / setting':<34} {'seeds':>5} {'displacement mm':>17} {'rotation deg':>14} "
             f"{'residual mm':>13} {'part resid. mm':>15}   (median / p90)"
         )
         for cell, d in summ.items():
-            console.print(
+            print(
                 f"{cell:<34} {d['seeds']:>5.0f} {d['displacement_mm_median']:>8.1f} / {d['displacement_mm_p90']:<6.1f} "
                 f"{d['rotation_deg_median']:>6.1f} / {d['rotation_deg_p90']:<5.1f} {d['residual_mm_median']:>5.1f} / "
                 f"{d['residual_mm_p90']:<5.1f} {d['part_residual_mm_median']:>6.1f} / {d['part_residual_mm_p90']:<5.1f}"

@@ -212,7 +212,7 @@ def register(app: typer.Typer) -> None:
             if json_out:
                 print(json.dumps(rep, indent=2))
             else:
-                console.print(render(rep), highlight=False)
+                console.print(render(rep), highlight=False, soft_wrap=True)
                 if save_profile:
                     console.print(f"wrote the latency profile {save_profile}")
             return

@@ -101,7 +101,8 @@ def make_sequences(task: str, setting: str, seeds: range, *, camera_hz: float = 
         env = TaskEnv(task, setting, EnvConfig(render=False))
         env.reset(seed)
         assert env.sim is not None  # reset() built it
-        env.perturber.start_at(SINGLE_CHANGE_AT_S)  # the robot stays at home: the change comes on the clock
+        # The robot stays at home: the change comes on the clock (a continuous path from its start_s)
+        env.perturber.start_at(env.plan.start_s if setting == "continuous" else SINGLE_CHANGE_AT_S)
         obj = env.task.catalogue().get(env.task.active_object)
         mat = MaterialMap(env.sim.model, obj)
         rng = np.random.default_rng([seed, 7])

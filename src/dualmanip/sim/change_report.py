@@ -6,8 +6,8 @@ material points within ``part_radius_m`` of them (on its rest shape) are the *gr
 is then run on the clock:
 
 * single-change: from just before the change starts to 0.3 s after it ends;
-* continuous: from the plan's snapshot (t = 0) to ``continuous_end_s`` (when a typical approach reaches
-  the object: the plan arrives at 6.4 s, the approach takes 2–4 s).
+* continuous: over ``approach_s`` from the path's start (the motion runs from the first approved grasp
+  until contact; an approach takes 2–4 s).
 
 Reported per seed: the contacts' displacement (mean of the two), the grasped part's rotation, and its
 non-rigid residual — the contacts' distance from where the best rigid motion of the grasped part
@@ -27,7 +27,7 @@ from dualmanip.sim.env import EnvConfig, TaskEnv
 from dualmanip.sim.geometry import rotation_angle_rad, weighted_rigid_fit
 from dualmanip.sim.material import MaterialMap
 
-SINGLE_AT_S = 1.0
+CHANGE_AT_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ def change_size(
     seed: int,
     *,
     part_radius_m: float = 0.04,
-    continuous_end_s: float = 9.0,
+    approach_s: float = 3.0,
     n_surface: int = 6000,
 ) -> ChangeSize:
     env = TaskEnv(task, setting, EnvConfig(render=False))
@@ -69,16 +69,18 @@ def change_size(
             return mat.rest_to_world(sim.data, X, geoms), mat.rest_to_world(sim.data, part, part_geoms)
 
         if setting == "single-change":
-            env.perturber.start_at(SINGLE_AT_S)
-            _run_until(env, lambda: sim.time_s >= SINGLE_AT_S - 1e-9)
+            env.perturber.start_at(CHANGE_AT_S)
+            _run_until(env, lambda: sim.time_s >= CHANGE_AT_S - 1e-9)
             t0 = sim.time_s
             c0, p0 = where()
             _run_until(env, lambda: env.perturber.finished, limit_s=8.0)
             _run_until(env, lambda: sim.time_s >= env.perturber.ended_at_s + 0.3, limit_s=1.0)  # type: ignore[operator]
         else:
+            env.perturber.start_at(CHANGE_AT_S)
+            _run_until(env, lambda: sim.time_s >= CHANGE_AT_S - 1e-9)
             t0 = sim.time_s
             c0, p0 = where()
-            _run_until(env, lambda: sim.time_s >= continuous_end_s - 1e-9, limit_s=continuous_end_s + 1)
+            _run_until(env, lambda: sim.time_s >= t0 + approach_s - 1e-9, limit_s=approach_s + 1)
         c1, p1 = where()
         T = weighted_rigid_fit(p0, p1, np.ones(len(p0)))
         rigid_c = c0 @ T[:3, :3].T + T[:3, 3]

@@ -8,8 +8,12 @@ articulated objects) re-poses it, as a person nudging the object would.
   its TCP comes within ``trigger_distance_m`` of the active object's root body, whichever is first. The
   object is then displaced by ``displacement_m`` and turned by ``yaw_rad`` over ``duration_s``
   (min-jerk), optional joint targets are ramped, then it is let go.
-* ``continuous`` — from ``start_s`` the object follows a smooth seeded path (sum of sinusoids around its
-  start, plus a yaw oscillation and oscillating joint targets) until it is grasped.
+* ``continuous`` — also *during execution*: from the method's first approved grasp (when the arm sets
+  off towards it) the object follows a smooth seeded path (sum of sinusoids around its start, plus a
+  yaw oscillation and oscillating joint targets) until it is grasped.
+
+Harnesses that keep the robot at home (``corr-eval``'s sequences, the change-size report) start the
+change on the clock instead (:meth:`Perturber.start_at`).
 
 The plan is drawn from the episode seed only, so every method meets the same perturbation.
 """
@@ -59,7 +63,7 @@ class PerturbationPlan:
     duration_s: float = 1.0
     joint_targets: dict[str, float] = field(default_factory=dict)  # actuator name → target (rad)
     # continuous
-    start_s: float = 0.3
+    start_s: float = 0.3  # harnesses with the robot at home start the path here (Perturber.start_at)
     amplitudes_m: tuple[float, float] = (0.0, 0.0)
     periods_s: tuple[float, float] = (8.0, 10.0)
     phases_rad: tuple[float, float] = (0.0, 0.0)
@@ -171,15 +175,15 @@ class Perturber:
         return self.started_at_s is not None
 
     def start_at(self, time_s: float) -> None:
-        """Start a single change at ``time_s`` whatever the arm does (harnesses that keep the robot at home:
+        """Start the change at ``time_s`` whatever the arm does (harnesses that keep the robot at home:
         ``corr-eval``'s sequences, the change-size report)."""
         self._start_at_s = float(time_s)
 
     def on_milestone(self, name: str, time_s: float, T_world_grasp: FloatArray | None, tcp_world_m: FloatArray) -> None:
-        """The episode's timeline: the first approved grasp arms a single change (see the module docstring)."""
+        """The episode's timeline: the first approved grasp arms the change (see the module docstring)."""
         if name == "first_grasp_approved" and T_world_grasp is not None and self._armed is None:
             self._armed = (np.array(tcp_world_m, float), np.array(T_world_grasp[:3, 3], float))
-            self.events.append((time_s, "single change armed (first approved grasp)"))
+            self.events.append((time_s, "change armed (first approved grasp)"))
 
     def _grab(self, t: float) -> None:
         T = self.state.T_world(self.plan.body)
@@ -222,15 +226,14 @@ class Perturber:
                 self.finished = True
             return
         if not self.active:
-            if p.setting == "continuous":
-                if t >= p.start_s:
-                    self._grab(t)
-                return
             if self._start_at_s is not None and t >= self._start_at_s:
                 self._grab(t)
                 return
             if self._armed is None:
                 return  # no approved grasp yet: the arm is not executing anything
+            if p.setting == "continuous":
+                self._grab(t)  # the arm sets off: the object moves from now until it is grasped
+                return
             tcp0, goal = self._armed
             covered = 1.0 - np.linalg.norm(goal - tcp_world_m) / max(float(np.linalg.norm(goal - tcp0)), 1e-6)
             near = np.linalg.norm(self.state.pos(self.trigger_body) - tcp_world_m) < p.trigger_distance_m
