@@ -56,3 +56,17 @@ def test_method_runs_an_episode_and_pursues_only_approved_grasps(name, monkeypat
     for T in stepped:  # pursued ⇒ approved (the gate may hand back the pose's 180° twin)
         assert any(np.allclose(T, A, atol=1e-6) or np.allclose(T, symmetric_twin(A), atol=1e-6) for A in approved)
     assert stepped, f"{name}: the arm never moved towards a grasp"
+
+
+def test_every_method_shares_one_interaction_setting_and_the_old_ones_can_be_asked_for():
+    from dualmanip.errors import UnknownNameError
+    from dualmanip.methods.registry import INTERACTION
+
+    shared = {n: get_method(n).config for n in METHODS}  # type: ignore[attr-defined]
+    assert all(c == INTERACTION for n, c in shared.items() if n != "open-loop")
+    assert shared["open-loop"].max_replans == 0  # the only difference: open loop never re-plans
+    old = get_method("rekep", interaction="per-method").config  # type: ignore[attr-defined]
+    assert old.failures_to_replan == 4 and not old.unchanged and old.blind_points == 0
+    assert get_method("dualmanip", interaction="per-method").config == INTERACTION  # type: ignore[attr-defined]
+    with pytest.raises(UnknownNameError, match="per-method"):
+        get_method("rekep", interaction="permethod")

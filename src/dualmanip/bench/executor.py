@@ -32,7 +32,7 @@ def run_spec(spec: EpisodeSpec, git_rev: str = "unknown") -> EpisodeRow:
     env = None
     try:
         env = TaskEnv(spec.task, spec.setting, EnvConfig(max_episode_s=spec.max_episode_s))
-        r = run_episode(env, get_method(spec.method), spec.seed, latency=spec.latency)
+        r = run_episode(env, get_method(spec.method, interaction=spec.interaction), spec.seed, latency=spec.latency)
         return _row(
             spec,
             git_rev,

@@ -36,6 +36,7 @@ class EpisodeSpec:
     seed: int
     max_episode_s: float | None = None
     latency: LatencyPolicy = field(default_factory=LatencyPolicy, compare=False)
+    interaction: str = field(default="shared", compare=False)  # the methods' interaction-module preset
 
     @property
     def key(self) -> tuple[str, str, str, int]:
@@ -116,12 +117,15 @@ def episodes(
     seed_offset: int = 0,
     max_episode_s: float | None = None,
     latency: LatencyPolicy = LatencyPolicy(),
+    interaction: str = "shared",
 ) -> list[EpisodeSpec]:
     if trials < 1:
         raise ConfigError(f"--trials must be at least 1, got {trials}")
     cells = list(cells)
     return [
-        EpisodeSpec(t, s, m, seed_offset + i, max_episode_s, latency) for i in range(trials) for (t, s, m) in cells
+        EpisodeSpec(t, s, m, seed_offset + i, max_episode_s, latency, interaction)
+        for i in range(trials)
+        for (t, s, m) in cells
     ]  # trial-major: an interrupted run has a few trials of every cell rather than every trial of a few
 
 

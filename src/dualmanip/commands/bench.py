@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from dualmanip.commands.runtime import LATENCY_HELP, PROFILE_HELP
+from dualmanip.commands.runtime import INTERACTION_HELP, LATENCY_HELP, PROFILE_HELP, check_interaction
 
 console = Console()
 DEFAULT_DIR = Path("outputs/bench")
@@ -61,6 +61,7 @@ def register(app: typer.Typer) -> None:
         report_only: bool = typer.Option(False, "--report-only", help="Rebuild tables and plots from the store."),
         latency: str = typer.Option("measured", "--latency", help=LATENCY_HELP),
         latency_profile: Path | None = typer.Option(None, "--latency-profile", help=PROFILE_HELP),
+        interaction: str = typer.Option("shared", "--interaction", help=INTERACTION_HELP),
     ) -> None:
         """Run the benchmark grid (resuming a stopped run), then write Tables I–III and the plots."""
         from dualmanip.bench.executor import run_local, run_ray
@@ -76,8 +77,16 @@ def register(app: typer.Typer) -> None:
         store = store or out / "results.sqlite"
         check_writable(store)
         policy = latency_policy(latency, latency_profile)
-        specs = episodes(cells, trials, seed_offset=seed_offset, max_episode_s=max_episode_s, latency=policy)
-        run_config = {"max_episode_s": max_episode_s, "latency": policy.describe(), "env": "EnvConfig()"}
+        check_interaction(interaction)
+        specs = episodes(
+            cells, trials, seed_offset=seed_offset, max_episode_s=max_episode_s, latency=policy, interaction=interaction
+        )
+        run_config = {
+            "max_episode_s": max_episode_s,
+            "latency": policy.describe(),
+            "env": "EnvConfig()",
+            "interaction": interaction,
+        }
         db = ResultStore(store, run_config)
         wanted = {s.key for s in specs}
         done = db.keys() & wanted

@@ -26,6 +26,18 @@ def latency_policy(mode: str, profile: Path | None) -> LatencyPolicy:
 
 
 LATENCY_HELP = "How local computation is charged: measured (wall time) | modelled (the latency profile)."
+INTERACTION_HELP = "The interaction module's settings: shared (one for every method) | per-method (before unifying)."
+
+
+def check_interaction(preset: str) -> str:
+    from dualmanip.errors import UnknownNameError
+    from dualmanip.methods.registry import INTERACTION_PRESETS
+
+    if preset not in INTERACTION_PRESETS:
+        raise UnknownNameError("interaction preset", preset, INTERACTION_PRESETS)
+    return preset
+
+
 PROFILE_HELP = "Latency profile for --latency modelled (default: the shipped 2-core CPU profile)."
 
 
@@ -39,6 +51,7 @@ def run_one(
     out: Path,
     show_progress: bool = True,
     latency: LatencyPolicy | None = None,
+    interaction: str = "shared",
 ) -> tuple[dict[str, object], list[Path]]:
     from dualmanip.methods.registry import get_method
     from dualmanip.runtime.episode import run_episode
@@ -48,7 +61,7 @@ def run_one(
 
     t = get_task(task)
     check_setting(setting)
-    method = get_method(method_name)
+    method = get_method(method_name, interaction=check_interaction(interaction))
     env = TaskEnv(t, setting, EnvConfig())
     rec = None
     if record:
@@ -128,11 +141,20 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json"),
         latency: str = typer.Option("measured", "--latency", help=LATENCY_HELP),
         latency_profile: Path | None = typer.Option(None, "--latency-profile", help=PROFILE_HELP),
+        interaction: str = typer.Option("shared", "--interaction", help=INTERACTION_HELP),
     ) -> None:
         """Run one episode and print success, reason, geometric updates, replans and adaptation latency."""
         policy = latency_policy(latency, latency_profile)
         result, files = run_one(
-            task, setting, method, seed, record=record, out=out, show_progress=not json_out, latency=policy
+            task,
+            setting,
+            method,
+            seed,
+            record=record,
+            out=out,
+            show_progress=not json_out,
+            latency=policy,
+            interaction=interaction,
         )
         if json_out:
             print(json.dumps({**result, "files": [str(f) for f in files]}, indent=2))
