@@ -5,8 +5,8 @@ import time
 
 import numpy as np
 import pytest
-from conftest import TEST_PROFILE
 
+from conftest import TEST_PROFILE
 from dualmanip.errors import ConfigError
 from dualmanip.methods.registry import get_method
 from dualmanip.runtime.clock import Rates

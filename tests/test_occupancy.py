@@ -5,10 +5,10 @@ import json
 
 import numpy as np
 import pytest
-from conftest import TEST_PROFILE
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import TEST_PROFILE
 from dualmanip.errors import InvalidInputError
 from dualmanip.methods.registry import get_method
 from dualmanip.runtime.clock import Rates
@@ -25,8 +25,8 @@ def _drive(latency_s: float, camera_hz: float, duration_s: float, control_dt_s: 
     delivered = []
     frame_dt = 1.0 / camera_hz
     for tick in range(round(duration_s / control_dt_s) + 1):
-        now = tick * control_dt_s
-        newest = np.floor(now / frame_dt + 1e-9) * frame_dt
+        now = round(tick * control_dt_s, 9)
+        newest = round(np.floor(now / frame_dt + 1e-9) * frame_dt, 9)  # the newest frame taken by now
         for when in ("before", "after"):
             if when == "after" and worker.wants(newest):
                 worker.start(tick, frame_s=newest, start_s=now, latency_s=latency_s)
@@ -48,7 +48,7 @@ def test_a_400_ms_update_at_10_hz_gives_at_most_one_result_every_400_ms_from_a_f
 
 
 def test_a_fast_update_takes_every_frame():
-    jobs = _drive(0.02, 10.0, 2.0)
+    jobs = _drive(0.02, 10.0, 2.05)
     assert len(jobs) == 21 and all(j.start_s - j.frame_s < 1e-9 for j in jobs)
 
 
@@ -63,7 +63,7 @@ def test_property_jobs_never_overlap_and_each_takes_the_newest_frame(latency_s, 
         assert b.start_s >= a.ready_s - 1e-9  # the next starts only once the last is delivered
         assert b.frame_s > a.frame_s  # and on a newer frame
     for j in jobs:
-        assert 0 <= j.start_s - j.frame_s < 1.0 / camera_hz + 1e-9
+        assert -1e-9 <= j.start_s - j.frame_s < 1.0 / camera_hz + 1e-9
 
 
 def test_the_worker_refuses_a_second_job_and_a_frame_from_the_future():

@@ -3,8 +3,8 @@ episode reports its timeline."""
 
 import numpy as np
 import pytest
-from conftest import TEST_PROFILE
 
+from conftest import TEST_PROFILE
 from dualmanip.bench.grid import DYNAMIC_SETTINGS, tasks_by_category
 from dualmanip.methods.registry import get_method
 from dualmanip.runtime.episode import run_episode

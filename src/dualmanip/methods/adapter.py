@@ -57,11 +57,18 @@ class Adapter:
     (``loop.current_view(obs)``, segmented once per frame and charged to the frame's work)."""
 
     name: str
+    #: The prefix of this adapter's work kinds in a latency profile (``<work_name>.adapt``, ``.anchor``);
+    #: methods that do the same local work share it (CLEA with either model).
+    work_name: ClassVar[str | None] = None
     #: True: the adaptation is geometric tracking, and each of its verdicts is an adaptation (latency and
     #: update counts). False: it records its own adaptations (CLEA's model calls; open loop has none).
     tracks_geometry: ClassVar[bool] = True
 
     loop: InteractionMethod
+
+    @property
+    def work_prefix(self) -> str:
+        return self.work_name or self.name
 
     def attach(self, loop: InteractionMethod) -> None:
         """Called once per episode, after the plan is known (``loop.entry`` is the active object's)."""

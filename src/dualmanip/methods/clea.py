@@ -100,6 +100,7 @@ class CLEAConfig:
 
 class CLEA(Adapter):
     name = "clea"
+    work_name = "clea"  # either model: the same local work
     tracks_geometry = False
 
     def __init__(

@@ -355,7 +355,7 @@ class InteractionMethod:
                         self._stats.geometric_updates += tracks
                         recheck = Proposal(np.array(T_pursued, float), view.points_m, np.ones(len(view.points_m), bool))
                         return self._verdict(recheck, obs, fresh=False, judged=False, prefix="unchanged, ")
-            with meter.work(f"{self.name}.adapt") as w:
+            with meter.work(f"{self.adapter.work_prefix}.adapt") as w:
                 self._adapt_work = w
                 a = self.adapter.adapt(obs, T_pursued)
                 self._adapt_work = None
@@ -510,7 +510,7 @@ class InteractionMethod:
         meter = WorkMeter(self.entry.name)
         self.meter = meter
         try:
-            with meter.work(f"{self.name}.anchor"):
+            with meter.work(f"{self.adapter.work_prefix}.anchor"):
                 self.adapter.begin(result, obs)
             approved, why = self._check_plan(result, obs)
         finally:

@@ -174,7 +174,7 @@ class OmniManip(Adapter):
             T1[:3, 3] += self._icp.model.mean(0) - (sub @ T0[:3, :3].T + T0[:3, 3]).mean(0)
             alt = self._icp.fit(sub, T1, normals)
             fit = alt if alt.fitness > fit.fitness else fit
-            self.loop.rename_work(f"{self.name}.adapt-retry")
+            self.loop.rename_work(f"{self.work_prefix}.adapt-retry")
         if fit.fitness < self.om.min_fitness:
             return Lost(f"pose tracking lost (fitness {fit.fitness:.2f} < {self.om.min_fitness})")
         self.T_now_ref = invert(fit.T_model_obs)
