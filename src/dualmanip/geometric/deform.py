@@ -2,7 +2,7 @@
 
 The correspondence network places every observed point on the template, but on a long, uniform body (the
 snake's tube) its soft assignment slides along the body by a centimetre or more, and the slide changes as the
-body bends (measured in session 10). Geometry cannot pin a slide along a tube; the ARAP stiffness of a whole
+body bends (measured 2026-12-17). Geometry cannot pin a slide along a tube; the ARAP stiffness of a whole
 template and the object's colour can. This module fits the template to each frame as an embedded deformation
 graph (Sumner et al., 2007): ``K`` nodes spread over the template by farthest-point sampling, each with a rigid
 motion; every template point moves by the weighted blend of its nearest nodes' motions. Each Gauss-Newton step

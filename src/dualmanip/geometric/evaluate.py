@@ -156,7 +156,7 @@ def _scored(frame: Frame, pts: np.ndarray) -> np.ndarray:
     frame's observed points at that pixel's noise-free position (the score then measures the choice of point,
     not the depth sensor's noise); any other where it was predicted.
 
-    Until session 14 every prediction within 15 mm of the cloud was moved onto its nearest observed point.
+    Until 2026-12-17 every prediction within 15 mm of the cloud was moved onto its nearest observed point.
     That scored a correct prediction of a contact the cameras do not see, but which lies within 15 mm of a
     seen one (the far edge of the toy's torso), at the seen point: on the toy's dev episodes a contact
     predicted 0.6 mm from the truth, 12.5 mm from the nearest observed point, was scored 15.4 mm off."""

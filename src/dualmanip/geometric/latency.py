@@ -25,8 +25,8 @@ from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
 def reference_workload() -> Callable[[], None]:
     """A fixed piece of work like a frame's heaviest (a 1024 x 1024 score product and its exponential, a few
     mat-vecs with it, a 1024-point k-d tree query), on fixed data: its wall time measures how fast the machine
-    is running now, not the code under test. Medians on this 2-core machine: 4.5-5.3 ms on a busy day (session 14,
-    when the block fish's updates took 23-28 ms), 2.5-3.0 ms on a quiet one (session 15: 13.7-15.2 ms)."""
+    is running now, not the code under test. Medians on this 2-core machine: 4.5-5.3 ms on a busy day (2026-12-17,
+    when the block fish's updates took 23-28 ms), 2.5-3.0 ms on a quiet one (2026-12-17: 13.7-15.2 ms)."""
     g = torch.Generator().manual_seed(0)
     F_obs = torch.nn.functional.normalize(torch.randn(1, 1024, 64, generator=g), dim=2) * 20.0
     F_ref = torch.nn.functional.normalize(torch.randn(1, 1024, 64, generator=g), dim=2)

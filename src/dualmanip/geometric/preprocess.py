@@ -39,8 +39,7 @@ class PreprocessConfig:
     # p90 as much (seeds 100-115, repeats, tracker seeds 0-2: 14.37, 16.75, 10.62 single-change). On corr-eval's
     # seeds, kept once: 2.50 / 12.09 and 2.54 / 13.48, against 2.78 / 11.03 and 2.34 / 8.50 (the block fish,
     # 3 seeds: 1.25 / 2.17 and 1.04 / 2.69, against 1.25 / 2.17 and 1.34 / 2.48 repeating, on the same frames —
-    # session 17; session 16 had compared them with session 15's figures, whose block frames were rendered
-    # differently). Not better where it matters (the toy's tail), so the default repeats.
+    # 2026-12-21; an earlier comparison had used block frames rendered differently). Not better where it matters (the toy's tail), so the default repeats.
     fill_with_repeats: bool = True
 
 

@@ -48,7 +48,7 @@ def _point_to_plane_step(src: FloatArray, dst: FloatArray, n: FloatArray) -> tup
     view of two faces of a box leaves a direction unconstrained, and the minimum-norm step does not move along
     it. It is solved on the 6 x 6 normal equations (a third of the cost of least squares on the N x 6 system
     here), with directions whose singular value is under 1e-4 of the largest — 1e-8 of the normal matrix's —
-    left unconstrained. (With 1e-6, as before session 15, a nearly flat patch's barely constrained directions took
+    left unconstrained. (With 1e-6, as before 2026-12-17, a nearly flat patch's barely constrained directions took
     steps of thousands of template units: on one toy dev episode (seed 113, single-change) the part's refinement
     threw the pose 212 m away, and the tracked start kept it there; a test holds a nearly flat patch's fit.)"""
     A = np.empty((len(src), 6))  # d/d(ω, t) of the signed plane distance: [src × n, n]

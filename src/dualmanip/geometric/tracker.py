@@ -117,9 +117,9 @@ class TrackerConfig:
     # (`results/dm_s17/dev_routed.py`). Confirmed on corr-eval's 8 seeds: continuous, 2 of 32 frames refused, one
     # with both contacts 22-24 mm off (coverage 0.144) and one good (contacts over 2 cm passed: 3 -> 1 of 64);
     # single-change, none refused (its two wrong contacts, seed 1006, have 0.24-0.26 of the torso seen). The check
-    # cost 0.17 ms a toy frame in session 17, building a k-d tree of the 1024-point cloud and querying it with the
+    # cost 0.17 ms a toy frame (2026-12-21), building a k-d tree of the 1024-point cloud and querying it with the
     # torso's points; it now queries pre-processing's own tree (`Correspondence.points_tree`): 0.085 -> 0.055 ms
-    # (min of 7 x 300 calls, session 18, the same coverage to the bit).
+    # (min of 7 x 300 calls, 2026-12-21, the same coverage to the bit).
     min_part_coverage: float | None = 0.15
     part_coverage_radius_m: float = 0.005
     # "part-rigid": iterations of the whole template's refinement, which only seeds the part's (None: those of
