@@ -8,10 +8,11 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from dualmanip.errors import ConfigError, InvalidInputError
+from dualmanip.geometry import invert_T, pca_normals, weighted_rigid_fit
 from dualmanip.methods.clea import CLEA, EmbeddedVerifier, PlanCheck
 from dualmanip.methods.interaction import InteractionMethod
 from dualmanip.methods.levelling import level_small_tilt
-from dualmanip.methods.omnimanip import PointToPlaneICP, estimate_normals, invert
+from dualmanip.methods.omnimanip import PointToPlaneICP
 from dualmanip.methods.point_tracker import CoTracker3Tracker, LucasKanadeTracker, get_tracker
 from dualmanip.methods.registry import INTERACTION
 from dualmanip.methods.rekep import fit_rigid
@@ -19,7 +20,6 @@ from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.episode import run_episode
 from dualmanip.runtime.method import LatencyPolicy
 from dualmanip.sim.env import EnvConfig, TaskEnv
-from dualmanip.sim.geometry import weighted_rigid_fit
 
 cv2 = pytest.importorskip("cv2")
 
@@ -128,9 +128,9 @@ def test_point_to_plane_icp_registers_a_moved_partial_view(rng):
     T_true[:3, 3] += c - T_true[:3, :3] @ c  # turned about the box's centre, moved up to 1 cm
     seen = model[(u[:, 2] > 0.0099) | (u[:, 1] > 0.0149) | (u[:, 0] > 0.0399)][:1000]
     obs = seen @ T_true[:3, :3].T + T_true[:3, 3] + rng.normal(0, 5e-4, seen.shape)
-    icp = PointToPlaneICP(model, estimate_normals(model, 16))
-    fit = icp.fit(obs, np.eye(4), estimate_normals(obs, 16))
-    T_est = invert(fit.T_model_obs)
+    icp = PointToPlaneICP(model, pca_normals(model, 16))
+    fit = icp.fit(obs, np.eye(4), pca_normals(obs, 16))
+    T_est = invert_T(fit.T_model_obs)
     assert fit.fitness > 0.9
     np.testing.assert_allclose(T_est[:3, :3] @ c + T_est[:3, 3], T_true[:3, :3] @ c + T_true[:3, 3], atol=2e-3)
     assert np.degrees(Rotation.from_matrix(T_est[:3, :3] @ T_true[:3, :3].T).magnitude()) < 1.5

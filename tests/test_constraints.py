@@ -11,6 +11,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from dualmanip.errors import InvalidInputError, PlanValidationError, VLMOutputError
+from dualmanip.geometry import make_T
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.semantic.anchors import ActiveObject, build_anchors
 from dualmanip.semantic.constraint_generation import (
     EmbeddedConstraintGenerator,
@@ -32,8 +34,6 @@ from dualmanip.semantic.constraints import (
 from dualmanip.semantic.grounding import Grounding
 from dualmanip.semantic.plan import Stage
 from dualmanip.semantic.vlm import VLMClient, VLMConfig
-from dualmanip.sim.geometry import make_T
-from dualmanip.sim.tasks.base import Catalogue, ObjectEntry, Region
 
 ZERO = 1e-18  # m^2: "exactly zero" up to float rounding of a 4x4 transform
 coord = st.floats(-0.5, 0.5, allow_nan=False)
@@ -221,8 +221,24 @@ def _box_points(half) -> np.ndarray:
 
 CATALOGUE = Catalogue(
     (
-        ObjectEntry("widget", (), ("w",), "w", "rigid", True, (Region("handle", "the handle", ("w",)),)),
-        ObjectEntry("tray", (), ("t",), "t", "fixture", False, (Region("seat", "the seat", ("t",)),)),
+        ObjectEntry(
+            name="widget",
+            aliases=(),
+            bodies=("w",),
+            root_body="w",
+            kind="rigid",
+            manipulable=True,
+            regions=(Region("handle", "the handle", ("w",)),),
+        ),
+        ObjectEntry(
+            name="tray",
+            aliases=(),
+            bodies=("t",),
+            root_body="t",
+            kind="fixture",
+            manipulable=False,
+            regions=(Region("seat", "the seat", ("t",)),),
+        ),
     )
 )
 

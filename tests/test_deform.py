@@ -20,7 +20,7 @@ from dualmanip.geometric.deform import (
     chromaticity,
 )
 from dualmanip.geometric.deform_kernels import blend, skin
-from dualmanip.sim.geometry import make_T, transform_points
+from dualmanip.geometry import make_T, transform_points
 
 LENGTH_M, RADIUS_M = 0.4, 0.0135  # the snake's
 
@@ -205,7 +205,7 @@ def _snake_scene():
 @pytest.mark.parametrize("with_colour", [True, False], ids=["colour", "depth-only"])
 def test_the_deform_readout_carries_the_contacts_through_a_rigid_motion(with_colour):
     from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
-    from dualmanip.sim.tasks.common import yaw_matrix
+    from dualmanip.geometry import yaw_matrix
 
     ck, P, colours, contacts, camera = _snake_scene()
     path = GeometricPath(ck, TrackerConfig(transfer="deform"), seed=0)

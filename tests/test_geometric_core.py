@@ -287,7 +287,7 @@ def test_a_network_that_outputs_nan_never_gives_a_grasp(transfer):
     from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
     from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
     from dualmanip.geometric.transfer import contacts_from_grasp
-    from dualmanip.sim.geometry import make_T, transform_points
+    from dualmanip.geometry import make_T, transform_points
 
     ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
     cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), ck.template.points_m)
@@ -306,7 +306,7 @@ def test_a_tracker_that_keeps_a_small_cloud_as_it_is_transfers_on_it():
     from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
     from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
     from dualmanip.geometric.transfer import contacts_from_grasp
-    from dualmanip.sim.geometry import make_T, transform_points
+    from dualmanip.geometry import make_T, transform_points
 
     ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
     pts = ck.template.points_m[np.random.default_rng(0).choice(len(ck.template.points_m), 400, replace=False)]
@@ -332,7 +332,7 @@ def test_a_heading_search_that_cannot_beat_the_warm_start_is_not_repeated_every_
 
     from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
     from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
-    from dualmanip.sim.geometry import make_T, transform_points
+    from dualmanip.geometry import make_T, transform_points
 
     ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
     cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), ck.template.points_m)
@@ -369,7 +369,7 @@ def test_a_heading_search_in_chunks_finds_the_candidates_of_one_batch():
     """`search_batch` only splits the hypotheses into network passes: the candidates are those of one batch."""
     from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
     from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
-    from dualmanip.sim.geometry import make_T, transform_points
+    from dualmanip.geometry import make_T, transform_points
 
     ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
     yaw = 0.7
@@ -391,7 +391,7 @@ def test_the_refinement_starts_from_the_last_refined_pose_carried_by_the_network
     motion since then, and a heading search restarts it at the network's pose; "network": always the network's."""
     from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
     from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
-    from dualmanip.sim.geometry import make_T, transform_points
+    from dualmanip.geometry import make_T, transform_points
 
     ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
     cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), ck.template.points_m)

@@ -11,8 +11,7 @@ from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from dualmanip.geometric.golden import GOLDEN_DIR, T_KNOWN, run_golden
 from dualmanip.geometric.refine import RefineConfig
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
-from dualmanip.sim.geometry import make_T, rotation_angle_rad, transform_points
-from dualmanip.sim.tasks.common import yaw_matrix
+from dualmanip.geometry import make_T, rotation_angle_rad, transform_points, yaw_matrix
 
 SHIPPED = sorted(CHECKPOINT_DIR.glob("*.pt"))
 

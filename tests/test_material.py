@@ -7,9 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from dualmanip.geometry import swing_of
 from dualmanip.sim.cameras import backproject, fuse
 from dualmanip.sim.env import EnvConfig, TaskEnv
-from dualmanip.sim.geometry import swing_of
 from dualmanip.sim.material import MaterialMap
 from dualmanip.sim.tasks.registry import all_task_names
 

@@ -12,7 +12,7 @@ from dualmanip.geometric.network import CorrespondenceNet, NetConfig, knn_indice
 from dualmanip.geometric.normals import _scatter, estimate_normals, smallest_eigenvectors
 from dualmanip.geometric.tracker import GeometricPath
 from dualmanip.geometric.transfer import contacts_from_grasp
-from dualmanip.sim.geometry import make_T, transform_points
+from dualmanip.geometry import make_T, transform_points
 
 
 @settings(max_examples=40, deadline=None)

@@ -11,17 +11,26 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dualmanip.errors import PlanningError, PlanValidationError, UnknownNameError
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.semantic.embedded_planner import EmbeddedPlanner
 from dualmanip.semantic.plan import Plan, Stage, plan_json_schema, validate_plan
 from dualmanip.semantic.planner import PLANNERS, Planner, get_planner
-from dualmanip.sim.tasks.base import Catalogue, ObjectEntry, Region
 from dualmanip.sim.tasks.block_placement import BlockPlacement
 
 
 def obj(name, aliases, kind, manipulable, regions=(), description=""):
     body = name.replace(" ", "_")
     regs = tuple(Region(r, d, (body,)) for r, d in regions)
-    return ObjectEntry(name, tuple(aliases), (body,), body, kind, manipulable, regs, description)
+    return ObjectEntry(
+        name=name,
+        aliases=tuple(aliases),
+        bodies=(body,),
+        root_body=body,
+        kind=kind,
+        manipulable=manipulable,
+        regions=regs,
+        description=description,
+    )
 
 
 CHASSIS = obj(

@@ -7,8 +7,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from dualmanip.geometric.refine import PartRefiner, RefineConfig, TemplateRefiner
-from dualmanip.sim.geometry import make_T, rotation_angle_rad, transform_points
-from dualmanip.sim.tasks.common import yaw_matrix
+from dualmanip.geometry import make_T, rotation_angle_rad, transform_points, yaw_matrix
 
 
 def _box_surface(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from dualmanip.errors import ConfigError, InvalidInputError, UnknownNameError
+from dualmanip.geometry import invert_T, yaw_matrix
 from dualmanip.semantic.embedded_planner import EmbeddedPlanner
 from dualmanip.semantic.grounding import (
     GeometricOrientation,
@@ -32,8 +33,6 @@ from dualmanip.semantic.segmentation import (
     resolve_prompt,
 )
 from dualmanip.sim.env import EnvConfig, TaskEnv
-from dualmanip.sim.geometry import invert_T
-from dualmanip.sim.tasks.common import yaw_matrix
 from dualmanip.sim.tasks.registry import all_task_names
 
 

@@ -8,17 +8,16 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from dualmanip.geometry import invert_T, make_T, random_rotation, rotation_angle_rad, yaw_matrix
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.semantic.anchors import ActiveObject, build_anchors
 from dualmanip.semantic.constraint_generation import EmbeddedConstraintGenerator
 from dualmanip.semantic.constraints import ConstraintSet, PointPoint
 from dualmanip.semantic.grounding import Grounding
 from dualmanip.semantic.plan import Stage
 from dualmanip.semantic.solver import solve_pose
-from dualmanip.sim.geometry import invert_T, make_T, random_rotation, rotation_angle_rad
 from dualmanip.sim.simulation import Simulation
-from dualmanip.sim.tasks.base import Catalogue, ObjectEntry, Region
-from dualmanip.sim.tasks.common import yaw_matrix
 
 
 def _turn(rng: np.random.Generator, max_rad: float) -> np.ndarray:
@@ -49,8 +48,24 @@ def test_recovers_a_pose_pinned_by_three_points(seed, yaw_deg):
 
 CATALOGUE = Catalogue(
     (
-        ObjectEntry("card", (), ("c",), "c", "rigid", True, (Region("edge", "the contacts edge", ("c",)),)),
-        ObjectEntry("slot", (), ("s",), "s", "fixture", False, (Region("groove", "the slot's groove", ("s",)),)),
+        ObjectEntry(
+            name="card",
+            aliases=(),
+            bodies=("c",),
+            root_body="c",
+            kind="rigid",
+            manipulable=True,
+            regions=(Region("edge", "the contacts edge", ("c",)),),
+        ),
+        ObjectEntry(
+            name="slot",
+            aliases=(),
+            bodies=("s",),
+            root_body="s",
+            kind="fixture",
+            manipulable=False,
+            regions=(Region("groove", "the slot's groove", ("s",)),),
+        ),
     )
 )
 INSERT = Stage.model_validate(

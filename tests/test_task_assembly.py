@@ -12,12 +12,12 @@ import mujoco
 import numpy as np
 import pytest
 
+from dualmanip.geometry import invert_T, make_T, yaw_matrix
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.sim.env import EnvConfig, TaskEnv
-from dualmanip.sim.geometry import invert_T, make_T
 from dualmanip.sim.oracle import oracle_success_rate
 from dualmanip.sim.tasks import fan_placement, gpu_insertion, pc_chassis, ram_insertion
-from dualmanip.sim.tasks.common import in_reach, yaw_matrix
+from dualmanip.sim.tasks.common import in_reach
 from dualmanip.sim.tasks.registry import get_task
 
 ASSEMBLY = ("ram-insertion", "gpu-insertion", "fan-placement")

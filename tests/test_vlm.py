@@ -18,6 +18,7 @@ import pytest
 from PIL import Image
 
 from dualmanip.errors import ConfigError, PlanningError, VLMAuthError, VLMError, VLMOutputError, VLMTimeoutError
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.semantic.planner import get_planner
 from dualmanip.semantic.vlm import (
     GPT_CALL_LATENCY_S,
@@ -27,20 +28,27 @@ from dualmanip.semantic.vlm import (
     VLMPlanner,
     image_data_uri,
 )
-from dualmanip.sim.tasks.base import Catalogue, ObjectEntry, Region
 
 SNAKE = Catalogue(
     (
         ObjectEntry(
-            "soft snake",
-            ("snake", "toy snake"),
-            ("snake",),
-            "snake",
-            "deformable",
-            True,
-            (Region("middle", "the middle of the snake", ("snake",)), Region("head", "its head", ("snake",))),
+            name="soft snake",
+            aliases=("snake", "toy snake"),
+            bodies=("snake",),
+            root_body="snake",
+            kind="deformable",
+            manipulable=True,
+            regions=(Region("middle", "the middle of the snake", ("snake",)), Region("head", "its head", ("snake",))),
         ),
-        ObjectEntry("bowl", ("dish",), ("bowl",), "bowl", "fixture", False, (Region("inside", "inside", ("bowl",)),)),
+        ObjectEntry(
+            name="bowl",
+            aliases=("dish",),
+            bodies=("bowl",),
+            root_body="bowl",
+            kind="fixture",
+            manipulable=False,
+            regions=(Region("inside", "inside", ("bowl",)),),
+        ),
     )
 )
 PLAN = {

@@ -53,10 +53,10 @@ def run_one(
     latency: LatencyPolicy | None = None,
     interaction: str = "shared",
 ) -> tuple[dict[str, object], list[Path]]:
+    from dualmanip.geometry import transform_points
     from dualmanip.methods.registry import get_method
     from dualmanip.runtime.episode import run_episode
     from dualmanip.sim.env import EnvConfig, TaskEnv
-    from dualmanip.sim.geometry import transform_points
     from dualmanip.sim.tasks.registry import check_setting, get_task
 
     t = get_task(task)

@@ -23,11 +23,11 @@ from scipy.spatial.transform import Rotation
 
 from dualmanip.errors import ConfigError
 from dualmanip.geometric.template import Template, farthest_point_indices, template_from_material
+from dualmanip.geometry import transform_points
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.sim.cameras import CameraRig
 from dualmanip.sim.depth_noise import StereoDepthNoise
 from dualmanip.sim.env import EnvConfig, TaskEnv
-from dualmanip.sim.geometry import transform_points
 from dualmanip.sim.material import MaterialMap
 from dualmanip.sim.tasks.common import REACH_X_M, REACH_Y_M, pose_xyz_yaw
 from dualmanip.sim.world import CAMERAS
@@ -169,7 +169,7 @@ def generate(task: str, cfg: DatasetConfig = DatasetConfig(), progress: object |
 
 def _project_visible(points_world: np.ndarray, f: object) -> np.ndarray:
     """Pixels of world points in a frame, NaN where behind something or outside the image."""
-    from dualmanip.sim.geometry import invert_T
+    from dualmanip.geometry import invert_T
     from dualmanip.types import CameraFrame
 
     assert isinstance(f, CameraFrame)

@@ -24,10 +24,10 @@ from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import Checkpoint
 from dualmanip.geometric.tracker import GeometricPath, TransferResult
 from dualmanip.geometric.transfer import contact_indices_from_grasp
+from dualmanip.geometry import transform_points
 from dualmanip.sim.cameras import CameraRig
 from dualmanip.sim.depth_noise import StereoDepthNoise
 from dualmanip.sim.env import EnvConfig, TaskEnv
-from dualmanip.sim.geometry import transform_points
 from dualmanip.sim.material import MaterialMap
 from dualmanip.sim.world import CAMERAS
 

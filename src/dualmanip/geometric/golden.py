@@ -20,8 +20,7 @@ from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, Checkpoint, load_chec
 from dualmanip.geometric.preprocess import PreprocessConfig
 from dualmanip.geometric.samples import normalizer
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
-from dualmanip.sim.geometry import make_T, transform_points
-from dualmanip.sim.tasks.common import yaw_matrix
+from dualmanip.geometry import make_T, transform_points, yaw_matrix
 
 GOLDEN_DIR = Path(__file__).resolve().parents[3] / "tests" / "golden"
 T_KNOWN = make_T(yaw_matrix(0.6), np.array([0.55, -0.1, 0.02]))

@@ -20,8 +20,7 @@ import numpy as np
 from pykdtree.kdtree import KDTree
 from scipy.spatial.transform import Rotation
 
-from dualmanip.geometric.samples import rigid_fit
-from dualmanip.sim.geometry import make_T, transform_points
+from dualmanip.geometry import make_T, transform_points, weighted_rigid_fit
 from dualmanip.types import FloatArray
 
 
@@ -111,7 +110,7 @@ class TemplateRefiner:
                 if size < self.cfg.converged:
                     break
             else:
-                M = rigid_fit(u[keep], self.points[i[keep]])
+                M = weighted_rigid_fit(u[keep], self.points[i[keep]], np.ones(int(keep.sum())))
         # x ↦ M T⁻¹ x is the refined normalised coordinate, so the refined pose is T M⁻¹.
         d, i = self.tree.query(transform_points(M, u))  # the residual at the final pose
         kept = trimmed(d)

@@ -22,7 +22,7 @@ from dualmanip.geometric.losses import View
 from dualmanip.geometric.normals import estimate_normals
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
 from dualmanip.geometric.template import Template
-from dualmanip.sim.geometry import invert_T, make_T
+from dualmanip.geometry import invert_T, make_T, weighted_rigid_fit
 
 
 @dataclass(frozen=True)
@@ -38,15 +38,6 @@ class SampleConfig:
     fused_prob: float = 0.6  # else a single camera's view
     pair_radius_m: float = 0.004  # material-coordinate distance that makes two points a pair
     fill_samples: int = 256
-
-
-def rigid_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """4x4 least-squares rigid transform taking src (N, 3) onto dst (N, 3) (Kabsch)."""
-    ms, md = src.mean(0), dst.mean(0)
-    U, _, Vt = np.linalg.svd((src - ms).T @ (dst - md))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return make_T(R, md - R @ ms)
 
 
 def normalizer(template: Template) -> np.ndarray:
@@ -104,7 +95,7 @@ class ViewSampler:
         prep = prepare_cloud(self.a["pts"][idx].astype(np.float64), rng, cfg)
         sel = idx[prep.source_index]
         P, Z = prep.points_m, self.a["Z"][sel].astype(np.float64)
-        T_world_tmpl = rigid_fit(Z, P)
+        T_world_tmpl = weighted_rigid_fit(Z, P, np.ones(len(Z)))
         noise = make_T(
             Rotation.from_rotvec(
                 [

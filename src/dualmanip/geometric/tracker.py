@@ -42,7 +42,7 @@ from dualmanip.geometric.transfer import (
     transfer_contacts_canonical,
     transfer_contacts_local,
 )
-from dualmanip.sim.geometry import make_T, transform_points, weighted_rigid_fit
+from dualmanip.geometry import make_T, transform_points, weighted_rigid_fit, yaw_matrix
 from dualmanip.types import FloatArray
 
 
@@ -380,7 +380,7 @@ class GeometricPath:
         c = P_world.mean(axis=0)
         Ts = []
         for yaw in np.linspace(0, 2 * np.pi, self.cfg.yaw_hypotheses, endpoint=False):
-            R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1.0]])
+            R = yaw_matrix(yaw)
             T_world_tmpl = make_T(R, c - R @ self.template.center_m)
             Ts.append(T_world_tmpl @ self.T_tmpl_norm)
         return np.stack(Ts)

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from dualmanip.errors import InvalidInputError
+from dualmanip.geometry import weighted_rigid_fit
 from dualmanip.robot.spec import ROBOTIQ_2F140
-from dualmanip.sim.geometry import weighted_rigid_fit
 from dualmanip.types import FloatArray
 
 

@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any, Literal, Protocol
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from dualmanip.errors import ConfigError, InvalidInputError, UnknownNameError
+from dualmanip.geometry import pca_normals
 from dualmanip.interaction.gripper_model import as_points, between_pads, gripper_boxes, pad_contacts, to_tcp
 from dualmanip.robot.pick import PickConfig
 from dualmanip.robot.spec import ROBOTIQ_2F140, GripperSpec
@@ -119,7 +119,7 @@ class AntipodalSampler:
     ) -> list[GraspCandidate]:
         c, g = self.config, self.spec
         pts, mask = check_region(object_points, region_mask)
-        normals = estimate_normals(pts, k=c.normal_neighbours, camera_world_m=self.camera_world_m)
+        normals = pca_normals(pts, c.normal_neighbours, toward_m=self.camera_world_m, outward=True)
         region = np.flatnonzero(mask)
         if len(region) > c.max_region_points:
             region = np.sort(rng.choice(region, c.max_region_points, replace=False))
@@ -242,20 +242,6 @@ class AntipodalSampler:
         for box in gripper_boxes(opening, self.spec).values():
             hit |= box.shifted([0.0, 0.0, -self.config.approach_length_m]).span(box).contains(local)
         return int(hit.sum()) > self.config.collision_tolerance_points or not between_pads(local, opening).any()
-
-
-def estimate_normals(points: FloatArray, *, k: int = 12, camera_world_m: FloatArray | None = None) -> FloatArray:
-    """(N, 3) unit normals by PCA of the k nearest neighbours, pointing away from the centroid of the
-    cloud or, when ``camera_world_m`` is given, towards the camera."""
-    k = int(min(max(k, 3), len(points)))
-    _, idx = cKDTree(points).query(points, k=k)
-    nb = points[idx.reshape(len(points), k)]
-    nb = nb - nb.mean(axis=1, keepdims=True)
-    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))
-    n = vecs[:, :, 0]  # eigenvector of the smallest eigenvalue
-    ref = (np.asarray(camera_world_m, float) - points) if camera_world_m is not None else points - points.mean(axis=0)
-    n *= np.where(np.einsum("ij,ij->i", n, ref) < 0, -1.0, 1.0)[:, None]
-    return n
 
 
 def _dedupe(cands: list[GraspCandidate], n: int, dist_m: float, angle_rad: float) -> list[GraspCandidate]:

@@ -24,6 +24,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from dualmanip.geometry import invert_T, pca_normals
 from dualmanip.methods.adapter import Adaptation, Adapter, Lost, Proposal, carry_region
 from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.semantic_job import SemanticResult, Snapshot
@@ -58,14 +59,6 @@ class RigidFit:
     T_model_obs: FloatArray
     fitness: float
     rmse_m: float
-
-
-def estimate_normals(points_m: FloatArray, k: int) -> FloatArray:
-    """(N, 3) unit normals: the smallest principal axis of each point's ``k`` nearest neighbours."""
-    _, nn = cKDTree(points_m).query(points_m, k=min(k, len(points_m)))
-    nb = points_m[nn] - points_m[nn].mean(axis=1, keepdims=True)
-    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))
-    return vecs[:, :, 0]
 
 
 class PointToPlaneICP:
@@ -109,13 +102,6 @@ class PointToPlaneICP:
         return RigidFit(T, float(inl.mean()), rmse)
 
 
-def invert(T: FloatArray) -> FloatArray:
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
-
-
 class OmniManip(Adapter):
     name = "omnimanip"
 
@@ -156,7 +142,7 @@ class OmniManip(Adapter):
         if len(model) < self.om.min_points:
             self._icp = None
             return
-        self._icp = PointToPlaneICP(model, estimate_normals(model, self.om.normal_k), self.om.icp)
+        self._icp = PointToPlaneICP(model, pca_normals(model, self.om.normal_k), self.om.icp)
 
     def _track(self, obs: Observation) -> tuple[FloatArray, RigidFit] | Lost:
         """Register this frame's object cloud; on success update ``T_now_ref`` and return the full cloud."""
@@ -166,8 +152,8 @@ class OmniManip(Adapter):
         sub = _cleaned(pts, self.om.observed_points, self._rng)
         if len(sub) < self.om.min_points:
             return Lost(f"only {len(sub)} object points observed (need {self.om.min_points})")
-        T0 = invert(self.T_now_ref)
-        normals = estimate_normals(sub, self.om.normal_k)
+        T0 = invert_T(self.T_now_ref)
+        normals = pca_normals(sub, self.om.normal_k)
         fit = self._icp.fit(sub, T0, normals)
         if fit.fitness < self.om.min_fitness:  # second start: the warm rotation, centroids aligned
             T1 = T0.copy()
@@ -177,7 +163,7 @@ class OmniManip(Adapter):
             self.loop.rename_work(f"{self.work_prefix}.adapt-retry")
         if fit.fitness < self.om.min_fitness:
             return Lost(f"pose tracking lost (fitness {fit.fitness:.2f} < {self.om.min_fitness})")
-        self.T_now_ref = invert(fit.T_model_obs)
+        self.T_now_ref = invert_T(fit.T_model_obs)
         self._T_grasp_now = level_small_tilt(
             self.T_now_ref, self._icp.model.mean(0), np.deg2rad(self.loop.config.min_tilt_deg)
         )

@@ -18,6 +18,7 @@ from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
 from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
 from dualmanip.runtime.latency import LatencyModel, WorkMeter
+from dualmanip.scene import ObjectEntry
 from dualmanip.semantic.active_perception import (
     PerceptionConfig,
     inspect_in_hand_steps,
@@ -30,7 +31,6 @@ from dualmanip.semantic.grounding import Grounding
 from dualmanip.semantic.plan import Stage
 from dualmanip.semantic.segmentation import Segmenter, prompt_for
 from dualmanip.semantic.solver import SolveResult, solve_pose
-from dualmanip.sim.tasks.base import ObjectEntry
 from dualmanip.types import FloatArray, Observation
 
 MIN_CLEARANCE_M = 0.12

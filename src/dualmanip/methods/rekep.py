@@ -37,11 +37,11 @@ from numpy.typing import NDArray
 
 from dualmanip.errors import ConfigError
 from dualmanip.geometric.template import farthest_point_indices
+from dualmanip.geometry import weighted_rigid_fit
 from dualmanip.methods.adapter import Adaptation, Adapter, Lost, Proposal, carry_region
 from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.point_tracker import PointTracker, get_tracker
 from dualmanip.methods.semantic_job import SemanticResult
-from dualmanip.sim.geometry import weighted_rigid_fit
 from dualmanip.sim.world import FIXED_CAMERA
 from dualmanip.types import CameraFrame, FloatArray, Observation
 

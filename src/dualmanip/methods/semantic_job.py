@@ -17,11 +17,11 @@ from dualmanip.errors import DualManipError
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityVerdict
 from dualmanip.interaction.grasp_sampler import AntipodalSampler, GraspCandidate
 from dualmanip.methods.perception import ObjectView, object_view, scene_cloud
+from dualmanip.scene import Catalogue
 from dualmanip.semantic.grounding import Grounding, ground
 from dualmanip.semantic.plan import Plan, Stage
 from dualmanip.semantic.planner import Planner
 from dualmanip.semantic.segmentation import Segmenter, prompt_for
-from dualmanip.sim.tasks.base import Catalogue
 from dualmanip.types import FloatArray, Observation
 
 

@@ -14,9 +14,9 @@ import mujoco
 import numpy as np
 
 from dualmanip.errors import InvalidInputError, WorkspaceError, require_finite
+from dualmanip.geometry import make_T, rotation_angle_rad
 from dualmanip.robot.spec import IIWA14, ROBOTIQ_2F140
 from dualmanip.sim import robot_mjcf
-from dualmanip.sim.geometry import make_T, rotation_angle_rad
 from dualmanip.types import FloatArray
 
 

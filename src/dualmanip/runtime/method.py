@@ -24,7 +24,7 @@ from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.latency import LatencyMode, LatencyModel, LatencyProfile
 from dualmanip.runtime.timeline import Timeline
-from dualmanip.sim.tasks.base import Catalogue
+from dualmanip.scene import Catalogue
 from dualmanip.types import Observation
 
 

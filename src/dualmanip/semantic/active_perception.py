@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dualmanip.geometry import invert_T, make_T
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.motion import CartesianServo
@@ -27,7 +28,6 @@ from dualmanip.semantic.grounding import Grounding, GroundingError, ground
 from dualmanip.semantic.plan import Stage
 from dualmanip.semantic.segmentation import Segmenter, prompt_for
 from dualmanip.sim.env import TaskEnv
-from dualmanip.sim.geometry import invert_T, make_T
 from dualmanip.sim.robot_mjcf import WRIST_CAMERA
 from dualmanip.types import FloatArray, Observation
 

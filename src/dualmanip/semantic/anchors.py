@@ -30,6 +30,7 @@ from typing import Literal
 import numpy as np
 
 from dualmanip.errors import InvalidInputError
+from dualmanip.geometry import invert_T, make_T
 from dualmanip.semantic.grounding import (
     UP,
     Grounding,
@@ -41,7 +42,6 @@ from dualmanip.semantic.grounding import (
     weighted_percentile,
 )
 from dualmanip.semantic.segmentation import Segmenter
-from dualmanip.sim.geometry import invert_T, make_T
 from dualmanip.types import CameraFrame, FloatArray
 
 Frames = Mapping[str, CameraFrame] | Sequence[CameraFrame]

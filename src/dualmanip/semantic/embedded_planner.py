@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 
 from dualmanip.errors import PlanningError
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.semantic.plan import Plan, validate_plan
-from dualmanip.sim.tasks.base import Catalogue, ObjectEntry, Region
 
 GRASP, PLACE, INSERT, FIT = "grasp", "place", "insert", "fit"
 _VERB_BASES = {

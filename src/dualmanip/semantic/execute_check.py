@@ -31,6 +31,7 @@ from typing import Literal
 
 import numpy as np
 
+from dualmanip.geometry import invert_T, rotation_angle_rad
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
 from dualmanip.robot.pick import PickPhase, PickPrimitive
 from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
@@ -50,7 +51,6 @@ from dualmanip.semantic.plan import Plan, Stage
 from dualmanip.semantic.segmentation import OracleSegmenter, prompt_for
 from dualmanip.semantic.solver import SolveResult, solve_pose
 from dualmanip.sim.env import EnvConfig, TaskEnv
-from dualmanip.sim.geometry import invert_T, rotation_angle_rad
 from dualmanip.types import FloatArray
 
 MIN_CLEARANCE_M = 0.12

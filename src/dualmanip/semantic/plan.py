@@ -47,7 +47,7 @@ from typing import Any, Literal, get_args
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, model_validator
 
 from dualmanip.errors import InvalidInputError, PlanValidationError
-from dualmanip.sim.tasks.base import Catalogue, ObjectEntry
+from dualmanip.scene import Catalogue, ObjectEntry
 
 Action = Literal["grasp", "place", "insert", "position_between"]
 ACTIONS: tuple[Action, ...] = get_args(Action)

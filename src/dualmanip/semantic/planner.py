@@ -13,8 +13,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from dualmanip.errors import UnknownNameError
+from dualmanip.scene import Catalogue
 from dualmanip.semantic.plan import Plan
-from dualmanip.sim.tasks.base import Catalogue
 
 
 @runtime_checkable

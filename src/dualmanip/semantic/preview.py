@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dualmanip.robot.kinematics import ArmKinematics
+from dualmanip.scene import Catalogue
 from dualmanip.semantic.anchors import AnchorSet, build_anchors, nominal_grasp, observe_active
 from dualmanip.semantic.annotate import annotate
 from dualmanip.semantic.constraint_generation import ConstraintGenerator
@@ -24,7 +25,6 @@ from dualmanip.semantic.plan import Plan, Stage
 from dualmanip.semantic.planner import Planner
 from dualmanip.semantic.segmentation import Segmenter, prompt_for
 from dualmanip.semantic.solver import SolveResult, solve_pose
-from dualmanip.sim.tasks.base import Catalogue
 from dualmanip.types import CameraFrame, FloatArray
 
 

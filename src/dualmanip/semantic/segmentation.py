@@ -35,9 +35,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dualmanip.errors import ConfigError, InvalidInputError, UnknownNameError
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.semantic.plan import ObjectRef
 from dualmanip.sim.cameras import backproject, fuse
-from dualmanip.sim.tasks.base import Catalogue, ObjectEntry, Region
 from dualmanip.types import CameraFrame, PointCloud
 
 SAM3_ENV = "DUALMANIP_SAM3_PATH"

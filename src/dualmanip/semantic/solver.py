@@ -27,9 +27,9 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from dualmanip.geometry import invert_T, make_T, rotation_angle_rad, yaw_matrix
 from dualmanip.robot.kinematics import ArmKinematics, Workspace
 from dualmanip.semantic.constraints import ANGLE_SCALE_M, ConstraintSet
-from dualmanip.sim.geometry import invert_T, make_T, rotation_angle_rad
 from dualmanip.types import FloatArray
 
 
@@ -67,11 +67,6 @@ class SolveResult:
     def ok(self) -> bool:
         """Satisfied and (when checked) reachable: safe to send to the robot."""
         return self.satisfied and self.reachable is not False
-
-
-def _yaw(deg: float) -> FloatArray:
-    c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class _Problem:
@@ -148,9 +143,11 @@ def solve_pose(
     starts: list[FloatArray] = []
     if warm_start is not None:
         starts.append(warm_start.T_world_object[:3, :3])
-    starts += [_yaw(d) @ T_ref[:3, :3] for d in config.yaw_starts_deg]
+    starts += [yaw_matrix(np.deg2rad(d)) @ T_ref[:3, :3] for d in config.yaw_starts_deg]
     # Then upside-down starts: tried only when no yaw of the reference pose gives a full solution.
-    starts += [_yaw(d) @ T_ref[:3, :3] @ np.diag([1.0, -1.0, -1.0]) for d in config.yaw_starts_deg[:4]]
+    starts += [
+        yaw_matrix(np.deg2rad(d)) @ T_ref[:3, :3] @ np.diag([1.0, -1.0, -1.0]) for d in config.yaw_starts_deg[:4]
+    ]
     best: SolveResult | None = None
     best_key: tuple[float, ...] | None = None
     n = 0

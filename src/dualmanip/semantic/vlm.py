@@ -44,8 +44,8 @@ from dualmanip.errors import (
     VLMOutputError,
     VLMTimeoutError,
 )
+from dualmanip.scene import Catalogue
 from dualmanip.semantic.plan import Plan, extract_json_object, plan_json_schema, validate_plan
-from dualmanip.sim.tasks.base import Catalogue
 
 _log = logging.getLogger(__name__)
 T = TypeVar("T")

@@ -23,8 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dualmanip.errors import DualManipError, InvalidInputError, UnknownNameError, require_finite
+from dualmanip.geometry import make_T
 from dualmanip.sim.depth_noise import StereoDepthNoise
-from dualmanip.sim.geometry import make_T
 from dualmanip.sim.gl import make_renderer
 from dualmanip.sim.world import CAMERAS
 from dualmanip.types import CameraFrame, CameraIntrinsics, FloatArray, PointCloud

@@ -1,30 +1,10 @@
-"""Small rigid-body helpers shared by MJCF authoring, cameras and control (NumPy only)."""
+"""MJCF and camera authoring helpers (the rigid-body maths lives in :mod:`dualmanip.geometry`)."""
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from dualmanip.types import FloatArray
-
-
-def make_T(R: FloatArray, t: FloatArray) -> FloatArray:
-    """4x4 transform from a 3x3 rotation and a translation."""
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = t
-    return T
-
-
-def invert_T(T: FloatArray) -> FloatArray:
-    """Inverse of a rigid 4x4 transform."""
-    R, t = T[:3, :3], T[:3, 3]
-    return make_T(R.T, -R.T @ t)
-
-
-def transform_points(T: FloatArray, points: FloatArray) -> FloatArray:
-    """Apply a 4x4 transform to (N, 3) points."""
-    return points @ T[:3, :3].T + T[:3, 3]
 
 
 def look_at_rotation(eye: FloatArray, target: FloatArray, up: FloatArray | None = None) -> FloatArray:
@@ -46,53 +26,3 @@ def look_at_rotation(eye: FloatArray, target: FloatArray, up: FloatArray | None 
 def xyaxes_attr(R: FloatArray) -> str:
     """MJCF ``xyaxes`` attribute for a rotation (its first two columns)."""
     return " ".join(f"{v:.6f}" for v in np.concatenate([R[:, 0], R[:, 1]]))
-
-
-def rotation_angle_rad(R_a: FloatArray, R_b: FloatArray) -> float:
-    """Geodesic angle between two rotations."""
-    cos = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
-    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
-
-
-def random_rotation(rng: np.random.Generator) -> FloatArray:
-    return Rotation.random(random_state=rng).as_matrix()
-
-
-def swing_of(R: FloatArray, axis: FloatArray) -> FloatArray:
-    """The swing part of rotation ``R`` in its swing–twist decomposition about the unit ``axis`` (both in one
-    frame): ``R = swing @ twist`` with ``twist`` a rotation about ``axis`` and ``swing`` a rotation about an
-    axis perpendicular to it. ``swing`` moves ``axis`` where ``R`` does; it is ``R`` with the spin about the
-    axis removed — the part of a capsule's motion a depth camera can see."""
-    a = np.asarray(axis, float) / np.linalg.norm(axis)
-    rot = Rotation.from_matrix(R)
-    x, y, z, w = rot.as_quat()
-    proj = np.dot([x, y, z], a) * a
-    twist = np.array([*proj, w])
-    n = np.linalg.norm(twist)
-    if n < 1e-12:  # a half-turn about a perpendicular axis: no twist to remove
-        return np.asarray(R, float)
-    return (rot * Rotation.from_quat(twist / n).inv()).as_matrix()
-
-
-def weighted_rigid_fit(
-    ref_m: FloatArray, now_m: FloatArray, weights: FloatArray, *, R_prior: FloatArray | None = None, prior: float = 0.0
-) -> FloatArray:
-    """4x4 rigid ``T`` minimising Σ wᵢ |T·refᵢ − nowᵢ|² − 2·prior·tr(Rᵀ R_prior) (weighted Kabsch; weights ≥ 0, not
-    all zero).
-
-    The prior term (m²) is a MAP rotation prior around ``R_prior`` (e.g. the last pose): about an axis the
-    points barely span (the roll of a thin object seen through a few keypoints) the data say little and
-    the prior holds, about the others the data win. prior = σ_point² / (2 σ_rot²) · Σw for a point noise
-    σ_point (m) and a rotation step std σ_rot (rad)."""
-    total = max(float(weights.sum()), 1e-12)
-    w = weights / total
-    ms, md = w @ ref_m, w @ now_m
-    H = ((ref_m - ms) * w[:, None]).T @ (now_m - md)
-    if R_prior is not None and prior > 0:
-        H = H + prior / total * R_prior.T  # tr(Rᵀ R_prior) = tr(R_prior Rᵀ): the same SVD problem
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, md - R @ ms
-    return T

@@ -16,8 +16,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from dualmanip.sim.geometry import invert_T, make_T, swing_of, transform_points
-from dualmanip.sim.tasks.base import ObjectEntry
+from dualmanip.geometry import invert_T, make_T, swing_of, transform_points
+from dualmanip.scene import ObjectEntry
 from dualmanip.types import FloatArray
 
 _G = mujoco.mjtGeom

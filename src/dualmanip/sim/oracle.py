@@ -11,12 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dualmanip.geometry import invert_T
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.pick import PickPhase, PickPrimitive
 from dualmanip.robot.place import PlacePhase, PlacePrimitive
 from dualmanip.runtime.timeline import Timeline
 from dualmanip.sim.env import EnvConfig, TaskEnv
-from dualmanip.sim.geometry import invert_T
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from dualmanip.sim.geometry import make_T
+from dualmanip.geometry import make_T, yaw_matrix
 from dualmanip.sim.tasks.base import Setting, TaskState
 from dualmanip.types import FloatArray
 
@@ -127,11 +127,6 @@ class PerturbationPlan:
             joint_amplitudes={j: float(rng.uniform(0.3, joint_range_rad)) for j in joints},
             joint_period_s=float(rng.uniform(4.0, 7.0)),
         )
-
-
-def _yaw(a: float) -> FloatArray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class Perturber:
@@ -259,12 +254,12 @@ class Perturber:
                 for n, a in p.joint_amplitudes.items()
             }
         if self._T0_second is None or self._centre0 is None:
-            R = _yaw(yaw) @ self._T0[:3, :3]
+            R = yaw_matrix(yaw) @ self._T0[:3, :3]
             self._set_mocap(make_T(R, self._T0[:3, 3] + offset))
         else:  # two hands: turned about the centre by the yaw, and by the bend in opposite senses
             c = self._centre0
             for T0, sense, mocap in ((self._T0, 1.0, self._mocap), (self._T0_second, -1.0, self._mocap2)):
-                R = _yaw(yaw + sense * bend)
+                R = yaw_matrix(yaw + sense * bend)
                 self._set_mocap(make_T(R @ T0[:3, :3], c + R @ (T0[:3, 3] - c) + offset), mocap)
         for n, v in joint.items():
             self.data.ctrl[self._act[n]] = v

@@ -18,8 +18,9 @@ from typing import cast
 
 import numpy as np
 
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.sim.perturbation import perturber_xml
-from dualmanip.sim.tasks.base import Catalogue, Layout, ObjectEntry, Region, SuccessResult, Task, TaskState
+from dualmanip.sim.tasks.base import Layout, SuccessResult, Task, TaskState
 from dualmanip.sim.tasks.common import (
     container_xml,
     down_grasp_in_body,
@@ -53,13 +54,13 @@ class BlockPlacement(Task):
         return Catalogue(
             (
                 ObjectEntry(
-                    "block fish",
-                    ("fish", "fish block", "wooden fish", "toy fish", "fish toy", "block"),
-                    ("fish",),
-                    "fish",
-                    "rigid",
-                    True,
-                    (
+                    name="block fish",
+                    aliases=("fish", "fish block", "wooden fish", "toy fish", "fish toy", "block"),
+                    bodies=("fish",),
+                    root_body="fish",
+                    kind="rigid",
+                    manipulable=True,
+                    regions=(
                         Region(
                             "body",
                             "the middle of the fish's body",
@@ -73,17 +74,17 @@ class BlockPlacement(Task):
                             "tail", "the fish's tail fin", ("fish",), ((-hx - 0.02, 0, 0), (0.022, 0.03, hz + 0.002))
                         ),
                     ),
-                    "a rigid patterned wooden block shaped like a fish",
+                    description="a rigid patterned wooden block shaped like a fish",
                 ),
                 ObjectEntry(
-                    "bucket",
-                    ("pail", "bin", "container"),
-                    ("bucket",),
-                    "bucket",
-                    "fixture",
-                    False,
-                    (Region("opening", "the open top of the bucket", ("bucket",)),),
-                    "a round blue bucket",
+                    name="bucket",
+                    aliases=("pail", "bin", "container"),
+                    bodies=("bucket",),
+                    root_body="bucket",
+                    kind="fixture",
+                    manipulable=False,
+                    regions=(Region("opening", "the open top of the bucket", ("bucket",)),),
+                    description="a round blue bucket",
                 ),
             )
         )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dualmanip.errors import DualManipError
-from dualmanip.sim.geometry import make_T
+from dualmanip.geometry import make_T, yaw_matrix
 from dualmanip.types import FloatArray
 
 # Where objects may be laid out: in front of the robot, well inside reach and the fixed camera's view.
@@ -15,11 +15,6 @@ REACH_Y_M = (-0.38, 0.38)
 
 class LayoutError(DualManipError):
     """A seed could not produce a valid layout within the retry budget."""
-
-
-def yaw_matrix(yaw_rad: float) -> FloatArray:
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def pose_xyz_yaw(x: float, y: float, z: float, yaw_rad: float) -> FloatArray:

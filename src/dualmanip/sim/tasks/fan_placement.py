@@ -20,9 +20,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from dualmanip.sim.geometry import invert_T, make_T, rotation_angle_rad
+from dualmanip.geometry import invert_T, make_T, rotation_angle_rad
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.sim.perturbation import perturber_xml
-from dualmanip.sim.tasks.base import Catalogue, Layout, ObjectEntry, Region, SuccessResult, Task, TaskState
+from dualmanip.sim.tasks.base import Layout, SuccessResult, Task, TaskState
 from dualmanip.sim.tasks.common import (
     down_grasp_in_body,
     level_grasp,
@@ -69,31 +70,38 @@ class FanPlacement(Task):
         return Catalogue(
             (
                 ObjectEntry(
-                    "cooling fan",
-                    ("fan", "case fan", "120 mm fan", "computer fan", "cooler fan", "pc fan"),
-                    ("fan", "fan_rotor"),
-                    "fan",
-                    "rigid",
-                    True,
-                    (
+                    name="cooling fan",
+                    aliases=("fan", "case fan", "120 mm fan", "computer fan", "cooler fan", "pc fan"),
+                    bodies=("fan", "fan_rotor"),
+                    root_body="fan",
+                    kind="rigid",
+                    manipulable=True,
+                    regions=(
                         Region("frame", "the square outer frame (grasp its sides)", ("fan",)),
                         Region(
                             "hub", "the central hub with its label", ("fan_rotor",), ((0, 0, 0), (0.021, 0.021, 0.013))
                         ),
                         Region("blades", "the fan blades", ("fan_rotor",)),
                     ),
-                    "a black 120 mm PC case fan",
+                    description="a black 120 mm PC case fan",
                 ),
                 chassis_entry(),
                 ObjectEntry(
-                    "fan mount",
-                    ("mount", "fan seat", "fan bracket", "mounting location", "fan mounting location", "fan mount"),
-                    (FAN_MOUNT_BODY,),
-                    FAN_MOUNT_BODY,
-                    "fixture",
-                    False,
-                    (Region("seat", "the square seat between the corner posts", (FAN_MOUNT_BODY,)),),
-                    "the square 120 mm fan seat in the chassis",
+                    name="fan mount",
+                    aliases=(
+                        "mount",
+                        "fan seat",
+                        "fan bracket",
+                        "mounting location",
+                        "fan mounting location",
+                        "fan mount",
+                    ),
+                    bodies=(FAN_MOUNT_BODY,),
+                    root_body=FAN_MOUNT_BODY,
+                    kind="fixture",
+                    manipulable=False,
+                    regions=(Region("seat", "the square seat between the corner posts", (FAN_MOUNT_BODY,)),),
+                    description="the square 120 mm fan seat in the chassis",
                 ),
             )
         )

@@ -26,9 +26,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from dualmanip.sim.geometry import make_T
+from dualmanip.geometry import make_T
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.sim.perturbation import perturber_xml
-from dualmanip.sim.tasks.base import Catalogue, Layout, ObjectEntry, Region, SuccessResult, Task, TaskState
+from dualmanip.sim.tasks.base import Layout, SuccessResult, Task, TaskState
 from dualmanip.sim.tasks.common import (
     down_grasp_in_body,
     level_grasp,
@@ -104,13 +105,13 @@ class GpuInsertion(Task):
         return Catalogue(
             (
                 ObjectEntry(
-                    "graphics card",
-                    ("gpu", "video card", "graphics board", "card", "gpu card", "display card"),
-                    ("gpu",),
-                    "gpu",
-                    "rigid",
-                    True,
-                    (
+                    name="graphics card",
+                    aliases=("gpu", "video card", "graphics board", "card", "gpu card", "display card"),
+                    bodies=("gpu",),
+                    root_body="gpu",
+                    kind="rigid",
+                    manipulable=True,
+                    regions=(
                         _part("top edge", "the card's top edge (grasp here)", (px, sy, 0.094), (hx, hy + 0.003, 0.011)),
                         _part(
                             "bracket",
@@ -126,28 +127,28 @@ class GpuInsertion(Task):
                             (hx, hy + 0.002, 0.044),
                         ),
                     ),
-                    "a compact graphics card with a dark two-fan cooler and a steel bracket",
+                    description="a compact graphics card with a dark two-fan cooler and a steel bracket",
                 ),
                 ObjectEntry(
-                    "card stand",
-                    ("stand", "gpu stand", "holder", "card holder", "gpu holder"),
-                    ("gpu_stand",),
-                    "gpu_stand",
-                    "rigid",
-                    False,
-                    (Region("groove", "the groove the card stands in", ("gpu_stand",)),),
-                    "a grey stand holding the graphics card upright",
+                    name="card stand",
+                    aliases=("stand", "gpu stand", "holder", "card holder", "gpu holder"),
+                    bodies=("gpu_stand",),
+                    root_body="gpu_stand",
+                    kind="rigid",
+                    manipulable=False,
+                    regions=(Region("groove", "the groove the card stands in", ("gpu_stand",)),),
+                    description="a grey stand holding the graphics card upright",
                 ),
                 chassis_entry(),
                 ObjectEntry(
-                    "pcie slot",
-                    ("pci express slot", "pcie x16 slot", "x16 slot", "graphics slot", "slot", "pci-e slot"),
-                    (PCIE_SLOT_BODY,),
-                    PCIE_SLOT_BODY,
-                    "fixture",
-                    False,
-                    (Region("groove", "the slot's groove between the rails", (PCIE_SLOT_BODY,)),),
-                    "the black PCIe x16 slot on the motherboard",
+                    name="pcie slot",
+                    aliases=("pci express slot", "pcie x16 slot", "x16 slot", "graphics slot", "slot", "pci-e slot"),
+                    bodies=(PCIE_SLOT_BODY,),
+                    root_body=PCIE_SLOT_BODY,
+                    kind="fixture",
+                    manipulable=False,
+                    regions=(Region("groove", "the slot's groove between the rails", (PCIE_SLOT_BODY,)),),
+                    description="the black PCIe x16 slot on the motherboard",
                 ),
             )
         )

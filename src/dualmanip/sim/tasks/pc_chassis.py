@@ -21,8 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dualmanip.sim.geometry import invert_T, make_T, rotation_angle_rad
-from dualmanip.sim.tasks.base import ObjectEntry, Region, SuccessResult, TaskState
+from dualmanip.geometry import invert_T, make_T, rotation_angle_rad
+from dualmanip.scene import ObjectEntry, Region
+from dualmanip.sim.tasks.base import SuccessResult, TaskState
 from dualmanip.sim.tasks.common import (
     REACH_X_M,
     REACH_Y_M,
@@ -212,13 +213,13 @@ def chassis_xml(T_world_chassis: FloatArray) -> str:
 
 def chassis_entry() -> ObjectEntry:
     return ObjectEntry(
-        "pc chassis",
-        ("chassis", "pc case", "computer case", "case", "motherboard", "mainboard", "computer"),
-        (CHASSIS_BODY, RAM_SLOT_BODY, PCIE_SLOT_BODY, FAN_MOUNT_BODY),
-        CHASSIS_BODY,
-        "fixture",
-        False,
-        (
+        name="pc chassis",
+        aliases=("chassis", "pc case", "computer case", "case", "motherboard", "mainboard", "computer"),
+        bodies=(CHASSIS_BODY, RAM_SLOT_BODY, PCIE_SLOT_BODY, FAN_MOUNT_BODY),
+        root_body=CHASSIS_BODY,
+        kind="fixture",
+        manipulable=False,
+        regions=(
             Region("RAM slot", "the DIMM slot on the motherboard (latch towers at both ends)", (RAM_SLOT_BODY,)),
             Region("PCIe slot", "the PCIe x16 slot with the rear bracket window", (PCIE_SLOT_BODY,)),
             Region("fan mount", "the square 120 mm fan seat between four corner posts", (FAN_MOUNT_BODY,)),
@@ -226,7 +227,7 @@ def chassis_entry() -> ObjectEntry:
                 "rear wall", "the rear I/O wall", (CHASSIS_BODY,), ((TRAY_HALF_M[0], 0, 0.035), (0.003, 0.21, 0.035))
             ),
         ),
-        "an open PC case lying on its side with a motherboard inside",
+        description="an open PC case lying on its side with a motherboard inside",
     )
 
 

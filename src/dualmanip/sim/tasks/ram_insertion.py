@@ -24,9 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from dualmanip.sim.geometry import make_T
+from dualmanip.geometry import make_T
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.sim.perturbation import perturber_xml
-from dualmanip.sim.tasks.base import Catalogue, Layout, ObjectEntry, Region, SuccessResult, Task, TaskState
+from dualmanip.sim.tasks.base import Layout, SuccessResult, Task, TaskState
 from dualmanip.sim.tasks.common import (
     down_grasp_in_body,
     level_grasp,
@@ -85,13 +86,13 @@ class RamInsertion(Task):
         return Catalogue(
             (
                 ObjectEntry(
-                    "memory module",
-                    ("ram", "ram module", "memory", "dimm", "ram stick", "memory stick", "ddr4 module"),
-                    ("ram",),
-                    "ram",
-                    "rigid",
-                    True,
-                    (
+                    name="memory module",
+                    aliases=("ram", "ram module", "memory", "dimm", "ram stick", "memory stick", "ddr4 module"),
+                    bodies=("ram",),
+                    root_body="ram",
+                    kind="rigid",
+                    manipulable=True,
+                    regions=(
                         _part("top edge", "the module's top edge (grasp here)", (0, 0, 0.027), (hl, 0.003, 0.0045)),
                         _part(
                             "contacts edge",
@@ -101,28 +102,28 @@ class RamInsertion(Task):
                         ),
                         _part("chips", "the black memory chips", (0, 0, 0.0175), (0.058, 0.003, 0.0056)),
                     ),
-                    "a green DDR4 memory module with black chips and gold contacts",
+                    description="a green DDR4 memory module with black chips and gold contacts",
                 ),
                 ObjectEntry(
-                    "ram stand",
-                    ("stand", "ram holder", "memory holder", "holder", "module stand"),
-                    ("ram_stand",),
-                    "ram_stand",
-                    "rigid",
-                    False,
-                    (Region("groove", "the groove the module stands in", ("ram_stand",)),),
-                    "a grey stand holding the memory module upright",
+                    name="ram stand",
+                    aliases=("stand", "ram holder", "memory holder", "holder", "module stand"),
+                    bodies=("ram_stand",),
+                    root_body="ram_stand",
+                    kind="rigid",
+                    manipulable=False,
+                    regions=(Region("groove", "the groove the module stands in", ("ram_stand",)),),
+                    description="a grey stand holding the memory module upright",
                 ),
                 chassis_entry(),
                 ObjectEntry(
-                    "ram slot",
-                    ("dimm slot", "memory slot", "slot", "ram socket", "dimm socket"),
-                    (RAM_SLOT_BODY,),
-                    RAM_SLOT_BODY,
-                    "fixture",
-                    False,
-                    (Region("groove", "the slot's groove between the rails", (RAM_SLOT_BODY,)),),
-                    "the black DIMM slot on the motherboard",
+                    name="ram slot",
+                    aliases=("dimm slot", "memory slot", "slot", "ram socket", "dimm socket"),
+                    bodies=(RAM_SLOT_BODY,),
+                    root_body=RAM_SLOT_BODY,
+                    kind="fixture",
+                    manipulable=False,
+                    regions=(Region("groove", "the slot's groove between the rails", (RAM_SLOT_BODY,)),),
+                    description="the black DIMM slot on the motherboard",
                 ),
             )
         )

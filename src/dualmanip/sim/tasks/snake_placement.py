@@ -27,9 +27,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from dualmanip.sim.geometry import make_T
+from dualmanip.geometry import make_T
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.sim.perturbation import PerturbationPlan, perturber_xml
-from dualmanip.sim.tasks.base import Catalogue, Layout, ObjectEntry, Region, Setting, SuccessResult, Task, TaskState
+from dualmanip.sim.tasks.base import Layout, Setting, SuccessResult, Task, TaskState
 from dualmanip.sim.tasks.common import (
     REACH_X_M,
     REACH_Y_M,
@@ -171,29 +172,29 @@ class SnakePlacement(Task):
         return Catalogue(
             (
                 ObjectEntry(
-                    "soft snake",
-                    ("snake", "toy snake", "plush snake", "stuffed snake", "snake toy", "soft toy"),
-                    SEGS,
-                    SEGS[MID],
-                    "deformable",
-                    True,
-                    (
+                    name="soft snake",
+                    aliases=("snake", "toy snake", "plush snake", "stuffed snake", "snake toy", "soft toy"),
+                    bodies=SEGS,
+                    root_body=SEGS[MID],
+                    kind="deformable",
+                    manipulable=True,
+                    regions=(
                         Region("middle", "the middle of the snake's body", SEGS[MID - 1 : MID + 2]),
                         Region("head", "the snake's head, with its eyes", SEGS[:2]),
                         Region("tail", "the snake's thin tail end", SEGS[-2:]),
                     ),
-                    "a soft, floppy plush toy snake with green and yellow bands and stripes along its back",
+                    description="a soft, floppy plush toy snake with green and yellow bands and stripes along its back",
                     axisymmetric_bodies=SEGS[1:],  # the head carries its eyes
                 ),
                 ObjectEntry(
-                    "bowl",
-                    ("dish", "basin", "container"),
-                    ("bowl",),
-                    "bowl",
-                    "fixture",
-                    False,
-                    (Region("opening", "the open top of the bowl", ("bowl",)),),
-                    "a wide white bowl with flared walls",
+                    name="bowl",
+                    aliases=("dish", "basin", "container"),
+                    bodies=("bowl",),
+                    root_body="bowl",
+                    kind="fixture",
+                    manipulable=False,
+                    regions=(Region("opening", "the open top of the bowl", ("bowl",)),),
+                    description="a wide white bowl with flared walls",
                 ),
             )
         )

@@ -31,11 +31,12 @@ from dataclasses import replace
 import mujoco
 import numpy as np
 
+from dualmanip.geometry import invert_T, make_T
 from dualmanip.robot.spec import IIWA14
-from dualmanip.sim.geometry import invert_T, make_T
+from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.sim.perturbation import PERTURBER_BODY, PERTURBER_WELD, PerturbationPlan, perturber_xml
 from dualmanip.sim.robot_mjcf import ARM_JOINTS
-from dualmanip.sim.tasks.base import Catalogue, Layout, ObjectEntry, Region, Setting, SuccessResult, Task, TaskState
+from dualmanip.sim.tasks.base import Layout, Setting, SuccessResult, Task, TaskState
 from dualmanip.sim.tasks.common import (
     REACH_X_M,
     REACH_Y_M,
@@ -196,7 +197,16 @@ DEFAULTS = """
 
 def _figurine(name: str, aliases: tuple[str, ...], what: str) -> ObjectEntry:
     region = Region("figurine", f"the whole {name} figurine", (name,))
-    return ObjectEntry(name, aliases, (name,), name, "fixture", False, (region,), f"{what} figurine fixed to the table")
+    return ObjectEntry(
+        name=name,
+        aliases=aliases,
+        bodies=(name,),
+        root_body=name,
+        kind="fixture",
+        manipulable=False,
+        regions=(region,),
+        description=f"{what} figurine fixed to the table",
+    )
 
 
 def _segment_coords(p_xy: FloatArray, a_xy: FloatArray, b_xy: FloatArray) -> tuple[float, float]:
@@ -231,19 +241,19 @@ class ToyPositioning(Task):
     def catalogue(self) -> Catalogue:
         hx, hy, hz = TORSO_HALF
         toy = ObjectEntry(
-            "ultraman toy",
-            ("ultraman", "toy", "action figure", "hero figure", "ultraman figure", "figure", "posable toy"),
-            TOY_BODIES,
-            "toy",
-            "articulated",
-            True,
-            (
+            name="ultraman toy",
+            aliases=("ultraman", "toy", "action figure", "hero figure", "ultraman figure", "figure", "posable toy"),
+            bodies=TOY_BODIES,
+            root_body="toy",
+            kind="articulated",
+            manipulable=True,
+            regions=(
                 Region("torso", "the toy's chest and back", ("toy",), ((0, 0, 0), (hx + 0.002, hy + 0.002, hz))),
                 Region("head", "the toy's silver head with its crest", ("toy_head",)),
                 Region("arms", "the toy's two arms", ("toy_arm_l", "toy_arm_r")),
                 Region("legs", "the toy's two legs and feet", ("toy_leg_l", "toy_leg_r", "toy_foot_l", "toy_foot_r")),
             ),
-            "a posable silver-and-red Ultraman action figure standing on its feet",
+            description="a posable silver-and-red Ultraman action figure standing on its feet",
         )
         monster = _figurine("monster", ("monster figurine", "kaiju", "green monster", "monster toy"), "a green kaiju")
         astronaut = _figurine("astronaut", ("astronaut figurine", "spaceman", "white astronaut"), "a white astronaut")
