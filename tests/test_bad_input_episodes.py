@@ -10,8 +10,9 @@ from dualmanip.methods.registry import METHODS, get_method
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.episode import run_episode
 from dualmanip.runtime.method import LatencyPolicy
-from dualmanip.semantic.segmentation import Mask, OracleSegmenter
+from dualmanip.semantic.segmentation import Mask
 from dualmanip.sim.env import EnvConfig, TaskEnv
+from dualmanip.sim.oracle_segmenter import OracleSegmenter
 
 FAST_ENV = EnvConfig(rates=Rates(camera_hz=4.0), max_episode_s=3.0)
 # Modelled latency (a fixed test profile): each episode is the same whatever the machine's load.

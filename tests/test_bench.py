@@ -254,7 +254,7 @@ def test_bench_rejects_bad_names_and_numbers_in_one_line(tmp_path, args):
 @pytest.mark.slow
 def test_per_stage_latency_times_consecutive_warm_started_frames():
     from dualmanip.geometric.checkpoint import default_path, load_checkpoint
-    from dualmanip.geometric.latency import measure
+    from dualmanip.geometric.evaluation.latency import measure
 
     ck = load_checkpoint(default_path("block fish"), expect_object="block fish")
     rep = measure(ck, "block-placement", "single-change", updates=3, threads=1)

@@ -63,7 +63,7 @@ def test_corr_eval_without_any_ground_truth_contacts_fails_in_one_line(monkeypat
     """When no seed gives ground-truth contacts (the oracle grasp closes on nothing), the benchmark says so
     instead of printing an empty report."""
     from dualmanip.errors import InvalidInputError
-    from dualmanip.geometric import evaluate as ev
+    from dualmanip.geometric.evaluation import evaluate as ev
 
     monkeypatch.setattr(ev, "make_sequences", lambda *a, **k: [])
     with pytest.raises(InvalidInputError, match="gives ground-truth contacts"):

@@ -190,7 +190,7 @@ def _snake_scene():
     """The shipped snake checkpoint, its template moved by the golden pose as a camera above sees it, band
     colours by segment (the template's geoms alternate green and yellow) and two contacts on the seen surface."""
     from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, load_checkpoint
-    from dualmanip.geometric.golden import CAMERA_M, T_KNOWN
+    from dualmanip.geometric.evaluation.golden import CAMERA_M, T_KNOWN
 
     ck = load_checkpoint(CHECKPOINT_DIR / "soft_snake.pt")
     pts = transform_points(T_KNOWN, ck.template.points_m)
@@ -204,12 +204,13 @@ def _snake_scene():
 
 @pytest.mark.parametrize("with_colour", [True, False], ids=["colour", "depth-only"])
 def test_the_deform_readout_carries_the_contacts_through_a_rigid_motion(with_colour):
+    from dualmanip.geometric.readout import ReadOutConfig
     from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
     from dualmanip.geometry import yaw_matrix
 
     ck, P, colours, contacts, camera = _snake_scene()
-    path = GeometricPath(ck, TrackerConfig(transfer="deform"), seed=0)
-    assert path.transfer == "deform" and path.graph is not None
+    path = GeometricPath(ck, TrackerConfig(readout=ReadOutConfig(name="deform")), seed=0)
+    assert path.transfer == "deform" and path.readout.graph is not None  # type: ignore[attr-defined]
     rgb = colours if with_colour else None
     path.set_grasp(P, make_T(np.eye(3), contacts.mean(axis=0)), contacts, camera, rgb)
     centre = P.mean(axis=0)
@@ -224,10 +225,11 @@ def test_the_deform_readout_carries_the_contacts_through_a_rigid_motion(with_col
 
 
 def test_the_deform_readout_routes_bad_frames_to_fallback():
+    from dualmanip.geometric.readout import ReadOutConfig
     from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
 
     ck, P, colours, contacts, camera = _snake_scene()
-    path = GeometricPath(ck, TrackerConfig(transfer="deform"), seed=0)
+    path = GeometricPath(ck, TrackerConfig(readout=ReadOutConfig(name="deform")), seed=0)
     path.set_grasp(P, make_T(np.eye(3), contacts.mean(axis=0)), contacts, camera, colours)
     for cloud, rgb in [(np.full_like(P, np.nan), colours), (P, colours[:10]), (np.zeros((0, 3)), None)]:
         res = path.update(cloud, camera, rgb)

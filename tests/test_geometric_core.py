@@ -8,12 +8,15 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from dualmanip.errors import InvalidInputError
-from dualmanip.geometric.losses import LossWeights, View, chamfer, project, total_loss, view_losses
+from dualmanip.geometric.correspondence import CorrespondenceConfig
+from dualmanip.geometric.evaluation.references import transfer_contacts
 from dualmanip.geometric.network import CorrespondenceNet, CorrOutput, NetConfig, weighted_procrustes
 from dualmanip.geometric.preprocess import EmptyCloudError, PreprocessConfig, prepare_cloud
-from dualmanip.geometric.samples import template_edges
+from dualmanip.geometric.readout import ReadOutConfig, RigidConfig
 from dualmanip.geometric.sinkhorn import log_sinkhorn, scaling_sinkhorn
-from dualmanip.geometric.transfer import contacts_from_grasp, make_source_grasp, reconstruct_grasp, transfer_contacts
+from dualmanip.geometric.training.losses import LossWeights, View, chamfer, project, total_loss, view_losses
+from dualmanip.geometric.training.samples import template_edges
+from dualmanip.geometric.transfer import contacts_from_grasp, make_source_grasp, reconstruct_grasp
 
 
 @pytest.mark.parametrize("fn", [log_sinkhorn, scaling_sinkhorn])
@@ -250,37 +253,7 @@ def test_farthest_point_sampling_works_on_small_clouds(m):
     assert len(set(idx.tolist())) == 8 and idx.max() < m
 
 
-@settings(max_examples=30, deadline=None)
-@given(st.integers(0, 10_000))
-def test_local_rigid_transfer_follows_a_rigid_motion_exactly(seed):
-    from dualmanip.geometric.transfer import local_fit, transfer_contacts_local
-
-    rng = np.random.default_rng(seed)
-    Z = rng.uniform(-0.05, 0.05, (400, 3))  # canonical coordinates of the observed points (template frame)
-    R_s, R_t = Rotation.random(random_state=seed).as_matrix(), Rotation.random(random_state=seed + 1).as_matrix()
-    t_s, t_t = rng.uniform(-0.5, 0.5, 3), rng.uniform(-0.5, 0.5, 3)
-    P_s, P_t = Z @ R_s.T + t_s, Z @ R_t.T + t_t
-    mass = np.ones(len(Z))
-    # Two points away from the cube's corners: a corner point can have fewer than the 6 neighbours a fit
-    # needs within 3 cm (seed 7587 drew one with 5).
-    c = np.argsort(np.linalg.norm(Z, axis=1))[:2]
-    z_c = Z[c]
-    fits_s = [local_fit(Z, P_s, mass, z, 0.03) for z in z_c]
-    fits_t = [local_fit(Z, P_t, mass, z, 0.03) for z in z_c]
-    assert all(f is not None for f in fits_s)
-    moved, conf = transfer_contacts_local(fits_s, P_s[c], fits_t)  # type: ignore[arg-type]
-    np.testing.assert_allclose(moved, P_t[c], atol=1e-9)
-    np.testing.assert_allclose(conf, 1.0)
-    # A contact whose neighbourhood is unseen gets zero confidence and is not moved.
-    moved, conf = transfer_contacts_local(fits_s, P_s[c], [fits_t[0], None])  # type: ignore[arg-type]
-    assert conf[1] == 0.0 and np.allclose(moved[1], P_s[c[1]])
-    # So does one that had no neighbourhood fit at the source.
-    moved, conf = transfer_contacts_local([fits_s[0], None], P_s[c], fits_t)  # type: ignore[arg-type]
-    assert conf[1] == 0.0 and np.allclose(moved[1], P_s[c[1]]) and conf[0] == 1.0
-    assert local_fit(Z, P_t, mass, np.array([1.0, 1.0, 1.0]), 0.03) is None  # nothing near: no fit
-
-
-@pytest.mark.parametrize("transfer", ["rigid", "canonical", "local-rigid", "deform"])
+@pytest.mark.parametrize("transfer", ["rigid", "part-rigid", "deform", "canonical"])
 def test_a_network_that_outputs_nan_never_gives_a_grasp(transfer):
     """Every gate compares numbers, and a comparison with NaN is False: a non-finite correspondence must be
     refused explicitly, whatever the read-out."""
@@ -292,10 +265,15 @@ def test_a_network_that_outputs_nan_never_gives_a_grasp(transfer):
     ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
     cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), ck.template.points_m)
     T_grasp = make_T(np.diag([1.0, -1.0, -1.0]), cloud.mean(axis=0))
-    path = GeometricPath(ck, TrackerConfig(transfer=transfer), seed=0)  # type: ignore[arg-type]
+    if transfer == "canonical":
+        from dualmanip.geometric.evaluation.references import CanonicalReadOut
+
+        path = GeometricPath(ck, seed=0, readout=CanonicalReadOut(ck.template))
+    else:
+        path = GeometricPath(ck, TrackerConfig(readout=ReadOutConfig(name=transfer)), seed=0)  # type: ignore[arg-type]
     path.set_grasp(cloud, T_grasp, contacts_from_grasp(T_grasp, cloud))
     with torch.no_grad():  # this checkpoint object only (the loader returns a new one each call)
-        next(path.net.parameters()).fill_(float("nan"))
+        next(path.engine.net.parameters()).fill_(float("nan"))
     res = path.update(cloud)
     assert not res.ok and res.confidence == 0.0 and res.T_world_grasp is None and "finite" in res.reason
 
@@ -312,7 +290,7 @@ def test_a_tracker_that_keeps_a_small_cloud_as_it_is_transfers_on_it():
     pts = ck.template.points_m[np.random.default_rng(0).choice(len(ck.template.points_m), 400, replace=False)]
     cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), pts)
     T_grasp = make_T(np.diag([1.0, -1.0, -1.0]), cloud.mean(axis=0))
-    cfg = TrackerConfig(preprocess=PreprocessConfig(fill_with_repeats=False))
+    cfg = TrackerConfig(correspondence=CorrespondenceConfig(preprocess=PreprocessConfig(fill_with_repeats=False)))
     path = GeometricPath(ck, cfg, seed=0)
     corr = path.set_grasp(cloud, T_grasp, contacts_from_grasp(T_grasp, cloud))
     n = len(corr.points_m)  # the 400, less what outlier removal drops
@@ -336,12 +314,13 @@ def test_a_heading_search_that_cannot_beat_the_warm_start_is_not_repeated_every_
 
     ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
     cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), ck.template.points_m)
-    path = GeometricPath(ck, TrackerConfig(search_retry_margin_m=margin), seed=0)
-    real_run = path._run
+    path = GeometricPath(ck, TrackerConfig(correspondence=CorrespondenceConfig(search_retry_margin_m=margin)), seed=0)
+    engine = path.engine
+    real_run = engine._run
     residual_m = [0.01]
     searches = []
 
-    real_search = path._search
+    real_search = engine._search
 
     def run(obs, T):  # every start, warm or searched, ends at this frame's residual
         out, timing = real_run(obs, T)
@@ -351,9 +330,9 @@ def test_a_heading_search_that_cannot_beat_the_warm_start_is_not_repeated_every_
         searches.append(1)
         return real_search(obs)
 
-    path._run = run  # type: ignore[method-assign]
-    path._search = search  # type: ignore[method-assign]
-    path.T_world_norm = path.correspond(cloud)[0].T_world_norm  # the first frame (a search: no warm start)
+    engine._run = run  # type: ignore[method-assign]
+    engine._search = search  # type: ignore[method-assign]
+    engine.T_world_norm = path.correspond(cloud)[0].T_world_norm  # the first frame (a search: no warm start)
     searched = []
     for r_mm in (16.0, 16.0, 17.0, 18.5, 19.5, 11.0, 16.0):
         residual_m[0], before = 1e-3 * r_mm, len(searches)
@@ -377,10 +356,10 @@ def test_a_heading_search_in_chunks_finds_the_candidates_of_one_batch():
     cloud = transform_points(make_T(R, np.array([0.5, 0.1, 0.02])), ck.template.points_m)
     found = {}
     for batch in (None, 1, 3):
-        path = GeometricPath(ck, TrackerConfig(search_batch=batch), seed=0)
-        cands, _ = path._search(path._prepare(cloud, None))
+        path = GeometricPath(ck, TrackerConfig(correspondence=CorrespondenceConfig(search_batch=batch)), seed=0)
+        cands, _ = path.engine._search(path.engine._prepare(cloud, None))
         found[batch] = np.array([[c.residual_m, *c.T_world_norm.ravel()] for c in cands])
-    assert len(found[None]) == TrackerConfig().yaw_hypotheses
+    assert len(found[None]) == CorrespondenceConfig().yaw_hypotheses
     for batch in (1, 3):
         np.testing.assert_allclose(found[batch], found[None], atol=1e-5)
 
@@ -396,11 +375,13 @@ def test_the_refinement_starts_from_the_last_refined_pose_carried_by_the_network
     ck = load_checkpoint(CHECKPOINT_DIR / "block_fish.pt")
     cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), ck.template.points_m)
     T_grasp = make_T(np.diag([1.0, -1.0, -1.0]), cloud.mean(axis=0))
-    path = GeometricPath(ck, TrackerConfig(transfer="rigid", refine_start=start), seed=0)  # type: ignore[arg-type]
-    assert path.refiner is not None
+    cfg = TrackerConfig(readout=ReadOutConfig(name="rigid", rigid=RigidConfig(refine_start=start)))  # type: ignore[arg-type]
+    path = GeometricPath(ck, cfg, seed=0)
+    refiner = path.readout.refiner  # type: ignore[attr-defined]
+    assert refiner is not None
     starts: list[np.ndarray] = []
     fits: list[np.ndarray] = []  # each refinement's result
-    real_fit = path.refiner.fit
+    real_fit = refiner.fit
 
     def fit(T_world_norm, cloud_world_m):
         starts.append(np.array(T_world_norm))
@@ -408,10 +389,10 @@ def test_the_refinement_starts_from_the_last_refined_pose_carried_by_the_network
         fits.append(out.T_world_norm)
         return out
 
-    path.refiner.fit = fit  # type: ignore[method-assign]
+    refiner.fit = fit  # type: ignore[method-assign]
     path.set_grasp(cloud, T_grasp, contacts_from_grasp(T_grasp, cloud))
-    assert path.T_world_norm is not None
-    T_net_last = path.T_world_norm  # the network's pose at the grasp
+    assert path.engine.T_world_norm is not None
+    T_net_last = path.engine.T_world_norm  # the network's pose at the grasp
     for k in range(3):
         T_fit_last = fits[-1]
         moved = transform_points(make_T(np.eye(3), np.array([0.004 * (k + 1), 0.002, 0.0])), cloud)
@@ -423,7 +404,7 @@ def test_the_refinement_starts_from_the_last_refined_pose_carried_by_the_network
         if start == "tracked":
             assert not np.allclose(starts[-1], T_net, atol=1e-6)
         T_net_last = T_net
-    path.T_world_norm = None  # no warm start: the next frame searches headings
+    path.engine.T_world_norm = None  # no warm start: the next frame searches headings
     res = path.update(cloud)
     assert "reinitialised" in res.timings_ms
     np.testing.assert_allclose(starts[-1], path.last.T_world_norm, atol=1e-9)
@@ -433,7 +414,7 @@ def test_corr_eval_scores_a_picked_observed_point_denoised_and_any_other_predict
     """corr-eval's scoring rule: a prediction that is an observed (noisy) point is scored at that pixel's
     noise-free position; a prediction off the cloud — here 5 mm, and 12 mm, from the nearest observed point, as
     for a correctly placed contact on an unseen face near a seen edge — is scored where it was predicted."""
-    from dualmanip.geometric.evaluate import Frame, _scored
+    from dualmanip.geometric.evaluation.evaluate import Frame, _scored
 
     rng = np.random.default_rng(0)
     clean = rng.uniform(-0.05, 0.05, (500, 3)) * np.array([1.0, 1.0, 0.0])  # a flat patch, z = 0
@@ -446,7 +427,7 @@ def test_corr_eval_scores_a_picked_observed_point_denoised_and_any_other_predict
 
 
 def test_corr_eval_reports_the_share_of_frames_passed_on_and_their_wrong_contacts():
-    from dualmanip.geometric.evaluate import _routed
+    from dualmanip.geometric.evaluation.evaluate import _routed
 
     r = _routed([True, False, True], [0.001, 0.03, 0.002, 0.025])  # two passed frames' contacts
     assert r["passed_pct"] == 66.7

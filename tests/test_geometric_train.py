@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from dualmanip.geometric.checkpoint import CheckpointError, load_checkpoint
-from dualmanip.geometric.dataset import DatasetConfig
 from dualmanip.geometric.network import NetConfig
-from dualmanip.geometric.samples import SampleConfig
-from dualmanip.geometric.train import TrainConfig, train
+from dualmanip.geometric.training.dataset import DatasetConfig
+from dualmanip.geometric.training.samples import SampleConfig
+from dualmanip.geometric.training.train import TrainConfig, train
 
 TINY = TrainConfig(
     steps=2,

@@ -23,16 +23,9 @@ from dualmanip.semantic.grounding import (
     largest_cluster,
     region_frame,
 )
-from dualmanip.semantic.segmentation import (
-    Mask,
-    OracleSegmenter,
-    Sam3Segmenter,
-    get_segmenter,
-    object_cloud,
-    prompt_for,
-    resolve_prompt,
-)
+from dualmanip.semantic.segmentation import Mask, Sam3Segmenter, get_segmenter, object_cloud, prompt_for, resolve_prompt
 from dualmanip.sim.env import EnvConfig, TaskEnv
+from dualmanip.sim.oracle_segmenter import OracleSegmenter
 from dualmanip.sim.tasks.registry import all_task_names
 
 

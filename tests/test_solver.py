@@ -158,7 +158,7 @@ def test_reachability_is_checked_with_the_arm(kin):
 
 def test_one_episode_places_the_fish_with_the_solved_pose():
     """End to end on one seed: oracle grasp, method-side release pose, shared place primitive, referee."""
-    from dualmanip.semantic.execute_check import check_env, run_check
+    from dualmanip.sim.execute_check import check_env, run_check
 
     env = check_env("block-placement")
     try:
@@ -185,7 +185,7 @@ BARS = {
 @pytest.mark.slow
 @pytest.mark.parametrize("task", list(BARS))
 def test_solved_release_poses_complete_the_static_tasks(task):
-    from dualmanip.semantic.execute_check import check_rates
+    from dualmanip.sim.execute_check import check_rates
 
     (rate,) = check_rates([task], range(15))
     print(rate.line())

@@ -48,10 +48,10 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Train (or resume) the correspondence network for one object; writes an atomic checkpoint."""
         from dualmanip.geometric.checkpoint import default_path
-        from dualmanip.geometric.dataset import DatasetConfig, object_of_task
         from dualmanip.geometric.network import NetConfig
-        from dualmanip.geometric.train import TrainConfig
-        from dualmanip.geometric.train import train as run_train
+        from dualmanip.geometric.training.dataset import DatasetConfig, object_of_task
+        from dualmanip.geometric.training.train import TrainConfig
+        from dualmanip.geometric.training.train import train as run_train
 
         task = _task_for_object(object)
         obj = object_of_task(task)
@@ -98,14 +98,14 @@ def register(app: typer.Typer) -> None:
         transfer: list[str] = typer.Option(
             [],
             "--transfer",
-            help="Also score these contact read-outs on the same frames: canonical | affinity | local-rigid | rigid | part-rigid | deform.",
+            help="Also score these contact read-outs on the same frames: rigid | part-rigid | deform | affinity | canonical.",
         ),
         json_out: bool = typer.Option(False, "--json"),
     ) -> None:
         """Contact-transfer error vs exact ground truth: the network, rigid ICP and non-rigid CPD."""
         from dualmanip.geometric.checkpoint import default_path, load_checkpoint
-        from dualmanip.geometric.dataset import object_of_task
-        from dualmanip.geometric.evaluate import evaluate
+        from dualmanip.geometric.evaluation.evaluate import evaluate
+        from dualmanip.geometric.training.dataset import object_of_task
         from dualmanip.sim.tasks.registry import check_setting
 
         task = _task_for_object(object)
@@ -117,11 +117,9 @@ def register(app: typer.Typer) -> None:
 
             if sinkhorn not in ("dustbin", "balanced"):
                 raise UnknownNameError("sinkhorn form", sinkhorn, ("dustbin", "balanced"))
-            from typing import get_args, get_type_hints
+            from dualmanip.geometric.evaluation.references import REFERENCES
 
-            from dualmanip.geometric.tracker import TrackerConfig
-
-            readouts = get_args(get_type_hints(TrackerConfig)["transfer"])
+            readouts = ("rigid", "part-rigid", "deform", *REFERENCES)
             for name in transfer:
                 if name not in readouts:
                     raise UnknownNameError("contact read-out", name, readouts)
@@ -171,8 +169,8 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Adaptation latency: the geometric path per stage (default), or every method side by side (--methods)."""
         from dualmanip.geometric.checkpoint import default_path, load_checkpoint
-        from dualmanip.geometric.dataset import object_of_task
-        from dualmanip.geometric.latency import measure
+        from dualmanip.geometric.evaluation.latency import measure
+        from dualmanip.geometric.training.dataset import object_of_task
 
         if methods is not None:
             from dualmanip.bench.grid import PAPER_ORDER

@@ -112,8 +112,8 @@ def register(app: typer.Typer) -> None:
         from dualmanip.semantic.constraint_generation import EmbeddedConstraintGenerator, VLMConstraintGenerator
         from dualmanip.semantic.planner import get_planner
         from dualmanip.semantic.preview import preview_plan
-        from dualmanip.semantic.segmentation import OracleSegmenter
         from dualmanip.sim.env import EnvConfig, TaskEnv
+        from dualmanip.sim.oracle_segmenter import OracleSegmenter
 
         if planner not in ("embedded", "vlm"):
             raise UnknownNameError("planner", planner, ["embedded", "vlm"])

@@ -95,3 +95,11 @@ def template_from_mesh(path: Path, n: int = 1024, *, name: str | None = None, sc
     pts, faces = trimesh.sample.sample_surface(mesh, 20 * n, seed=0)
     normals = mesh.face_normals[faces]
     return _finish(name or path.stem, np.asarray(pts), np.asarray(normals), np.full(len(pts), -1), n)
+
+
+def normalizer(template: Template) -> FloatArray:
+    """T_template_norm: normalised template coordinates → template (object root) frame, metres."""
+    T = np.eye(4)
+    T[:3, :3] *= template.scale_m
+    T[:3, 3] = template.center_m
+    return T

@@ -1,10 +1,11 @@
-"""Contact transfer and grasp reconstruction (paper, "Grasp Transfer and Reconstruction").
+"""Grasp contacts and grasp reconstruction (paper, "Grasp Transfer and Reconstruction").
 
-A grasp is two intended contacts ``c_1, c_2`` on the object. Through the shared template, source point
-``i`` and target point ``j`` have affinity ``C_{s→t}(i, j) = ⟨A_s(i,:), A_t(j,:)⟩``; each contact moves to
-the best-scoring target point. The grasp is rebuilt from the transferred contacts: centre = their
-midpoint plus the source grasp's offset from its own contact midpoint (the paper's height correction),
-closing axis = the contact direction, approach = the source approach made orthogonal to it.
+A grasp is two intended contacts ``c_1, c_2`` on the object, found where its pads touch the cloud. The
+grasp is rebuilt from the transferred contacts (the read-outs', :mod:`~dualmanip.geometric.readout`): centre
+= their midpoint plus the source grasp's offset from its own contact midpoint (the paper's height
+correction), closing axis = the source's carried by the smallest turn onto the contact direction,
+approach = the source approach made orthogonal to it. The paper's own read-out, the argmax of the affinity
+``C = A_s A_tᵀ``, is kept as a reference in :mod:`~dualmanip.geometric.evaluation.references`.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from dualmanip.errors import InvalidInputError
-from dualmanip.geometry import weighted_rigid_fit
 from dualmanip.robot.spec import ROBOTIQ_2F140
 from dualmanip.types import FloatArray
 
@@ -121,100 +121,3 @@ def reconstruct_grasp(
     T[:3, :3] = R_t
     T[:3, 3] = (c1 + c2) / 2 + R_t @ source.offset_grasp_m
     return T
-
-
-def contact_rows(A_s: FloatArray, P_s: FloatArray, contacts_world_m: FloatArray, radius_m: float = 0.006) -> FloatArray:
-    """(2, M) source assignment rows for the contacts: the mean row of source points within
-    ``radius_m`` of each contact (its nearest point when none) — a little smoothing against noise."""
-    rows = []
-    for c in contacts_world_m:
-        d = np.linalg.norm(P_s - c, axis=1)
-        near = d < radius_m
-        if not near.any():
-            near = d == d.min()
-        rows.append(A_s[near].mean(axis=0))
-    return np.stack(rows)
-
-
-def transfer_contacts(rows_s: FloatArray, A_t: FloatArray) -> tuple[np.ndarray, FloatArray]:
-    """Indices (2,) of the best target points and their cosine affinities (2,) in [0, 1].
-
-    ``C = rows_s A_tᵀ`` is only ever needed for the two contact rows, so this is (2, M) x (M, N)."""
-    C = rows_s @ A_t.T
-    j = np.argmax(C, axis=1)
-    norm_s = np.linalg.norm(rows_s, axis=1)
-    norm_t = np.linalg.norm(A_t[j], axis=1)
-    cos = C[np.arange(len(j)), j] / np.maximum(norm_s * norm_t, 1e-12)
-    return j, np.clip(cos, 0.0, 1.0)
-
-
-def contact_canonical(rows_s: FloatArray, P_ref: FloatArray) -> FloatArray:
-    """(2, 3) canonical (template-frame) coordinates of the source contacts, ``Â_s(i,:) P_ref`` with
-    row-normalised rows. Constant for a grasp: computed once, in ``set_grasp``."""
-    return (rows_s / np.maximum(rows_s.sum(axis=1, keepdims=True), 1e-12)) @ P_ref
-
-
-def transfer_contacts_canonical(z_c: FloatArray, Z_t: FloatArray) -> tuple[np.ndarray, FloatArray]:
-    """Alternative read-out of the same shared-template correspondence: each contact's canonical
-    coordinate ``z_c`` (:func:`contact_canonical`) is matched to the target point whose canonical
-    coordinate ``Z_t = Â_t P_ref`` (N, 3) is nearest. The argmax of ``C = A_s A_tᵀ`` picks any point inside
-    a blurry assignment's support; the canonical read-out uses the assignment's mean, which is sharper.
-    Returns the indices (2,) and the canonical distances (2,) in the template's units (metres)."""
-    d = np.linalg.norm(Z_t[None, :, :] - z_c[:, None, :], axis=2)
-    j = np.argmin(d, axis=1)
-    return j, d[np.arange(len(j)), j]
-
-
-@dataclass(frozen=True)
-class LocalFit:
-    """A contact's neighbourhood in one frame: the rigid map template → world fitted to the observed points
-    whose canonical coordinates lie near the contact's (weighted Kabsch), and how much of it was seen."""
-
-    R: FloatArray  # (3, 3) template → world rotation
-    t: FloatArray  # (3,) template → world translation (m)
-    support: float  # total weight of the points that supported the fit
-    rms_m: float  # weighted RMS residual of the fit (m)
-
-
-def local_fit(
-    Z_tmpl_m: FloatArray, P_world_m: FloatArray, mass: FloatArray, z_c: FloatArray, radius_m: float
-) -> LocalFit | None:
-    """Weighted rigid fit of the canonical coordinates ``Z_tmpl_m`` (N, 3) onto the observed points
-    ``P_world_m`` (N, 3) over the points within ``radius_m`` (canonical distance) of ``z_c`` (3,), weighted by
-    their assignment mass and a Gaussian of that distance. None when fewer than 6 points support it.
-
-    Averaging the correspondence over a neighbourhood — rather than reading one point's argmax — removes
-    most of a blurry assignment's per-point noise, yet still follows deformation at scales above the radius
-    (a locally rigid model, as ARAP assumes)."""
-    d = np.linalg.norm(Z_tmpl_m - z_c, axis=1)
-    sel = d < radius_m
-    if sel.sum() < 6:
-        return None
-    w = mass[sel] * np.exp(-0.5 * (d[sel] / (0.5 * radius_m)) ** 2)
-    if w.sum() <= 1e-9:
-        return None
-    src, dst = Z_tmpl_m[sel], P_world_m[sel]
-    wn = w / w.sum()
-    T = weighted_rigid_fit(src, dst, wn)
-    R, t = T[:3, :3], T[:3, 3]
-    rms = float(np.sqrt(wn @ np.sum((src @ R.T + t - dst) ** 2, axis=1)))
-    return LocalFit(R, t, float(w.sum()), rms)
-
-
-def transfer_contacts_local(
-    fits_s: list[LocalFit | None], contacts_s_world_m: FloatArray, fits_t: list[LocalFit | None]
-) -> tuple[FloatArray, FloatArray]:
-    """Contacts (2, 3) moved by their neighbourhoods' motion ``T_t T_s⁻¹`` (source fit → target fit), and a
-    confidence (2,) in [0, 1]: the share of the source's support seen again at the target. Going through the
-    *relative* motion cancels the canonical coordinates' systematic bias (a blurry assignment's mean lies
-    inside the surface), which is the same in both frames. A contact whose neighbourhood is not seen (in either
-    frame) gets confidence 0 and stays where the source had it."""
-    out = np.array(contacts_s_world_m, float).copy()
-    conf = np.zeros(len(out))
-    for k, (fs, ft) in enumerate(zip(fits_s, fits_t, strict=True)):
-        if ft is None or fs is None:
-            continue
-        u = fs.R.T @ (out[k] - fs.t)  # the contact in template coordinates, through the source's own fit
-        out[k] = ft.R @ u + ft.t
-        conf[k] = min(1.0, ft.support / max(fs.support, 1e-9))
-    return out, conf

@@ -47,7 +47,7 @@ class DualManipAdapter(Adapter):
         super().attach(loop)
         entry = loop.entry
         self.path = GeometricPath(
-            load_checkpoint(default_path(entry.name), expect_object=entry.name), self.config.tracker
+            load_checkpoint(default_path(entry.name), expect_object=entry.name), self.config.tracker, kind=entry.kind
         )
 
     def begin(self, result: SemanticResult, obs: Observation) -> None:

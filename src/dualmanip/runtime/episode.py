@@ -57,7 +57,7 @@ def run_episode(
     settle_s: float = 1.5,
     on_tick: Callable[[TaskEnv, Method], None] | None = None,
 ) -> EpisodeResult:
-    from dualmanip.semantic.segmentation import OracleSegmenter
+    from dualmanip.sim.oracle_segmenter import OracleSegmenter
 
     wall0 = time.perf_counter()
     obs, _ = env.reset(seed)

@@ -219,6 +219,12 @@ def evaluate(
 ) -> dict[str, object]:
     """Errors of the network with the tracker's default read-out ("network") and, on the same frames, with
     each read-out in ``transfers`` ("network[NAME]"), rigid ICP ("icp") and non-rigid CPD ("cpd")."""
+    from dataclasses import replace
+
+    from dualmanip.geometric.correspondence import CorrespondenceConfig
+    from dualmanip.geometric.evaluation import object_kind
+    from dualmanip.geometric.evaluation.references import REFERENCES, CanonicalReadOut, reference_read_out
+    from dualmanip.geometric.readout import ReadOutConfig
     from dualmanip.geometric.tracker import TrackerConfig
 
     seqs = make_sequences(task, setting, seeds)
@@ -227,18 +233,26 @@ def evaluate(
             f"no {task} {setting} seed in {seeds.start}..{seeds.stop - 1} gives ground-truth contacts: the oracle "
             "grasp's pads close on no part of the object's surface in the first frame of each"
         )
-    paths = {"network": GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn))}  # type: ignore[arg-type]
-    # The same network's canonical read-out with every contact on its nearest observed point (no
-    # adapted-template read-out of unseen contacts): the tracker's default before `hidden_contact_m`.
+    kind = object_kind(ck)
+    engine = CorrespondenceConfig(sinkhorn=sinkhorn)  # type: ignore[arg-type]
+    cfg = TrackerConfig(correspondence=engine)
+
+    def make(readout: str = "auto", *, reference: str | None = None) -> GeometricPath:
+        if reference is not None:
+            return GeometricPath(ck, cfg, kind=kind, readout=reference_read_out(reference, ck.template))
+        return GeometricPath(ck, replace(cfg, readout=ReadOutConfig(name=readout)), kind=kind)  # type: ignore[arg-type]
+
+    paths = {"network": make()}
+    # The canonical reference read-out with every contact on its nearest observed point: what reading contacts
+    # from observed points alone gives (see the visibility floor).
     paths["network[observed-only]"] = GeometricPath(
-        ck,
-        TrackerConfig(sinkhorn=sinkhorn, transfer="canonical", hidden_contact_m=None),  # type: ignore[arg-type]
+        ck, cfg, kind=kind, readout=CanonicalReadOut(ck.template, hidden_contact_m=None)
     )
     for mode in transfers:
-        paths[f"network[{mode}]"] = GeometricPath(ck, TrackerConfig(sinkhorn=sinkhorn, transfer=mode))  # type: ignore[arg-type]
+        paths[f"network[{mode}]"] = make(reference=mode) if mode in REFERENCES else make(mode)
     # The "deform" read-out uses colour when it has it: the same read-out without colour, to show what it adds.
-    depth_only = {f"{n}[depth-only]": p.cfg for n, p in paths.items() if p.transfer == "deform"}
-    paths.update({n: GeometricPath(ck, cfg) for n, cfg in depth_only.items()})
+    depth_only = [f"{n}[depth-only]" for n, p in paths.items() if p.transfer == "deform"]
+    paths.update({n: make("deform") for n in depth_only})
     colour = {n: n not in depth_only for n in paths}
     errors: dict[str, list[float]] = {**{k: [] for k in paths}, "icp": [], "cpd": []}
     untwisted: dict[str, list[float]] = {k: [] for k in errors}  # the same predictions against `untwisted_m`

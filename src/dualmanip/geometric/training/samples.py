@@ -18,10 +18,10 @@ from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from dualmanip.geometric.losses import View
 from dualmanip.geometric.normals import estimate_normals
 from dualmanip.geometric.preprocess import PreprocessConfig, prepare_cloud
-from dualmanip.geometric.template import Template
+from dualmanip.geometric.template import normalizer
+from dualmanip.geometric.training.losses import View
 from dualmanip.geometry import invert_T, make_T, weighted_rigid_fit
 
 
@@ -40,20 +40,12 @@ class SampleConfig:
     fill_samples: int = 256
 
 
-def normalizer(template: Template) -> np.ndarray:
-    """T_template_norm: normalised template coordinates → template (object root) frame, metres."""
-    T = np.eye(4)
-    T[:3, :3] *= template.scale_m
-    T[:3, 3] = template.center_m
-    return T
-
-
 class ViewSampler:
     def __init__(
         self, arrays: dict[str, np.ndarray], cfg: SampleConfig = SampleConfig(), *, normals: bool = False
     ) -> None:
         """``normals``: give each view its points' normals (for a network that takes them; else ``None``)."""
-        from dualmanip.geometric.dataset import template_of
+        from dualmanip.geometric.training.dataset import template_of
 
         self.a, self.cfg, self.normals = arrays, cfg, normals
         self.template = template_of(arrays)

@@ -19,7 +19,7 @@ One episode of :func:`run_check`:
 The result also carries, for diagnosis only, how far the method's release would put the object from where
 the oracle's release puts it (computed from simulator truth after the decision is made).
 
-Run it: ``python -m dualmanip.semantic.execute_check [TASK ...] [--seeds N]`` (all tasks, 15 seeds).
+Run it: ``python -m dualmanip.sim.execute_check [TASK ...] [--seeds N]`` (all tasks, 15 seeds).
 """
 
 from __future__ import annotations
@@ -48,9 +48,10 @@ from dualmanip.semantic.constraint_generation import EmbeddedConstraintGenerator
 from dualmanip.semantic.embedded_planner import EmbeddedPlanner
 from dualmanip.semantic.grounding import Grounding, GroundingError
 from dualmanip.semantic.plan import Plan, Stage
-from dualmanip.semantic.segmentation import OracleSegmenter, prompt_for
+from dualmanip.semantic.segmentation import prompt_for
 from dualmanip.semantic.solver import SolveResult, solve_pose
 from dualmanip.sim.env import EnvConfig, TaskEnv
+from dualmanip.sim.oracle_segmenter import OracleSegmenter
 from dualmanip.types import FloatArray
 
 MIN_CLEARANCE_M = 0.12
@@ -249,7 +250,7 @@ def check_rates(
     return out
 
 
-if __name__ == "__main__":  # python -m dualmanip.semantic.execute_check [TASK ...] [--seeds N]
+if __name__ == "__main__":  # python -m dualmanip.sim.execute_check [TASK ...] [--seeds N]
     import sys
 
     from dualmanip.sim.tasks.registry import all_task_names

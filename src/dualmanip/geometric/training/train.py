@@ -16,11 +16,11 @@ from typing import cast
 import numpy as np
 import torch
 
-from dualmanip.geometric import dataset as ds
 from dualmanip.geometric.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from dualmanip.geometric.losses import LossWeights, total_loss
 from dualmanip.geometric.network import CorrespondenceNet, NetConfig
-from dualmanip.geometric.samples import SampleConfig, ViewSampler, stack_views, template_edges
+from dualmanip.geometric.training import dataset as ds
+from dualmanip.geometric.training.losses import LossWeights, total_loss
+from dualmanip.geometric.training.samples import SampleConfig, ViewSampler, stack_views, template_edges
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ seen from above (the upper half of its points) — is run through the geometric 
 per-point argmax and the recovered pose are stored in ``tests/golden/<object>.npz``.
 
 Regenerate after retraining a checkpoint (and say so in the commit):
-    .venv/bin/python -m dualmanip.geometric.golden --write
+    .venv/bin/python -m dualmanip.geometric.evaluation.golden --write
 """
 
 from __future__ import annotations
@@ -17,12 +17,14 @@ from typing import Any, cast
 import numpy as np
 
 from dualmanip.geometric.checkpoint import CHECKPOINT_DIR, Checkpoint, load_checkpoint
+from dualmanip.geometric.correspondence import CorrespondenceConfig
+from dualmanip.geometric.evaluation import object_kind
 from dualmanip.geometric.preprocess import PreprocessConfig
-from dualmanip.geometric.samples import normalizer
+from dualmanip.geometric.template import normalizer
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
 from dualmanip.geometry import make_T, transform_points, yaw_matrix
 
-GOLDEN_DIR = Path(__file__).resolve().parents[3] / "tests" / "golden"
+GOLDEN_DIR = Path(__file__).resolve().parents[4] / "tests" / "golden"
 T_KNOWN = make_T(yaw_matrix(0.6), np.array([0.55, -0.1, 0.02]))
 CAMERA_M = T_KNOWN[:3, 3] + np.array([0.0, 0.0, 1.0])  # the camera above (a checkpoint that takes normals)
 
@@ -35,7 +37,8 @@ def golden_input(ck: Checkpoint) -> np.ndarray:
 
 
 def run_golden(ck: Checkpoint) -> dict[str, np.ndarray]:
-    path = GeometricPath(ck, TrackerConfig(preprocess=PreprocessConfig(n_points=512)), seed=0)
+    cfg = TrackerConfig(correspondence=CorrespondenceConfig(preprocess=PreprocessConfig(n_points=512)))
+    path = GeometricPath(ck, cfg, kind=object_kind(ck), seed=0)
     corr, _, _ = path.correspond(golden_input(ck), CAMERA_M)
     T_world_tmpl = corr.T_world_norm @ np.linalg.inv(normalizer(ck.template))  # a similarity: not rigid
     return {"argmax": corr.A.argmax(axis=1), "T_world_tmpl": T_world_tmpl, "points": corr.points_m}

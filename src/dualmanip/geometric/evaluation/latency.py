@@ -18,7 +18,9 @@ import torch
 from pykdtree.kdtree import KDTree
 
 from dualmanip.geometric.checkpoint import Checkpoint
-from dualmanip.geometric.evaluate import make_sequences
+from dualmanip.geometric.correspondence import CorrespondenceConfig
+from dualmanip.geometric.evaluation import object_kind
+from dualmanip.geometric.evaluation.evaluate import make_sequences
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
 
 
@@ -53,7 +55,7 @@ def measure(
     seqs = [s for s in make_sequences(task, setting, range(seed, seed + 3)) if s.targets]
     if not seqs:
         raise RuntimeError(f"no visible frames of {task}'s object to time")
-    path = GeometricPath(ck, TrackerConfig(threads=threads))
+    path = GeometricPath(ck, TrackerConfig(correspondence=CorrespondenceConfig(threads=threads)), kind=object_kind(ck))
     timings: dict[str, list[float]] = {k: [] for k in STAGES}
     wall: list[float] = []
     reference: list[float] = []  # the reference workload's wall time just before each timed update
@@ -95,7 +97,7 @@ def measure(
         "setting": setting,
         "updates": len(wall),
         "reinitialised": reinitialised,  # updates that searched headings (no usable warm start)
-        "points": path.cfg.preprocess.n_points,
+        "points": path.cfg.correspondence.preprocess.n_points,
         "template_points": len(ck.template.points_m),
         "torch_threads": threads,
         "adaptation_latency": summary(wall),
