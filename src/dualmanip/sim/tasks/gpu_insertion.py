@@ -26,18 +26,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from dualmanip.geometry import make_T
 from dualmanip.scene import Catalogue, ObjectEntry, Region
-from dualmanip.sim.perturbation import perturber_xml
-from dualmanip.sim.tasks.base import Layout, SuccessResult, Task, TaskState
-from dualmanip.sim.tasks.common import (
-    down_grasp_in_body,
-    level_grasp,
-    nearest_symmetric,
-    pos_attr,
-    pose_xyz_yaw,
-    quat_attr,
-)
+from dualmanip.sim.tasks.base import Layout, TaskState
+from dualmanip.sim.tasks.common import down_grasp_in_body, level_grasp, nearest_symmetric, pos_attr, quat_attr
+from dualmanip.sim.tasks.insertion import InsertionTask
 from dualmanip.sim.tasks.pc_chassis import (
     GPU_BRACKET_X_M,
     GPU_BRACKET_Y_M,
@@ -48,13 +40,7 @@ from dualmanip.sim.tasks.pc_chassis import (
     Insertion,
     SlotSpec,
     WallStyle,
-    chassis_assets,
     chassis_entry,
-    chassis_xml,
-    placeable_xy,
-    sample_chassis_pose,
-    sample_clear_xy,
-    slot_geoms,
 )
 from dualmanip.sim.tasks.registry import register_task
 from dualmanip.sim.world import SceneExtras
@@ -72,8 +58,6 @@ BRACKET_Z_M = (0.012, 0.112)
 # Grasp: TCP 12 mm below the top edge, over the centre of mass along the card, midway across it.
 GRASP_IN_CARD_M = np.array([-0.015, (SHROUD_Y_M[0] + GPU_PCB_M / 2) / 2, PCB_Z_M[1] - 0.012])
 STAND_SLOT = SlotSpec(GPU_TAB_LENGTH_M + 0.005, GPU_PCB_M + 0.003, 0.008, 0.020)
-STAND_FOOT_HALF_M = (0.10, 0.035, 0.003)
-STAND_RADIUS_M = float(np.hypot(*STAND_FOOT_HALF_M[:2]))
 INSERTION = Insertion(
     "graphics card", "gpu", PCIE_SLOT_BODY, "PCIe slot", PCIE_SLOT, GPU_TAB_LENGTH_M, GPU_PCB_M, False
 )
@@ -83,21 +67,20 @@ def _mid_half(lo_hi: tuple[float, float]) -> tuple[float, float]:
     return (lo_hi[0] + lo_hi[1]) / 2, (lo_hi[1] - lo_hi[0]) / 2
 
 
-def card_in_stand(T_world_stand: FloatArray) -> FloatArray:
-    lift = STAND_SLOT.housing_m - STAND_SLOT.depth_m + 5e-4  # edge 0.5 mm above the groove floor
-    return T_world_stand @ make_T(np.eye(3), np.array([0.0, 0.0, lift]))
-
-
 def _part(name: str, description: str, centre: tuple[float, float, float], half: tuple[float, float, float]) -> Region:
     return Region(name, description, ("gpu",), (centre, half))
 
 
 @register_task
-class GpuInsertion(Task):
+class GpuInsertion(InsertionTask):
     name = "gpu-insertion"
     instruction = "insert the graphics card into the PCIe slot"
-    category = "assembly"
     active_object = "graphics card"
+    insertion = INSERTION
+    part_body = "gpu"
+    stand_slot = STAND_SLOT
+    stand_foot_half_m = (0.10, 0.035, 0.003)
+    stand_groove_mass_kg = "0.01"
 
     def catalogue(self) -> Catalogue:
         (px, hx), (sy, hy) = _mid_half(PCB_X_M), _mid_half(SHROUD_Y_M)
@@ -129,39 +112,23 @@ class GpuInsertion(Task):
                     ),
                     description="a compact graphics card with a dark two-fan cooler and a steel bracket",
                 ),
-                ObjectEntry(
-                    name="card stand",
-                    aliases=("stand", "gpu stand", "holder", "card holder", "gpu holder"),
-                    bodies=("gpu_stand",),
-                    root_body="gpu_stand",
-                    kind="rigid",
-                    manipulable=False,
-                    regions=(Region("groove", "the groove the card stands in", ("gpu_stand",)),),
-                    description="a grey stand holding the graphics card upright",
+                self.stand_entry(
+                    "card stand",
+                    ("stand", "gpu stand", "holder", "card holder", "gpu holder"),
+                    "card",
+                    "a grey stand holding the graphics card upright",
                 ),
                 chassis_entry(),
-                ObjectEntry(
-                    name="pcie slot",
-                    aliases=("pci express slot", "pcie x16 slot", "x16 slot", "graphics slot", "slot", "pci-e slot"),
-                    bodies=(PCIE_SLOT_BODY,),
-                    root_body=PCIE_SLOT_BODY,
-                    kind="fixture",
-                    manipulable=False,
-                    regions=(Region("groove", "the slot's groove between the rails", (PCIE_SLOT_BODY,)),),
-                    description="the black PCIe x16 slot on the motherboard",
+                self.slot_entry(
+                    "pcie slot",
+                    ("pci express slot", "pcie x16 slot", "x16 slot", "graphics slot", "slot", "pci-e slot"),
+                    "the black PCIe x16 slot on the motherboard",
                 ),
             )
         )
 
-    def sample_layout(self, rng: np.random.Generator, seed: int) -> Layout:
-        T_chassis = sample_chassis_pose(rng)
-        xy = sample_clear_xy(rng, T_chassis, STAND_RADIUS_M)
-        slot_yaw = float(np.arctan2(T_chassis[1, 0], T_chassis[0, 0]))
-        T_stand = pose_xyz_yaw(xy[0], xy[1], 0.0005, slot_yaw + rng.uniform(-np.pi / 6, np.pi / 6))
-        return Layout(seed, {"pc_chassis": T_chassis, "gpu_stand": T_stand, "gpu": card_in_stand(T_stand)})
-
     def scene(self, layout: Layout) -> SceneExtras:
-        Ts, Tg = layout.poses["gpu_stand"], layout.poses["gpu"]
+        Tg = layout.poses["gpu"]
         (px, hx), (pz, hz) = _mid_half(PCB_X_M), _mid_half(PCB_Z_M)
         (sx, shx), (sy, shy), (sz, shz) = _mid_half(SHROUD_X_M), _mid_half(SHROUD_Y_M), _mid_half(SHROUD_Z_M)
         (by, bhy), (bz, bhz) = _mid_half(GPU_BRACKET_Y_M), _mid_half(BRACKET_Z_M)
@@ -189,7 +156,7 @@ class GpuInsertion(Task):
             material="gpu_bracket_mat" mass="0.035"/>
       {fans}
     </body>"""
-        foot = STAND_FOOT_HALF_M
+        foot = self.stand_foot_half_m
         top = STAND_SLOT.housing_m
         # Smooth plastic, and its friction wins: an off-centre grip slides the card out, not the stand up.
         smooth = 'material="gpu_stand_mat" mass="0.01" priority="1" friction="0.3 0.005 0.0001"'
@@ -199,18 +166,7 @@ class GpuInsertion(Task):
             for i, x in enumerate((-0.085, 0.04))
             for k, (face, sgn) in enumerate(((hp + 0.0015, 1), (SHROUD_Y_M[0] - 0.0015, -1)))
         )
-        groove = slot_geoms("gpu_stand", STAND_SLOT, smooth, (0, 0, top))
-        stand = f"""
-    <body name="gpu_stand" pos="{pos_attr(Ts)}" quat="{quat_attr(Ts)}">
-      <freejoint name="gpu_stand_free"/>
-      <geom name="gpu_stand_foot" type="box" pos="0 0 {foot[2]}" size="{foot[0]} {foot[1]} {foot[2]}"
-            material="gpu_stand_mat" mass="0.6" friction="0.9 0.01 0.001"/>
-      {groove}
-      {supports}
-    </body>"""
-        assets = (
-            chassis_assets()
-            + """
+        assets = """
     <texture name="gpu_pcb_tex" type="2d" builtin="checker" rgb1="0.06 0.35 0.14" rgb2="0.08 0.42 0.17" width="64"
              height="64" mark="random" random="0.12" markrgb="0.85 0.8 0.35"/>
     <material name="gpu_pcb_mat" texture="gpu_pcb_tex" texrepeat="6 4"/>
@@ -224,20 +180,7 @@ class GpuInsertion(Task):
     <material name="gpu_gold" rgba="0.85 0.68 0.2 1" specular="0.8"/>
     <material name="gpu_bracket_mat" rgba="0.75 0.76 0.78 1" specular="0.6"/>
     <material name="gpu_stand_mat" rgba="0.55 0.57 0.6 1"/>"""
-        )
-        pw, pe = perturber_xml("gpu_stand")
-        return SceneExtras(
-            assets=assets, worldbody=chassis_xml(layout.poses["pc_chassis"]) + stand + card + pw, equality=pe
-        )
-
-    def perturbation_body(self) -> str:
-        return "gpu_stand"  # a person nudges the stand; the card rides along in it
-
-    def perturbation_valid(self, layout: Layout, new_pos_world_m: FloatArray) -> bool:
-        return placeable_xy(layout.poses["pc_chassis"], new_pos_world_m[:2], STAND_RADIUS_M)
-
-    def check_success(self, state: TaskState) -> SuccessResult:
-        return INSERTION.result(state)
+        return self.insertion_scene(layout, card, "\n      " + supports, assets)
 
     def oracle_grasp(self, state: TaskState) -> FloatArray:
         # Level, at the grasp point of an upright card standing on the same edge: closing stands a
@@ -249,6 +192,3 @@ class GpuInsertion(Task):
         yaw /= np.linalg.norm(yaw)
         T[:3, 3] = T_gpu[:3, 3] + yaw * GRASP_IN_CARD_M[0] + T[:3, 1] * GRASP_IN_CARD_M[1] + [0, 0, GRASP_IN_CARD_M[2]]
         return nearest_symmetric(T, state.T_world("gripper"))
-
-    def oracle_place(self, state: TaskState, T_world_tcp: FloatArray, T_tcp_object: FloatArray) -> FloatArray:
-        return INSERTION.release(state, T_world_tcp, T_tcp_object)

@@ -24,18 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from dualmanip.geometry import make_T
 from dualmanip.scene import Catalogue, ObjectEntry, Region
-from dualmanip.sim.perturbation import perturber_xml
-from dualmanip.sim.tasks.base import Layout, SuccessResult, Task, TaskState
-from dualmanip.sim.tasks.common import (
-    down_grasp_in_body,
-    level_grasp,
-    nearest_symmetric,
-    pos_attr,
-    pose_xyz_yaw,
-    quat_attr,
-)
+from dualmanip.sim.tasks.base import Layout, TaskState
+from dualmanip.sim.tasks.common import down_grasp_in_body, level_grasp, nearest_symmetric, pos_attr, quat_attr
+from dualmanip.sim.tasks.insertion import InsertionTask
 from dualmanip.sim.tasks.pc_chassis import (
     DIMM_SLOT,
     RAM_LENGTH_M,
@@ -43,13 +35,7 @@ from dualmanip.sim.tasks.pc_chassis import (
     RAM_SLOT_BODY,
     Insertion,
     SlotSpec,
-    chassis_assets,
     chassis_entry,
-    chassis_xml,
-    placeable_xy,
-    sample_chassis_pose,
-    sample_clear_xy,
-    slot_geoms,
 )
 from dualmanip.sim.tasks.registry import register_task
 from dualmanip.sim.world import SceneExtras
@@ -59,15 +45,7 @@ RAM_HEIGHT_M = 0.03125
 CHIP_M = 0.0016  # chip package on each side: 4.5 mm in all, so the gripper (empty below 4 mm) feels it
 # The stand: a foot plate and a DIMM-like groove a little looser than the real slot.
 STAND_SLOT = SlotSpec(RAM_LENGTH_M + 0.004, RAM_PCB_M + 0.0025, 0.008, 0.025, end_m=0.004, tower_m=0.018)
-STAND_FOOT_HALF_M = (0.08, 0.03, 0.003)
-STAND_RADIUS_M = float(np.hypot(*STAND_FOOT_HALF_M[:2]))
 INSERTION = Insertion("memory module", "ram", RAM_SLOT_BODY, "RAM slot", DIMM_SLOT, RAM_LENGTH_M, RAM_PCB_M, True)
-
-
-def ram_in_stand(T_world_stand: FloatArray) -> FloatArray:
-    """Where the module stands in its stand: edge frame 0.5 mm above the groove floor."""
-    lift = STAND_SLOT.housing_m - STAND_SLOT.depth_m + 5e-4
-    return T_world_stand @ make_T(np.eye(3), np.array([0.0, 0.0, lift]))
 
 
 def _part(name: str, description: str, centre: tuple[float, float, float], half: tuple[float, float, float]) -> Region:
@@ -75,11 +53,16 @@ def _part(name: str, description: str, centre: tuple[float, float, float], half:
 
 
 @register_task
-class RamInsertion(Task):
+class RamInsertion(InsertionTask):
     name = "ram-insertion"
     instruction = "insert the memory module into the RAM slot"
-    category = "assembly"
     active_object = "memory module"
+    insertion = INSERTION
+    part_body = "ram"
+    stand_slot = STAND_SLOT
+    stand_foot_half_m = (0.08, 0.03, 0.003)
+    stand_groove_mass_kg = "0.005"
+    slot_yaw_offset_rad = np.pi / 2  # the DIMM slot runs across the chassis
 
     def catalogue(self) -> Catalogue:
         hl = RAM_LENGTH_M / 2
@@ -104,39 +87,23 @@ class RamInsertion(Task):
                     ),
                     description="a green DDR4 memory module with black chips and gold contacts",
                 ),
-                ObjectEntry(
-                    name="ram stand",
-                    aliases=("stand", "ram holder", "memory holder", "holder", "module stand"),
-                    bodies=("ram_stand",),
-                    root_body="ram_stand",
-                    kind="rigid",
-                    manipulable=False,
-                    regions=(Region("groove", "the groove the module stands in", ("ram_stand",)),),
-                    description="a grey stand holding the memory module upright",
+                self.stand_entry(
+                    "ram stand",
+                    ("stand", "ram holder", "memory holder", "holder", "module stand"),
+                    "module",
+                    "a grey stand holding the memory module upright",
                 ),
                 chassis_entry(),
-                ObjectEntry(
-                    name="ram slot",
-                    aliases=("dimm slot", "memory slot", "slot", "ram socket", "dimm socket"),
-                    bodies=(RAM_SLOT_BODY,),
-                    root_body=RAM_SLOT_BODY,
-                    kind="fixture",
-                    manipulable=False,
-                    regions=(Region("groove", "the slot's groove between the rails", (RAM_SLOT_BODY,)),),
-                    description="the black DIMM slot on the motherboard",
+                self.slot_entry(
+                    "ram slot",
+                    ("dimm slot", "memory slot", "slot", "ram socket", "dimm socket"),
+                    "the black DIMM slot on the motherboard",
                 ),
             )
         )
 
-    def sample_layout(self, rng: np.random.Generator, seed: int) -> Layout:
-        T_chassis = sample_chassis_pose(rng)
-        xy = sample_clear_xy(rng, T_chassis, STAND_RADIUS_M)
-        slot_yaw = float(np.arctan2(T_chassis[1, 0], T_chassis[0, 0])) + np.pi / 2
-        T_stand = pose_xyz_yaw(xy[0], xy[1], 0.0005, slot_yaw + rng.uniform(-np.pi / 6, np.pi / 6))
-        return Layout(seed, {"pc_chassis": T_chassis, "ram_stand": T_stand, "ram": ram_in_stand(T_stand)})
-
     def scene(self, layout: Layout) -> SceneExtras:
-        Ts, Tr = layout.poses["ram_stand"], layout.poses["ram"]
+        Tr = layout.poses["ram"]
         hl, hp = RAM_LENGTH_M / 2, RAM_PCB_M / 2
         deco = 'contype="0" conaffinity="0" mass="0.0001"'
         chips = "".join(
@@ -156,20 +123,7 @@ class RamInsertion(Task):
             material="ram_label_mat" {deco}/>
       {chips}
     </body>"""
-        foot = STAND_FOOT_HALF_M
-        # Smooth plastic, and its friction wins: an off-centre grip slides the module out, not the stand up.
-        groove_attrs = 'material="ram_stand_mat" mass="0.005" priority="1" friction="0.3 0.005 0.0001"'
-        groove = slot_geoms("ram_stand", STAND_SLOT, groove_attrs, (0, 0, STAND_SLOT.housing_m))
-        stand = f"""
-    <body name="ram_stand" pos="{pos_attr(Ts)}" quat="{quat_attr(Ts)}">
-      <freejoint name="ram_stand_free"/>
-      <geom name="ram_stand_foot" type="box" pos="0 0 {foot[2]}" size="{foot[0]} {foot[1]} {foot[2]}"
-            material="ram_stand_mat" mass="0.6" friction="0.9 0.01 0.001"/>
-      {groove}
-    </body>"""
-        assets = (
-            chassis_assets()
-            + """
+        assets = """
     <texture name="ram_pcb_tex" type="2d" builtin="checker" rgb1="0.08 0.42 0.16" rgb2="0.1 0.5 0.2" width="64"
              height="64" mark="random" random="0.15" markrgb="0.85 0.8 0.3"/>
     <material name="ram_pcb_mat" texture="ram_pcb_tex" texrepeat="8 2"/>
@@ -179,20 +133,7 @@ class RamInsertion(Task):
              height="32"/>
     <material name="ram_label_mat" texture="ram_label_tex" texrepeat="6 1"/>
     <material name="ram_stand_mat" rgba="0.55 0.57 0.6 1"/>"""
-        )
-        pw, pe = perturber_xml("ram_stand")
-        return SceneExtras(
-            assets=assets, worldbody=chassis_xml(layout.poses["pc_chassis"]) + stand + ram + pw, equality=pe
-        )
-
-    def perturbation_body(self) -> str:
-        return "ram_stand"  # a person nudges the stand; the module rides along in it
-
-    def perturbation_valid(self, layout: Layout, new_pos_world_m: FloatArray) -> bool:
-        return placeable_xy(layout.poses["pc_chassis"], new_pos_world_m[:2], STAND_RADIUS_M)
-
-    def check_success(self, state: TaskState) -> SuccessResult:
-        return INSERTION.result(state)
+        return self.insertion_scene(layout, ram, "", assets)
 
     def oracle_grasp(self, state: TaskState) -> FloatArray:
         # Pads centred on where the top edge of an upright module would be, so closing stands a leaning
@@ -201,6 +142,3 @@ class RamInsertion(Task):
         T = level_grasp(T_ram @ down_grasp_in_body(np.zeros(3), np.array([0.0, 1.0, 0.0])))
         T[:3, 3] = T_ram[:3, 3] + np.array([0.0, 0.0, RAM_HEIGHT_M])
         return nearest_symmetric(T, state.T_world("gripper"))
-
-    def oracle_place(self, state: TaskState, T_world_tcp: FloatArray, T_tcp_object: FloatArray) -> FloatArray:
-        return INSERTION.release(state, T_world_tcp, T_tcp_object)
