@@ -332,11 +332,11 @@ def test_a_heading_search_that_cannot_beat_the_warm_start_is_not_repeated_every_
 
     engine._run = run  # type: ignore[method-assign]
     engine._search = search  # type: ignore[method-assign]
-    engine.T_world_norm = path.correspond(cloud)[0].T_world_norm  # the first frame (a search: no warm start)
+    engine.T_world_norm = path.engine.correspond(cloud)[0].T_world_norm  # the first frame (a search: no warm start)
     searched = []
     for r_mm in (16.0, 16.0, 17.0, 18.5, 19.5, 11.0, 16.0):
         residual_m[0], before = 1e-3 * r_mm, len(searches)
-        path.correspond(cloud)
+        path.engine.correspond(cloud)
         searched.append(len(searches) > before)
     if margin is None:
         assert searched == [True, True, True, True, True, False, True]

@@ -84,7 +84,7 @@ def test_a_normals_checkpoint_recovers_a_known_rigid_motion_from_what_a_camera_s
     path_ = GeometricPath(
         ck, TrackerConfig(correspondence=CorrespondenceConfig(preprocess=PreprocessConfig(n_points=512))), seed=0
     )
-    T = path_.correspond(seen, CAMERA_M)[0].T_world_norm @ np.linalg.inv(normalizer(ck.template))
+    T = path_.engine.correspond(seen, CAMERA_M)[0].T_world_norm @ np.linalg.inv(normalizer(ck.template))
     assert np.rad2deg(rotation_angle_rad(T[:3, :3], T_KNOWN[:3, :3])) < 8.0
     assert np.linalg.norm(T[:3, 3] - T_KNOWN[:3, 3]) < 0.003
 

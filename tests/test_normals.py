@@ -111,7 +111,7 @@ def test_a_normals_checkpoint_needs_viewpoints_and_routes_to_fallback_without_th
     cloud = transform_points(make_T(np.eye(3), np.array([0.5, 0.0, 0.02])), block.template.points_m)
     camera = np.array([0.5, 0.0, 1.0])
     with pytest.raises(InvalidInputError, match="viewpoints"):
-        path.correspond(cloud)
+        path.engine.correspond(cloud)
     T_grasp = make_T(np.diag([1.0, -1.0, -1.0]), cloud.mean(axis=0))
     path.set_grasp(cloud, T_grasp, contacts_from_grasp(T_grasp, cloud), camera)
     for bad in (None, np.zeros((7, 3))):  # none, or not one per point

@@ -92,14 +92,6 @@ class GeometricPath:
         self.readout.reset()
         self.source, self.last, self.last_canonical = None, None, None
 
-    def correspond(
-        self,
-        cloud_world_m: FloatArray,
-        viewpoints_world_m: FloatArray | None = None,
-        colors_rgb: np.ndarray | None = None,
-    ) -> tuple[Correspondence, dict[str, float], int]:
-        """One frame's correspondence (see :meth:`CorrespondenceEngine.correspond`)."""
-        return self.engine.correspond(cloud_world_m, viewpoints_world_m, colors_rgb)
 
     def set_grasp(
         self,
@@ -111,7 +103,7 @@ class GeometricPath:
     ) -> Correspondence:
         """Anchor a grasp on its source frame (once per grasp). ``viewpoints_world_m`` (the camera of each point)
         and ``colors_rgb`` (each point's colour): as the checkpoint and the read-out need them."""
-        corr, _, _ = self.correspond(cloud_world_m, viewpoints_world_m, colors_rgb)
+        corr, _, _ = self.engine.correspond(cloud_world_m, viewpoints_world_m, colors_rgb)
         self.engine.T_world_norm = corr.T_world_norm
         self._R_world_norm_s = _rotation_of(corr.T_world_norm)
         self.readout.anchor(corr, T_world_grasp, contacts_world_m)
@@ -130,7 +122,7 @@ class GeometricPath:
             raise InvalidInputError("set_grasp() must anchor a grasp before update()")
         t0 = time.perf_counter()
         try:
-            corr, timing, n_vis = self.correspond(cloud_world_m, viewpoints_world_m, colors_rgb)
+            corr, timing, n_vis = self.engine.correspond(cloud_world_m, viewpoints_world_m, colors_rgb)
         except InvalidInputError as exc:
             return TransferResult(
                 False, str(exc), None, None, 0.0, float("inf"), 0, {"total": 1e3 * (time.perf_counter() - t0)}

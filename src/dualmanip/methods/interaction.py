@@ -40,7 +40,7 @@ from dualmanip.methods.adapter import Adapter, Lost, Proposal, carry_region
 from dualmanip.methods.back_off import back_off_steps
 from dualmanip.methods.holding import HoldMonitor
 from dualmanip.methods.perception import ObjectView, object_view, robot_geom_lut, scene_cloud
-from dualmanip.methods.placement import PlaceResult, look_steps, place_steps
+from dualmanip.methods.placement import Placement, PlaceResult, look_steps, place_steps
 from dualmanip.methods.semantic_job import SemanticResult, Snapshot, failed_job, initial_grasp, make_plan, snapshot
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
@@ -543,17 +543,8 @@ class InteractionMethod:
         """The shared placement (:func:`~dualmanip.methods.placement.place_steps`), watched for a loss."""
         assert self.result is not None
         passive = self.refined_passive or self.result.snapshot.passive
-        return (
-            yield from place_steps(
-                obs,
-                self.ctx.segmenter,
-                self.move_stage,
-                passive,
-                self.kin,
-                self.entry,
-                pick.q_cmd,
-                self.ctx.rates.control_dt_s,
-                latency=self.model,
-                monitor=HoldMonitor(self.ctx.segmenter, self.object_prompt),
-            )
+        how = Placement(
+            self.ctx.segmenter, self.move_stage, passive, self.kin, self.entry, self.ctx.rates.control_dt_s, self.model
         )
+        monitor = HoldMonitor(self.ctx.segmenter, self.object_prompt)
+        return (yield from place_steps(obs, how, pick.q_cmd, monitor=monitor))

@@ -159,24 +159,29 @@ class PlaceResult(NamedTuple):
     lost: bool = False
 
 
+@dataclass(frozen=True)
+class Placement:
+    """What a placement needs besides the observation: the shared segmenter, the move stage and its
+    grounded passive regions, the arm, the held object's catalogue entry, the control period (s) and how
+    local computation is charged."""
+
+    segmenter: Segmenter
+    stage: Stage
+    passive: tuple[Grounding, ...]
+    kin: ArmKinematics
+    entry: ObjectEntry
+    dt_s: float
+    latency: LatencyModel
+
+
 def place_steps(
-    obs: Observation,
-    segmenter: Segmenter,
-    stage: Stage,
-    passive: tuple[Grounding, ...],
-    kin: ArmKinematics,
-    entry: ObjectEntry,
-    q_cmd: FloatArray | None,
-    dt_s: float,
-    *,
-    latency: LatencyModel,
-    monitor: HoldMonitor | None = None,
+    obs: Observation, how: Placement, q_cmd: FloatArray | None, *, monitor: HoldMonitor | None = None
 ) -> Generator[RobotCommand | None, Observation, tuple[PlaceResult, Observation]]:
     """The placement every method shares, after a successful pick: settle, inspect the held part for a
-    precision stage, plan the release (local computation, charged by ``latency``; the arm held meanwhile)
-    and run the place primitive. Until the release, ``monitor`` watches that the object is still held.
-    Returns how it ended and the last observation."""
-    carry = _carry_steps(obs, segmenter, stage, passive, kin, entry, q_cmd, dt_s, latency)
+    precision stage, plan the release (local computation, charged by ``how.latency``; the arm held
+    meanwhile) and run the place primitive. Until the release, ``monitor`` watches that the object is still
+    held. Returns how it ended and the last observation."""
+    carry = _carry_steps(obs, how, q_cmd)
     try:
         failure, place, obs = yield from (watched(carry, monitor.check) if monitor else carry)
     except ObjectLost as lost:
@@ -185,25 +190,18 @@ def place_steps(
         return PlaceResult(failure), obs
     while not place.finished:  # release and retreat: the gripper opens on purpose now
         assert obs.proprio is not None
-        obs = yield place.step(obs.proprio, dt_s)
+        obs = yield place.step(obs.proprio, how.dt_s)
     if place.phase is not PlacePhase.DONE:
         return PlaceResult(f"place failed: {place.failure_reason}"), obs
     return PlaceResult(None), obs
 
 
 def _carry_steps(
-    obs: Observation,
-    segmenter: Segmenter,
-    stage: Stage,
-    passive: tuple[Grounding, ...],
-    kin: ArmKinematics,
-    entry: ObjectEntry,
-    q_cmd: FloatArray | None,
-    dt_s: float,
-    latency: LatencyModel,
+    obs: Observation, how: Placement, q_cmd: FloatArray | None
 ) -> Generator[RobotCommand | None, Observation, tuple[str | None, PlacePrimitive | None, Observation]]:
     """Everything up to the release: (failure, None, obs) when no release pose was found, else (None, the
     place primitive at its release, obs)."""
+    segmenter, stage, passive, kin, entry, dt_s = how.segmenter, how.stage, how.passive, how.kin, how.entry, how.dt_s
     hold = RobotCommand(q_cmd.copy(), 0.0) if q_cmd is not None else None
     for _ in range(int(0.3 / dt_s)):
         obs = yield hold
@@ -219,7 +217,7 @@ def _carry_steps(
             release = plan_release(obs, segmenter, stage, passive, kin, entry, views=views)
     except Exception as exc:  # a typed grounding/solver failure ends the episode with its reason
         return f"no release pose: {exc}", None, obs
-    t_ready = obs.time_s + latency.charge_s(meter)
+    t_ready = obs.time_s + how.latency.charge_s(meter)
     while obs.time_s < t_ready:
         obs = yield hold
     assert obs.proprio is not None

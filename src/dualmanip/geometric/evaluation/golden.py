@@ -39,7 +39,7 @@ def golden_input(ck: Checkpoint) -> np.ndarray:
 def run_golden(ck: Checkpoint) -> dict[str, np.ndarray]:
     cfg = TrackerConfig(correspondence=CorrespondenceConfig(preprocess=PreprocessConfig(n_points=512)))
     path = GeometricPath(ck, cfg, kind=object_kind(ck), seed=0)
-    corr, _, _ = path.correspond(golden_input(ck), CAMERA_M)
+    corr, _, _ = path.engine.correspond(golden_input(ck), CAMERA_M)
     T_world_tmpl = corr.T_world_norm @ np.linalg.inv(normalizer(ck.template))  # a similarity: not rigid
     return {"argmax": corr.A.argmax(axis=1), "T_world_tmpl": T_world_tmpl, "points": corr.points_m}
 

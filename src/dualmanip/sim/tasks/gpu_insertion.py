@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dualmanip.scene import Catalogue, ObjectEntry, Region
+from dualmanip.scene import Catalogue, ObjectEntry
 from dualmanip.sim.tasks.base import Layout, TaskState
 from dualmanip.sim.tasks.common import down_grasp_in_body, level_grasp, nearest_symmetric, pos_attr, quat_attr
 from dualmanip.sim.tasks.insertion import InsertionTask
@@ -67,10 +67,6 @@ def _mid_half(lo_hi: tuple[float, float]) -> tuple[float, float]:
     return (lo_hi[0] + lo_hi[1]) / 2, (lo_hi[1] - lo_hi[0]) / 2
 
 
-def _part(name: str, description: str, centre: tuple[float, float, float], half: tuple[float, float, float]) -> Region:
-    return Region(name, description, ("gpu",), (centre, half))
-
-
 @register_task
 class GpuInsertion(InsertionTask):
     name = "gpu-insertion"
@@ -95,15 +91,17 @@ class GpuInsertion(InsertionTask):
                     kind="rigid",
                     manipulable=True,
                     regions=(
-                        _part("top edge", "the card's top edge (grasp here)", (px, sy, 0.094), (hx, hy + 0.003, 0.011)),
-                        _part(
+                        self.part_region(
+                            "top edge", "the card's top edge (grasp here)", (px, sy, 0.094), (hx, hy + 0.003, 0.011)
+                        ),
+                        self.part_region(
                             "bracket",
                             "the steel rear bracket",
                             (GPU_BRACKET_X_M, -0.0178, 0.062),
                             (0.002, 0.021, 0.051),
                         ),
-                        _part("contacts edge", "the PCIe edge connector", (0, 0, TAB_H_M / 2), tab),
-                        _part(
+                        self.part_region("contacts edge", "the PCIe edge connector", (0, 0, TAB_H_M / 2), tab),
+                        self.part_region(
                             "cooler shroud",
                             "the cooler shroud and its fans",
                             (px, sy - 0.001, 0.059),

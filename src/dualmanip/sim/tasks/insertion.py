@@ -58,6 +58,12 @@ class InsertionTask(Task):
         return T_world_stand @ make_T(np.eye(3), np.array([0.0, 0.0, lift]))
 
     # -- catalogue ----------------------------------------------------------------------------------
+    def part_region(
+        self, name: str, description: str, centre: tuple[float, float, float], half: tuple[float, float, float]
+    ) -> Region:
+        """A named part of the part: its root body cut by a box (centre, half extents; the part's frame, m)."""
+        return Region(name, description, (self.part_body,), (centre, half))
+
     def stand_entry(self, name: str, aliases: tuple[str, ...], what: str, description: str) -> ObjectEntry:
         return ObjectEntry(
             name=name,

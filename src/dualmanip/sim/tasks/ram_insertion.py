@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dualmanip.scene import Catalogue, ObjectEntry, Region
+from dualmanip.scene import Catalogue, ObjectEntry
 from dualmanip.sim.tasks.base import Layout, TaskState
 from dualmanip.sim.tasks.common import down_grasp_in_body, level_grasp, nearest_symmetric, pos_attr, quat_attr
 from dualmanip.sim.tasks.insertion import InsertionTask
@@ -46,10 +46,6 @@ CHIP_M = 0.0016  # chip package on each side: 4.5 mm in all, so the gripper (emp
 # The stand: a foot plate and a DIMM-like groove a little looser than the real slot.
 STAND_SLOT = SlotSpec(RAM_LENGTH_M + 0.004, RAM_PCB_M + 0.0025, 0.008, 0.025, end_m=0.004, tower_m=0.018)
 INSERTION = Insertion("memory module", "ram", RAM_SLOT_BODY, "RAM slot", DIMM_SLOT, RAM_LENGTH_M, RAM_PCB_M, True)
-
-
-def _part(name: str, description: str, centre: tuple[float, float, float], half: tuple[float, float, float]) -> Region:
-    return Region(name, description, ("ram",), (centre, half))
 
 
 @register_task
@@ -76,14 +72,16 @@ class RamInsertion(InsertionTask):
                     kind="rigid",
                     manipulable=True,
                     regions=(
-                        _part("top edge", "the module's top edge (grasp here)", (0, 0, 0.027), (hl, 0.003, 0.0045)),
-                        _part(
+                        self.part_region(
+                            "top edge", "the module's top edge (grasp here)", (0, 0, 0.027), (hl, 0.003, 0.0045)
+                        ),
+                        self.part_region(
                             "contacts edge",
                             "the gold contacts that go into the slot",
                             (0, 0, 0.004),
                             (hl, 0.002, 0.0045),
                         ),
-                        _part("chips", "the black memory chips", (0, 0, 0.0175), (0.058, 0.003, 0.0056)),
+                        self.part_region("chips", "the black memory chips", (0, 0, 0.0175), (0.058, 0.003, 0.0056)),
                     ),
                     description="a green DDR4 memory module with black chips and gold contacts",
                 ),
