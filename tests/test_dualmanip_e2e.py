@@ -24,7 +24,7 @@ def test_dualmanip_completes_block_placement_static():
 
 def test_deadband_treats_small_moves_and_the_180_degree_twin_as_the_same_grasp(rng):
     from dualmanip.interaction.feasibility import symmetric_twin
-    from dualmanip.methods.interaction import within_deadband
+    from dualmanip.methods.rules import within_deadband
 
     T = down_grasp(0.5, 0.1, 0.05, 0.3)
     near = T.copy()
@@ -41,7 +41,7 @@ def test_deadband_treats_small_moves_and_the_180_degree_twin_as_the_same_grasp(r
 def test_unchanged_scene_check_accepts_an_occluded_subset_and_rejects_a_moved_object(rng):
     from scipy.spatial import cKDTree
 
-    from dualmanip.methods.interaction import unchanged_since
+    from dualmanip.methods.rules import unchanged_since
 
     ref = rng.uniform(-0.04, 0.04, (2000, 3)) + [0.5, 0.1, 0.03]
     tree = cKDTree(ref)

@@ -53,7 +53,8 @@ def test_the_object_seen_on_the_table_far_below_the_gripper_is_a_loss_and_held_i
 
 def test_watched_stops_a_generator_on_a_loss():
     def gen():
-        yield from range(10)
+        for i in range(10):  # noqa: UP028 (values are sent in: a range cannot take them)
+            yield i
         return "done"
 
     g = watched(gen(), lambda obs: "gone" if obs == 3 else None)

@@ -92,7 +92,6 @@ class GeometricPath:
         self.readout.reset()
         self.source, self.last, self.last_canonical = None, None, None
 
-
     def set_grasp(
         self,
         cloud_world_m: FloatArray,

@@ -27,21 +27,20 @@ Nothing the gate did not approve is ever pursued. Settings are :class:`Interacti
 from __future__ import annotations
 
 from collections.abc import Callable, Generator
-from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from dualmanip.errors import DualManipError
-from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityConfig
+from dualmanip.interaction.feasibility import FeasibilityChecker
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
-from dualmanip.methods.adapter import Adapter, Lost, Proposal, carry_region
+from dualmanip.methods.adapter import Adapter, Proposal, carry_region
 from dualmanip.methods.back_off import back_off_steps
 from dualmanip.methods.holding import HoldMonitor
 from dualmanip.methods.perception import ObjectView, object_view, robot_geom_lut, scene_cloud
 from dualmanip.methods.placement import Placement, PlaceResult, look_steps, place_steps
+from dualmanip.methods.rules import InteractionConfig
 from dualmanip.methods.semantic_job import SemanticResult, Snapshot, failed_job, initial_grasp, make_plan, snapshot
+from dualmanip.methods.tracking_jobs import BLIND, TrackingJobs, frame_time
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.pick import PickPhase, PickPrimitive
@@ -55,72 +54,7 @@ from dualmanip.types import FloatArray, Observation
 
 Gen = Generator[RobotCommand | None, Observation, None]
 _ADAPTING = (PickPhase.PREGRASP, PickPhase.APPROACH)
-_FAILED = "failed"  # payload of a delivered update that was lost or refused
-_BLIND = "blind"  # payload of an update on a frame that hardly shows the object
 OPEN_M = 0.14
-
-
-def _default_feasibility() -> FeasibilityConfig:
-    # A real depth cloud has a few stray points anywhere; ~10k-point scene clouds get a little more slack.
-    return FeasibilityConfig(collision_tolerance_points=12, contact_region_min_fraction=0.5)
-
-
-@dataclass(frozen=True)
-class InteractionConfig:
-    """The interaction module's settings (see the module docstring for where each acts)."""
-
-    planner: str = "embedded"
-    max_replans: int = 3
-    failures_to_replan: int = 8  # consecutive lost / refused updates before a semantic re-plan (0.8 s at 10 Hz)
-    region_radius_m: float = 0.01  # an observed point this close to the planned region is in the region
-    min_tcp_z_m: float = 0.022  # floor for adapted grasps: pads (38 mm long) 3 mm above the table top
-    min_tilt_deg: float = 5.0  # an adapted grasp's tilt below this is the tracker's noise (level_small_tilt)
-    backoff_m: float = 0.15  # rise this much (gripper open) before a re-plan looks at the scene
-    # The plan's grasp re-checked on the latest frame: "resegment" its grounded region there, or "carry"
-    # the planned region over unmoved (points within region_radius_m of it)
-    plan_region: Literal["resegment", "carry"] = "resegment"
-    # Fewer object points than this on a frame (the arm hides the object from the fixed camera, the wrist
-    # camera is inside its minimum range): the frame says nothing, the arm keeps to the last approved grasp
-    # and the frame does not count towards a re-plan. 0: off.
-    blind_points: int = 64
-    # The scene has not changed since the pursued grasp was last approved from a fresh adaptation when at
-    # least `unchanged_fraction` of this frame's object points lie within `unchanged_tol_m` of that frame's
-    # object cloud (an occluded view is a subset of it; a moved object is not): the pursued grasp is then
-    # re-checked on this frame without a new adaptation.
-    unchanged: bool = True
-    unchanged_tol_m: float = 0.008
-    unchanged_fraction: float = 0.9
-    # A proposal this close to the pursued grasp (TCP distance, rotation) is the adaptation's noise, not a
-    # change of the scene: the pursued grasp is kept (and re-checked on this frame). 0: off.
-    deadband_m: float = 0.012
-    deadband_deg: float = 12.0
-    feasibility: FeasibilityConfig = field(default_factory=_default_feasibility)
-
-
-def within_deadband(T_a: FloatArray, T_b: FloatArray, dist_m: float, angle_rad: float) -> bool:
-    """True when the two grasp poses (4, 4) are closer than ``dist_m`` and ``angle_rad`` apart, the 180°
-    twin about the approach axis counting as the same grasp (a parallel gripper is symmetric)."""
-    if np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]) >= dist_m:
-        return False
-    R = T_a[:3, :3].T @ T_b[:3, :3]
-    flip = np.diag([-1.0, -1.0, 1.0])  # 180° about the TCP's z (approach)
-    ang = [np.arccos(np.clip((np.trace(M) - 1) / 2, -1.0, 1.0)) for M in (R, flip @ R)]
-    return bool(min(ang) < angle_rad)
-
-
-def unchanged_since(ref_tree: cKDTree | None, points_m: FloatArray, tol_m: float, fraction: float) -> bool:
-    """True when at least ``fraction`` of this frame's object points (N, 3) lie within ``tol_m`` of the
-    reference frame's object cloud (``ref_tree``): the object has not moved since then. A view the arm now
-    partly occludes is a subset of the reference and still counts as unchanged; a moved object does not."""
-    if ref_tree is None or len(points_m) == 0:
-        return False
-    d, _ = ref_tree.query(points_m, distance_upper_bound=tol_m)
-    return bool(np.mean(np.isfinite(d)) >= fraction)
-
-
-def _frame_time(obs: Observation) -> float:
-    """Time (s) of the newest camera frame in ``obs`` (-1 without frames)."""
-    return max((f.time_s for f in obs.frames.values()), default=-1.0)
 
 
 class InteractionMethod:
@@ -168,7 +102,7 @@ class InteractionMethod:
         self.meter = WorkMeter()  # the work of the frame being adapted to (see _update)
         self._adapt_work: Work | None = None
         self._view: tuple[Observation, ObjectView] | None = None  # current_view()'s observation and view
-        self._ref_tree: cKDTree | None = None  # the object cloud of the last fresh approval (unchanged rule)
+        self.jobs = TrackingJobs(self)  # what the tracking worker does with a frame
         self._prev_width: float | None = None
         self.kin = ctx.kinematics
         self.checker = FeasibilityChecker(self.kin, self.config.feasibility)
@@ -298,10 +232,10 @@ class InteractionMethod:
     def _wait_semantic(
         self, obs: Observation, hold: RobotCommand | None
     ) -> Generator[RobotCommand | None, Observation, tuple[SemanticResult | None, Observation]]:
-        last_frame = _frame_time(obs)
+        last_frame = frame_time(obs)
         while True:
-            if _frame_time(obs) > last_frame:
-                last_frame = _frame_time(obs)
+            if frame_time(obs) > last_frame:
+                last_frame = frame_time(obs)
                 self.adapter.observe(obs)
             done = self.worker.poll(obs.time_s)
             if done:
@@ -313,89 +247,6 @@ class InteractionMethod:
                 self.ctx.timeline.mark("plan_ready", obs.time_s)
                 return r.value, obs
             obs = yield hold
-
-    def _check_plan(self, result: SemanticResult, obs: Observation) -> tuple[ApprovedGrasp | None, str]:
-        """The plan's grasp on the latest frame (the plan is a model call old), see ``plan_region``."""
-        if self.config.plan_region == "carry":
-            return self.approve(self.planned_proposal(obs), obs)
-        with self.meter.work("segmentation"):
-            latest = object_view(
-                obs.frames, self.ctx.segmenter, self.object_prompt, prompt_for(self.grasp_stage.active)
-            )
-        if len(latest.points_m) < 32:
-            latest = result.snapshot.view
-        approved, why = self.approve(
-            Proposal(result.verdict.T_world_grasp, latest.points_m, latest.in_region, 1.0), obs
-        )
-        self._ref_tree = cKDTree(latest.points_m) if approved is not None else None
-        return approved, why
-
-    def _update(
-        self, obs: Observation, meter: WorkMeter, T_pursued: FloatArray | None
-    ) -> tuple[ApprovedGrasp | str | None, bool, str]:
-        """One frame of the shared rules, the adaptation, feasibility and the gate (see the module
-        docstring), its work recorded in ``meter``. Returns the payload to deliver (an approval,
-        ``_FAILED``, ``_BLIND`` or None: nothing new), whether the adapter judged the frame (its time to
-        that verdict is an adaptation latency) and the outcome for the log."""
-        cfg, tracks = self.config, self.adapter.tracks_geometry
-        self.meter = meter
-        try:
-            if tracks and T_pursued is not None and (cfg.blind_points or cfg.unchanged):
-                view = self.current_view(obs)
-                if len(view.points_m) < cfg.blind_points:
-                    self._stats.geometric_updates += tracks
-                    self.last_verdict = (np.eye(4), None, False, f"object hardly visible ({len(view.points_m)} points)")
-                    return _BLIND, False, "blind"
-                if cfg.unchanged:
-                    with meter.work("recheck.unchanged"):
-                        same = unchanged_since(
-                            self._ref_tree, view.points_m, cfg.unchanged_tol_m, cfg.unchanged_fraction
-                        )
-                    if same:
-                        self._stats.geometric_updates += tracks
-                        recheck = Proposal(np.array(T_pursued, float), view.points_m, np.ones(len(view.points_m), bool))
-                        return self._verdict(recheck, obs, fresh=False, judged=False, prefix="unchanged, ")
-            with meter.work(f"{self.adapter.work_prefix}.adapt") as w:
-                self._adapt_work = w
-                a = self.adapter.adapt(obs, T_pursued)
-                self._adapt_work = None
-            if a is None:
-                return None, False, "nothing to update"
-            self._stats.geometric_updates += tracks
-            if isinstance(a, Lost):
-                self._stats.rejected_grasps += 1
-                return _FAILED, tracks, f"lost: {a.reason}"
-            if tracks and a.T_world_grasp[2, 3] < cfg.min_tcp_z_m:
-                T = a.T_world_grasp.copy()
-                T[2, 3] = cfg.min_tcp_z_m
-                a = a._replace(T_world_grasp=T)
-            fresh = True
-            deadband = np.deg2rad(cfg.deadband_deg)
-            if (
-                tracks
-                and cfg.deadband_m > 0
-                and T_pursued is not None
-                and within_deadband(a.T_world_grasp, T_pursued, cfg.deadband_m, deadband)
-            ):
-                # The scene has not changed beyond the adaptation's noise: re-check the pursued grasp itself
-                # on this frame (collision, reachability, object between the pads). Its region verdict and
-                # confidence are those it was approved with.
-                n = len(a.object_points_m)
-                a, fresh = Proposal(np.array(T_pursued, float), a.object_points_m, np.ones(n, bool)), False
-            return self._verdict(a, obs, fresh=fresh, judged=tracks, prefix="")
-        finally:
-            self.meter = WorkMeter(self.entry.name)
-
-    def _verdict(
-        self, p: Proposal, obs: Observation, *, fresh: bool, judged: bool, prefix: str
-    ) -> tuple[ApprovedGrasp | str | None, bool, str]:
-        approved, why = self.approve(p, obs)
-        if approved is None:
-            self._stats.rejected_grasps += 1
-            return _FAILED, judged, f"{prefix}refused: {why}"
-        if fresh and self.config.unchanged:
-            self._ref_tree = cKDTree(p.object_points_m)  # a fresh adaptation was approved on this frame
-        return approved, judged, f"{prefix}approved"
 
     def _finger_speed(self, obs: Observation) -> float:
         w = obs.proprio.gripper_width_m if obs.proprio else 0.0
@@ -441,7 +292,7 @@ class InteractionMethod:
             self.pursuing = None  # held until the plan's re-check on the latest frame is delivered
             hold_cmd = RobotCommand(obs.proprio.q_rad.copy(), OPEN_M)
             worker: OccupancyWorker[ApprovedGrasp | str | None] = OccupancyWorker()
-            self._start_plan_check(worker, result, obs)
+            self.jobs.plan_check(worker, result, obs)
             failures = 0
             replan = False
             while not pick.finished:
@@ -456,12 +307,12 @@ class InteractionMethod:
                     cmd = hold_cmd
                 obs = yield cmd
                 assert obs.proprio is not None
-                frame_t = _frame_time(obs)
+                frame_t = frame_time(obs)
                 for when in ("before", "after"):  # a result due now frees the worker for this frame
                     if when == "after" and pick.phase in _ADAPTING and worker.wants(frame_t):
-                        self._start(worker, obs, frame_t, None if self.pursuing is None else pick.T_world_grasp)
+                        self.jobs.start(worker, obs, frame_t, None if self.pursuing is None else pick.T_world_grasp)
                     job = worker.poll(obs.time_s)
-                    if job is None or job.payload is None or job.payload == _BLIND:
+                    if job is None or job.payload is None or job.payload == BLIND:
                         continue  # nothing new, or no information: keep going to the last approved grasp
                     if isinstance(job.payload, ApprovedGrasp):
                         failures = 0
@@ -500,42 +351,6 @@ class InteractionMethod:
             self.event(obs.time_s, f"replanning: {why}")
             # Back off first, so the re-plan sees the object from where the first plan did.
             result, obs = yield from self._back_off_and_replan(obs, pick.q_cmd)
-
-    def _start_plan_check(
-        self, worker: OccupancyWorker[ApprovedGrasp | str | None], result: SemanticResult, obs: Observation
-    ) -> None:
-        """The tracking worker's first job on a plan: the adapter anchors on it (once per grasp) and the
-        plan's grasp is re-checked on the latest frame; its approval reaches the robot at start + charge."""
-        frame_t = _frame_time(obs)
-        meter = WorkMeter(self.entry.name)
-        self.meter = meter
-        try:
-            with meter.work(f"{self.adapter.work_prefix}.anchor"):
-                self.adapter.begin(result, obs)
-            approved, why = self._check_plan(result, obs)
-        finally:
-            self.meter = WorkMeter(self.entry.name)
-        if approved is None:
-            self.event(obs.time_s, f"initial grasp rejected on the latest scene: {why}")
-        job = worker.start(approved, frame_s=frame_t, start_s=obs.time_s, latency_s=self.model.charge_s(meter))
-        outcome = "plan: approved" if approved is not None else f"plan: refused: {why}"
-        self.adaptations.append(AdaptationRecord(job.frame_s, job.start_s, job.ready_s, None, outcome))
-
-    def _start(
-        self,
-        worker: OccupancyWorker[ApprovedGrasp | str | None],
-        obs: Observation,
-        frame_t: float,
-        T: FloatArray | None,
-    ) -> None:
-        """The tracking worker takes this frame: run the update now, deliver it at start + its charge."""
-        meter = WorkMeter(self.entry.name)
-        payload, judged, outcome = self._update(obs, meter, T)
-        job = worker.start(payload, frame_s=frame_t, start_s=obs.time_s, latency_s=self.model.charge_s(meter))
-        lat = (job.start_s - frame_t + self.model.charge_s(meter.until_proposal())) if judged else None
-        self.adaptations.append(AdaptationRecord(job.frame_s, job.start_s, job.ready_s, lat, outcome))
-        if lat is not None:
-            self._stats.adaptation_latency_s.append(lat)
 
     def _place(
         self, obs: Observation, pick: PickPrimitive

@@ -10,7 +10,8 @@ from collections.abc import Callable
 
 from dualmanip.errors import ConfigError, UnknownNameError
 from dualmanip.methods.adapter import Adapter
-from dualmanip.methods.interaction import InteractionConfig, InteractionMethod
+from dualmanip.methods.interaction import InteractionMethod
+from dualmanip.methods.rules import InteractionConfig
 from dualmanip.runtime.method import Method
 
 # One interaction module for every method: the same settings. Open loop alone never re-plans (a re-plan
