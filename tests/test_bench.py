@@ -45,6 +45,8 @@ def _row(task="block-placement", setting="static", method="dualmanip", seed=0, s
         [],
         {},
         {"mode": "measured"},
+        {},
+        "",
         "abc",
         "now",
     )

@@ -207,6 +207,7 @@ def _register_commands() -> None:
     bench.register_change_report(app)
     geometric.register(app)
     runtime.register(app)
+    runtime.register_config(app)
     semantic.register(app)
 
 

@@ -25,14 +25,20 @@ def run_spec(spec: EpisodeSpec, git_rev: str = "unknown") -> EpisodeRow:
     """One episode from its spec, in a fresh environment and a fresh method; never raises on a method's or
     task's failure (the row says what went wrong)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from dataclasses import replace
+
+    from dualmanip.config import RunConfig, digest, to_dict
     from dualmanip.methods.registry import get_method
     from dualmanip.runtime.episode import run_episode
-    from dualmanip.sim.env import EnvConfig, TaskEnv
+    from dualmanip.sim.env import TaskEnv
 
     env = None
+    cfg = spec.config or RunConfig()
     try:
-        env = TaskEnv(spec.task, spec.setting, EnvConfig(max_episode_s=spec.max_episode_s))
-        r = run_episode(env, get_method(spec.method, interaction=spec.interaction), spec.seed, latency=spec.latency)
+        env_cfg = cfg.env if spec.max_episode_s is None else replace(cfg.env, max_episode_s=spec.max_episode_s)
+        env = TaskEnv(spec.task, spec.setting, env_cfg)
+        method = get_method(spec.method, interaction=spec.interaction, config=cfg)
+        r = run_episode(env, method, spec.seed, latency=spec.latency)
         return _row(
             spec,
             git_rev,
@@ -51,6 +57,8 @@ def run_spec(spec: EpisodeSpec, git_rev: str = "unknown") -> EpisodeRow:
             adaptations=r.adaptations,
             timeline=r.timeline,
             latency=r.latency,
+            config=to_dict(cfg),
+            config_hash=digest(cfg),
         )
     except Exception as exc:  # recorded as a failure with its reason; the run goes on
         return crashed_row(spec, f"{type(exc).__name__}: {exc}", git_rev)
@@ -90,6 +98,8 @@ def crashed_row(spec: EpisodeSpec, why: str, git_rev: str) -> EpisodeRow:
         adaptations=[],
         timeline={},
         latency=spec.latency.describe(),
+        config={},
+        config_hash="",
     )
 
 

@@ -14,9 +14,13 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 from dualmanip.errors import ConfigError, UnknownNameError
 from dualmanip.runtime.method import LatencyPolicy
+
+if TYPE_CHECKING:
+    from dualmanip.config import RunConfig
 from dualmanip.sim.tasks.base import SETTINGS
 
 STATIC_METHODS = ("rekep", "omnimanip", "clea", "dualmanip")
@@ -37,6 +41,7 @@ class EpisodeSpec:
     max_episode_s: float | None = None
     latency: LatencyPolicy = field(default_factory=LatencyPolicy, compare=False)
     interaction: str = field(default="shared", compare=False)  # the methods' interaction-module preset
+    config: RunConfig | None = field(default=None, compare=False)  # None: every setting at its default
 
     @property
     def key(self) -> tuple[str, str, str, int]:
@@ -118,12 +123,13 @@ def episodes(
     max_episode_s: float | None = None,
     latency: LatencyPolicy = LatencyPolicy(),
     interaction: str = "shared",
+    config: RunConfig | None = None,
 ) -> list[EpisodeSpec]:
     if trials < 1:
         raise ConfigError(f"--trials must be at least 1, got {trials}")
     cells = list(cells)
     return [
-        EpisodeSpec(t, s, m, seed_offset + i, max_episode_s, latency, interaction)
+        EpisodeSpec(t, s, m, seed_offset + i, max_episode_s, latency, interaction, config)
         for i in range(trials)
         for (t, s, m) in cells
     ]  # trial-major: an interrupted run has a few trials of every cell rather than every trial of a few

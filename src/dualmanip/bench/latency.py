@@ -19,6 +19,7 @@ from __future__ import annotations
 import platform
 from collections import defaultdict
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from dualmanip.bench.grid import EpisodeSpec
 from dualmanip.errors import ConfigError
 from dualmanip.runtime.latency import LatencyProfile, WorkItem, collect_work
 from dualmanip.runtime.method import LatencyPolicy
+
+if TYPE_CHECKING:
+    from dualmanip.config import RunConfig
 
 SIDE_BY_SIDE = ("dualmanip", "rekep", "omnimanip", "clea", "clea-qwen")
 PROFILE_METHODS = ("dualmanip", "rekep", "omnimanip", "clea", "open-loop")  # clea-qwen does clea's work
@@ -47,6 +51,7 @@ def side_by_side(
     updates: int = 20,
     *,
     latency: LatencyPolicy = LatencyPolicy(),
+    config: RunConfig | None = None,
     on_episode: Callable[[str, str, int], object] | None = None,
 ) -> tuple[dict[str, object], list[WorkItem]]:
     """The side-by-side report and every piece of work done. ``setting`` None: each task's grid settings
@@ -69,7 +74,7 @@ def side_by_side(
                     if on_episode is not None:
                         on_episode(m, f"{task} {sett}", seed)
                     with collect_work() as items:
-                        row = run_spec(EpisodeSpec(task, sett, m, seed, latency=latency))
+                        row = run_spec(EpisodeSpec(task, sett, m, seed, latency=latency, config=config))
                     if row.crashed:
                         raise ConfigError(f"{m}'s episode ({task}, {sett}, seed {seed}) crashed: {row.reason}")
                     work += items

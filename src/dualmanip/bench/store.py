@@ -19,7 +19,8 @@ from pathlib import Path
 
 from dualmanip.errors import ConfigError, DualManipError
 
-SCHEMA = "dualmanip-bench/2"
+SCHEMA = "dualmanip-bench/3"
+READABLE = ("dualmanip-bench/2", SCHEMA)  # schema 2 rows read with no config
 
 
 class StoreError(DualManipError):
@@ -46,10 +47,12 @@ _COLUMNS = (
     ("adaptations", "TEXT NOT NULL"),  # JSON list of {frame_s, start_s, ready_s, latency_s, outcome}
     ("timeline", "TEXT NOT NULL"),  # JSON object: plan_ready_s, first_grasp_approved_s, … (None: never)
     ("latency", "TEXT NOT NULL"),  # JSON object: how computation was charged (mode, profile digest)
+    ("config", "TEXT NOT NULL"),  # JSON object: the resolved RunConfig the episode ran under
+    ("config_hash", "TEXT NOT NULL"),  # its digest
     ("git_rev", "TEXT NOT NULL"),
     ("finished_at", "TEXT NOT NULL"),
 )
-_JSON = {"adaptation_latency_s", "perturbation_events", "notes", "adaptations", "timeline", "latency"}
+_JSON = {"adaptation_latency_s", "perturbation_events", "notes", "adaptations", "timeline", "latency", "config"}
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,8 @@ class EpisodeRow:
     adaptations: list[dict[str, object]]
     timeline: dict[str, float | None]
     latency: dict[str, object]
+    config: dict[str, object]
+    config_hash: str
     git_rev: str
     finished_at: str
 
@@ -161,11 +166,7 @@ class ResultStore:
         names = [n for n, _ in _COLUMNS]
         out = []
         for r in self._db.execute(f"SELECT {', '.join(names)} FROM episodes ORDER BY task, setting, method, seed"):
-            d = dict(zip(names, r, strict=True))
-            for n in _JSON:
-                d[n] = json.loads(d[n])
-            d["success"], d["crashed"] = bool(d["success"]), bool(d["crashed"])
-            out.append(EpisodeRow(**d))
+            out.append(_row_of(dict(zip(names, r, strict=True))))
         return out
 
     def __iter__(self) -> Iterator[EpisodeRow]:
@@ -176,24 +177,36 @@ class ResultStore:
 
 
 def read_store(path: Path) -> tuple[dict[str, object], list[EpisodeRow]]:
-    """A store's run configuration and rows, read-only, whatever configuration it was made under."""
+    """A store's run configuration and rows, read-only, whatever configuration it was made under (and from
+    an older schema: its rows carry no config)."""
     path = Path(path)
     if not path.is_file():
         raise StoreError(f"no benchmark store at {path}")
     try:
         db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
         meta = dict(db.execute("SELECT key, value FROM meta").fetchall())
+        if meta.get("schema") not in READABLE:
+            raise StoreError(
+                f"{path} has schema {meta.get('schema', 'none')!r}, this version reads {', '.join(READABLE)}"
+            )
+        have = [r[1] for r in db.execute("PRAGMA table_info(episodes)")]
+        names = [n for n, _ in _COLUMNS if n in have]
+        raw = db.execute(f"SELECT {', '.join(names)} FROM episodes ORDER BY task, setting, method, seed").fetchall()
         db.close()
     except sqlite3.DatabaseError as exc:
         raise StoreError(f"{path} is not a benchmark store ({exc})") from exc
-    if meta.get("schema") != SCHEMA:
-        raise StoreError(f"{path} has schema {meta.get('schema', 'none')!r}, this version reads {SCHEMA!r}")
-    config = json.loads(meta["run_config"])
-    store = ResultStore(path, config)
-    try:
-        return config, store.rows()
-    finally:
-        store.close()
+    rows = []
+    for r in raw:
+        d: dict[str, object] = {"config": "{}", "config_hash": "", **dict(zip(names, r, strict=True))}
+        rows.append(_row_of(d))
+    return json.loads(meta["run_config"]), rows
+
+
+def _row_of(d: dict[str, object]) -> EpisodeRow:
+    for n in _JSON:
+        d[n] = json.loads(str(d[n]))
+    d["success"], d["crashed"] = bool(d["success"]), bool(d["crashed"])
+    return EpisodeRow(**d)  # type: ignore[arg-type]
 
 
 def check_writable(path: Path) -> None:

@@ -9,7 +9,14 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from dualmanip.commands.runtime import INTERACTION_HELP, LATENCY_HELP, PROFILE_HELP, check_interaction
+from dualmanip.commands.runtime import (
+    CONFIG_HELP,
+    INTERACTION_HELP,
+    LATENCY_HELP,
+    OVERRIDES,
+    PROFILE_HELP,
+    check_interaction,
+)
 
 console = Console()
 DEFAULT_DIR = Path("outputs/bench")
@@ -43,8 +50,9 @@ def report(rows: list, out: Path) -> list[Path]:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command()
+    @app.command(context_settings=OVERRIDES)
     def bench(
+        ctx: typer.Context,
         trials: int = typer.Option(15, min=1, help="Trials per cell (seeds seed-offset … seed-offset+trials-1)."),
         quick: bool = typer.Option(False, "--quick", help="A few cells, one trial, its own store: a smoke run."),
         task: list[str] = typer.Option([], "--task", "-t", help="Only these tasks (repeatable)."),
@@ -62,12 +70,18 @@ def register(app: typer.Typer) -> None:
         latency: str = typer.Option("measured", "--latency", help=LATENCY_HELP),
         latency_profile: Path | None = typer.Option(None, "--latency-profile", help=PROFILE_HELP),
         interaction: str = typer.Option("shared", "--interaction", help=INTERACTION_HELP),
+        config_file: Path | None = typer.Option(None, "--config", help=CONFIG_HELP),
+        mix_configs: bool = typer.Option(
+            False, "--mix-configs", help="Let the store take rows of another configuration (each row keeps its own)."
+        ),
     ) -> None:
-        """Run the benchmark grid (resuming a stopped run), then write Tables I–III and the plots."""
+        """Run the benchmark grid (resuming a stopped run), then write Tables I–III and the plots. Any config
+        field can be overridden after the options (`--dualmanip.tracker.readout.name rigid`)."""
         from dualmanip.bench.executor import run_local, run_ray
         from dualmanip.bench.grid import QUICK_CELLS, episodes, paper_cells
         from dualmanip.bench.store import ResultStore, check_writable
-        from dualmanip.commands.runtime import latency_policy
+        from dualmanip.commands.runtime import latency_policy, run_config
+        from dualmanip.config import digest
 
         if quick:
             cells, trials = QUICK_CELLS, 1
@@ -78,16 +92,23 @@ def register(app: typer.Typer) -> None:
         check_writable(store)
         policy = latency_policy(latency, latency_profile)
         check_interaction(interaction)
+        cfg = run_config(ctx, config_file)
         specs = episodes(
-            cells, trials, seed_offset=seed_offset, max_episode_s=max_episode_s, latency=policy, interaction=interaction
+            cells,
+            trials,
+            seed_offset=seed_offset,
+            max_episode_s=max_episode_s,
+            latency=policy,
+            interaction=interaction,
+            config=cfg,
         )
-        run_config = {
+        store_config = {
             "max_episode_s": max_episode_s,
             "latency": policy.describe(),
-            "env": "EnvConfig()",
             "interaction": interaction,
+            "config": "mixed" if mix_configs else digest(cfg),
         }
-        db = ResultStore(store, run_config)
+        db = ResultStore(store, store_config)
         wanted = {s.key for s in specs}
         done = db.keys() & wanted
         pending = [s for s in specs if s.key not in done]

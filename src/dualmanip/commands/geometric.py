@@ -4,14 +4,25 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from dualmanip.commands.runtime import LATENCY_HELP, PROFILE_HELP
+from dualmanip.commands.runtime import CONFIG_HELP, LATENCY_HELP, OVERRIDES, PROFILE_HELP
+
+if TYPE_CHECKING:
+    from dualmanip.geometric.tracker import TrackerConfig
 
 console = Console()
+
+
+def tracker_config(ctx: typer.Context, file: Path | None) -> TrackerConfig:
+    """The geometric path's config: defaults, then a file's and the command line's overrides."""
+    from dualmanip.config import TrackerConfig, resolve
+
+    return resolve(TrackerConfig, list(ctx.args), file=file)
 
 
 def _task_for_object(name: str) -> str:
@@ -84,8 +95,9 @@ def register(app: typer.Typer) -> None:
             f"wrote {path} (step {ck.step}; canonical error {ck.metrics.get('canon_err_mm', float('nan')):.1f} mm on the last batch)"
         )
 
-    @app.command("corr-eval")
+    @app.command("corr-eval", context_settings=OVERRIDES)
     def corr_eval(
+        ctx: typer.Context,
         object: str = typer.Option(..., "--object", "-o"),
         setting: str = typer.Option("single-change", "--setting", "-s"),
         seeds: int = typer.Option(5, min=1, help="Episodes: seeds seed-offset … seed-offset+N-1."),
@@ -101,8 +113,11 @@ def register(app: typer.Typer) -> None:
             help="Also score these contact read-outs on the same frames: rigid | part-rigid | deform | affinity | canonical.",
         ),
         json_out: bool = typer.Option(False, "--json"),
+        config_file: Path | None = typer.Option(None, "--config", help=CONFIG_HELP),
     ) -> None:
-        """Contact-transfer error vs exact ground truth: the network, rigid ICP and non-rigid CPD."""
+        """Contact-transfer error vs exact ground truth: the network, rigid ICP and non-rigid CPD. The geometric
+        path's config can be overridden after the options (`--correspondence.iterations 15`, see
+        `dualmanip config --tracker`)."""
         from dualmanip.geometric.checkpoint import default_path, load_checkpoint
         from dualmanip.geometric.evaluation.evaluate import evaluate
         from dualmanip.geometric.training.dataset import object_of_task
@@ -131,14 +146,16 @@ def register(app: typer.Typer) -> None:
                 baselines=not no_baselines,
                 sinkhorn=sinkhorn,
                 transfers=tuple(transfer),
+                tracker=tracker_config(ctx, config_file),
             )
         if json_out:
             print(json.dumps(report, indent=2))
         else:
             console.print(report)
 
-    @app.command()
+    @app.command(context_settings=OVERRIDES)
     def latency(
+        ctx: typer.Context,
         object: str = typer.Option("soft_snake", "--object", "-o"),
         setting: str | None = typer.Option(
             None, "--setting", "-s", help="Default: continuous (per stage), single-change (with --methods)."
@@ -166,6 +183,7 @@ def register(app: typer.Typer) -> None:
             help="With --methods: write the latency profile of the work done (default tasks: all six).",
         ),
         json_out: bool = typer.Option(False, "--json"),
+        config_file: Path | None = typer.Option(None, "--config", help=CONFIG_HELP),
     ) -> None:
         """Adaptation latency: the geometric path per stage (default), or every method side by side (--methods)."""
         from dualmanip.geometric.checkpoint import default_path, load_checkpoint
@@ -176,7 +194,7 @@ def register(app: typer.Typer) -> None:
             from dualmanip.bench.grid import PAPER_ORDER
             from dualmanip.bench.latency import PROFILE_METHODS, SIDE_BY_SIDE, profile_from, render, side_by_side
             from dualmanip.bench.store import git_revision
-            from dualmanip.commands.runtime import latency_policy
+            from dualmanip.commands.runtime import latency_policy, run_config
             from dualmanip.errors import ConfigError, UnknownNameError
             from dualmanip.methods.registry import METHODS
             from dualmanip.sim.tasks.registry import check_setting, get_task
@@ -203,6 +221,7 @@ def register(app: typer.Typer) -> None:
                     seeds,
                     updates,
                     latency=policy,
+                    config=run_config(ctx, config_file),
                     on_episode=lambda m, t, s: st.update(f"timing {m} on {t}, seed {s} …"),
                 )
             if save_profile:

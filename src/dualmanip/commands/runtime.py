@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import typer
@@ -11,6 +12,9 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from dualmanip.runtime.method import LatencyPolicy
+
+if TYPE_CHECKING:
+    from dualmanip.config import RunConfig
 
 console = Console()
 DEFAULT_OUT = Path("outputs")
@@ -23,6 +27,17 @@ def latency_policy(mode: str, profile: Path | None) -> LatencyPolicy:
     policy = LatencyPolicy(mode=check_mode(mode), profile_path=str(profile) if profile else None)
     policy.model  # noqa: B018 (loads and validates the profile: a bad file is a one-line error here)
     return policy
+
+
+OVERRIDES = {"allow_extra_args": True, "ignore_unknown_options": True}  # `--PATH VALUE` config overrides
+CONFIG_HELP = "YAML/JSON file of config overrides (then any `--PATH VALUE` after the options; see `dualmanip config`)."
+
+
+def run_config(ctx: typer.Context, file: Path | None) -> RunConfig:
+    """The run's settings: the defaults, the file's overrides, then the command line's (``ctx.args``)."""
+    from dualmanip.config import RunConfig, resolve
+
+    return resolve(RunConfig, list(ctx.args), file=file)
 
 
 LATENCY_HELP = "How local computation is charged: measured (wall time) | modelled (the latency profile)."
@@ -52,17 +67,19 @@ def run_one(
     show_progress: bool = True,
     latency: LatencyPolicy | None = None,
     interaction: str = "shared",
+    config: RunConfig | None = None,
 ) -> tuple[dict[str, object], list[Path]]:
     from dualmanip.geometry import transform_points
     from dualmanip.methods.registry import get_method
     from dualmanip.runtime.episode import run_episode
-    from dualmanip.sim.env import EnvConfig, TaskEnv
+    from dualmanip.sim.env import TaskEnv
     from dualmanip.sim.tasks.registry import check_setting, get_task
 
     t = get_task(task)
     check_setting(setting)
-    method = get_method(method_name, interaction=check_interaction(interaction))
-    env = TaskEnv(t, setting, EnvConfig())
+    cfg = config or RunConfig()
+    method = get_method(method_name, interaction=check_interaction(interaction), config=cfg)
+    env = TaskEnv(t, setting, cfg.env)
     rec = None
     if record:
         from dualmanip.viz.recording import EpisodeRecorder
@@ -130,8 +147,9 @@ def _summary(r: dict[str, object]) -> str:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command()
+    @app.command(context_settings=OVERRIDES)
     def run(
+        ctx: typer.Context,
         task: str = typer.Option(..., "--task", "-t"),
         setting: str = typer.Option("static", "--setting", "-s"),
         method: str = typer.Option("dualmanip", "--method", "-m"),
@@ -142,8 +160,10 @@ def register(app: typer.Typer) -> None:
         latency: str = typer.Option("measured", "--latency", help=LATENCY_HELP),
         latency_profile: Path | None = typer.Option(None, "--latency-profile", help=PROFILE_HELP),
         interaction: str = typer.Option("shared", "--interaction", help=INTERACTION_HELP),
+        config_file: Path | None = typer.Option(None, "--config", help=CONFIG_HELP),
     ) -> None:
         """Run one episode and print success, reason, geometric updates, replans and adaptation latency."""
+        cfg = run_config(ctx, config_file)
         policy = latency_policy(latency, latency_profile)
         result, files = run_one(
             task,
@@ -155,6 +175,7 @@ def register(app: typer.Typer) -> None:
             show_progress=not json_out,
             latency=policy,
             interaction=interaction,
+            config=cfg,
         )
         if json_out:
             print(json.dumps({**result, "files": [str(f) for f in files]}, indent=2))
@@ -165,17 +186,20 @@ def register(app: typer.Typer) -> None:
         if not result["success"]:
             raise typer.Exit(1)
 
-    @app.command()
+    @app.command(context_settings=OVERRIDES)
     def demo(
+        ctx: typer.Context,
         out: Path = typer.Option(DEFAULT_OUT),
         seed: int = typer.Option(0),
         latency: str = typer.Option("measured", "--latency", help=LATENCY_HELP),
         latency_profile: Path | None = typer.Option(None, "--latency-profile", help=PROFILE_HELP),
+        config_file: Path | None = typer.Option(None, "--config", help=CONFIG_HELP),
     ) -> None:
         """DualManip on snake-placement under continuous change (embedded defaults), recorded."""
+        cfg = run_config(ctx, config_file)
         policy = latency_policy(latency, latency_profile)
         result, files = run_one(
-            "snake-placement", "continuous", "dualmanip", seed, record=True, out=out, latency=policy
+            "snake-placement", "continuous", "dualmanip", seed, record=True, out=out, latency=policy, config=cfg
         )
         console.print(_summary(result))
         for f in files:
@@ -183,3 +207,19 @@ def register(app: typer.Typer) -> None:
         rrd = [f for f in files if f.suffix == ".rrd"]
         if rrd:
             console.print(f"Open the recording with: .venv/bin/rerun {rrd[0]}   (the video plays anywhere)")
+
+
+def register_config(app: typer.Typer) -> None:
+    @app.command(context_settings=OVERRIDES)
+    def config(
+        ctx: typer.Context,
+        config_file: Path | None = typer.Option(None, "--config", help=CONFIG_HELP),
+        tracker: bool = typer.Option(False, "--tracker", help="The geometric path's config (corr-eval, latency)."),
+    ) -> None:
+        """Print the resolved configuration (defaults, then a file's and the command line's overrides) as JSON
+        with its digest. Any field is an override: `--dualmanip.tracker.readout.name rigid`."""
+        from dualmanip.config import RunConfig, TrackerConfig, digest, resolve, to_dict
+
+        kind = TrackerConfig if tracker else RunConfig
+        cfg = resolve(kind, list(ctx.args), file=config_file)
+        print(json.dumps({"digest": digest(cfg), "config": to_dict(cfg)}, indent=2))

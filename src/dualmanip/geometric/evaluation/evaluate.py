@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.checkpoint import Checkpoint
-from dualmanip.geometric.tracker import GeometricPath, TransferResult
+from dualmanip.geometric.tracker import GeometricPath, TrackerConfig, TransferResult
 from dualmanip.geometric.transfer import contact_indices_from_grasp
 from dualmanip.geometry import transform_points
 from dualmanip.sim.cameras import CameraRig
@@ -216,16 +216,15 @@ def evaluate(
     baselines: bool = True,
     sinkhorn: str = "dustbin",
     transfers: tuple[str, ...] = (),
+    tracker: TrackerConfig | None = None,
 ) -> dict[str, object]:
     """Errors of the network with the tracker's default read-out ("network") and, on the same frames, with
     each read-out in ``transfers`` ("network[NAME]"), rigid ICP ("icp") and non-rigid CPD ("cpd")."""
     from dataclasses import replace
 
-    from dualmanip.geometric.correspondence import CorrespondenceConfig
     from dualmanip.geometric.evaluation import object_kind
     from dualmanip.geometric.evaluation.references import REFERENCES, CanonicalReadOut, reference_read_out
     from dualmanip.geometric.readout import ReadOutConfig
-    from dualmanip.geometric.tracker import TrackerConfig
 
     seqs = make_sequences(task, setting, seeds)
     if not seqs:
@@ -234,8 +233,8 @@ def evaluate(
             "grasp's pads close on no part of the object's surface in the first frame of each"
         )
     kind = object_kind(ck)
-    engine = CorrespondenceConfig(sinkhorn=sinkhorn)  # type: ignore[arg-type]
-    cfg = TrackerConfig(correspondence=engine)
+    base = tracker or TrackerConfig()
+    cfg = replace(base, correspondence=replace(base.correspondence, sinkhorn=sinkhorn))  # type: ignore[arg-type]
 
     def make(readout: str = "auto", *, reference: str | None = None) -> GeometricPath:
         if reference is not None:

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import torch
 from pykdtree.kdtree import KDTree
 
 from dualmanip.geometric.checkpoint import Checkpoint
-from dualmanip.geometric.correspondence import CorrespondenceConfig
 from dualmanip.geometric.evaluation import object_kind
 from dualmanip.geometric.evaluation.evaluate import make_sequences
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
@@ -50,12 +50,21 @@ STAGES = ("preprocess", "normalise", "encoder", "sinkhorn", "rigid", "transfer",
 
 
 def measure(
-    ck: Checkpoint, task: str, setting: str = "continuous", *, updates: int = 20, seed: int = 2000, threads: int = 2
+    ck: Checkpoint,
+    task: str,
+    setting: str = "continuous",
+    *,
+    updates: int = 20,
+    seed: int = 2000,
+    threads: int = 2,
+    tracker: TrackerConfig | None = None,
 ) -> dict[str, object]:
     seqs = [s for s in make_sequences(task, setting, range(seed, seed + 3)) if s.targets]
     if not seqs:
         raise RuntimeError(f"no visible frames of {task}'s object to time")
-    path = GeometricPath(ck, TrackerConfig(correspondence=CorrespondenceConfig(threads=threads)), kind=object_kind(ck))
+    base = tracker or TrackerConfig()
+    cfg = replace(base, correspondence=replace(base.correspondence, threads=threads))
+    path = GeometricPath(ck, cfg, kind=object_kind(ck))
     timings: dict[str, list[float]] = {k: [] for k in STAGES}
     wall: list[float] = []
     reference: list[float] = []  # the reference workload's wall time just before each timed update
