@@ -414,7 +414,8 @@ def test_corr_eval_scores_a_picked_observed_point_denoised_and_any_other_predict
     """corr-eval's scoring rule: a prediction that is an observed (noisy) point is scored at that pixel's
     noise-free position; a prediction off the cloud — here 5 mm, and 12 mm, from the nearest observed point, as
     for a correctly placed contact on an unseen face near a seen edge — is scored where it was predicted."""
-    from dualmanip.geometric.evaluation.evaluate import Frame, _scored
+    from dualmanip.geometric.evaluation.evaluate import _scored
+    from dualmanip.geometric.evaluation.sequences import Frame
 
     rng = np.random.default_rng(0)
     clean = rng.uniform(-0.05, 0.05, (500, 3)) * np.array([1.0, 1.0, 0.0])  # a flat patch, z = 0

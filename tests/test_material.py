@@ -76,7 +76,7 @@ def test_rest_surface_samples_are_on_the_outer_surface(task):
 def test_oracle_grasp_contacts_on_the_whole_surface_lie_between_the_pads(task):
     """corr-eval's ground truth: the oracle grasp's two contacts on the full geometry (both faces, seen or
     not), on the rest surface, on opposite sides of the grasp centre along the closing axis."""
-    from dualmanip.geometric.evaluation.evaluate import surface_contacts
+    from dualmanip.geometric.evaluation.sequences import surface_contacts
 
     env = TaskEnv(task, "static", EnvConfig(render=False))
     env.reset(0)

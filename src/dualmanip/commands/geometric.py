@@ -18,6 +18,9 @@ if TYPE_CHECKING:
 console = Console()
 
 
+CACHE_HELP = "Keep each seed's rendered sequence in this folder and reuse it (keyed by the simulator's code)."
+
+
 def tracker_config(ctx: typer.Context, file: Path | None) -> TrackerConfig:
     """The geometric path's config: defaults, then a file's and the command line's overrides."""
     from dualmanip.config import TrackerConfig, resolve
@@ -114,6 +117,7 @@ def register(app: typer.Typer) -> None:
         ),
         json_out: bool = typer.Option(False, "--json"),
         config_file: Path | None = typer.Option(None, "--config", help=CONFIG_HELP),
+        cache: Path | None = typer.Option(None, "--cache", help=CACHE_HELP),
     ) -> None:
         """Contact-transfer error vs exact ground truth: the network, rigid ICP and non-rigid CPD. The geometric
         path's config can be overridden after the options (`--correspondence.iterations 15`, see
@@ -147,11 +151,65 @@ def register(app: typer.Typer) -> None:
                 sinkhorn=sinkhorn,
                 transfers=tuple(transfer),
                 tracker=tracker_config(ctx, config_file),
+                cache=cache,
             )
         if json_out:
             print(json.dumps(report, indent=2))
         else:
             console.print(report)
+
+    @app.command(context_settings=OVERRIDES)
+    def frames(
+        ctx: typer.Context,
+        object: str = typer.Option("soft_snake", "--object", "-o"),
+        setting: str = typer.Option("continuous", "--setting", "-s"),
+        seeds: int = typer.Option(3, min=1, help="Sequences: seeds seed-offset … seed-offset+N-1."),
+        seed_offset: int = typer.Option(2000, "--seed-offset", help="First seed (default: latency's range)."),
+        cache: Path | None = typer.Option(Path("outputs/cache/sequences"), "--cache", help=CACHE_HELP),
+        save_contacts: Path | None = typer.Option(
+            None, "--save-contacts", help="Write every frame's two contacts (.npy) to compare revisions."
+        ),
+        profile: bool = typer.Option(False, "--profile", help="Print a cProfile of the timed pass instead."),
+        checkpoint: Path | None = typer.Option(None),
+        config_file: Path | None = typer.Option(None, "--config", help=CONFIG_HELP),
+        json_out: bool = typer.Option(False, "--json"),
+    ) -> None:
+        """Recorded frames through the geometric path: update time as a ratio to the machine's reference
+        workload, per stage, or a profile; the contacts of every frame for an equivalence check."""
+        from dualmanip.bench import frames as fr
+        from dualmanip.geometric.checkpoint import default_path, load_checkpoint
+        from dualmanip.geometric.evaluation.sequences import make_sequences
+        from dualmanip.geometric.training.dataset import object_of_task
+        from dualmanip.sim.tasks.registry import check_setting
+
+        task_name = _task_for_object(object)
+        check_setting(setting)
+        obj = object_of_task(task_name)
+        ck = load_checkpoint(checkpoint or default_path(obj), expect_object=obj)
+        cfg = tracker_config(ctx, config_file)
+        with console.status(f"recording {obj} / {setting} …"):
+            seqs = [
+                q
+                for q in make_sequences(task_name, setting, range(seed_offset, seed_offset + seeds), cache=cache)
+                if q.targets
+            ]
+        if not seqs:
+            from dualmanip.errors import InvalidInputError
+
+            raise InvalidInputError(
+                f"no {obj} {setting} seed in {seed_offset}..{seed_offset + seeds - 1} has frames to replay"
+            )
+        if profile:
+            print(fr.profile(ck, seqs, cfg))
+            return
+        result = fr.replay(ck, seqs, cfg)
+        summary = {"object": obj, "setting": setting, "seeds": [q.seed for q in seqs], **result.summary()}
+        if save_contacts is not None:
+            summary["contacts"] = str(fr.save_contacts(result, save_contacts))
+        if json_out:
+            print(json.dumps(summary, indent=2))
+        else:
+            console.print(summary)
 
     @app.command(context_settings=OVERRIDES)
     def latency(
@@ -184,6 +242,7 @@ def register(app: typer.Typer) -> None:
         ),
         json_out: bool = typer.Option(False, "--json"),
         config_file: Path | None = typer.Option(None, "--config", help=CONFIG_HELP),
+        cache: Path | None = typer.Option(None, "--cache", help=CACHE_HELP),
     ) -> None:
         """Adaptation latency: the geometric path per stage (default), or every method side by side (--methods)."""
         from dualmanip.geometric.checkpoint import default_path, load_checkpoint

@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from dualmanip.geometric.evaluation.evaluate import surface_contacts
+from dualmanip.geometric.evaluation.sequences import surface_contacts
 from dualmanip.geometry import rotation_angle_rad, weighted_rigid_fit
 from dualmanip.sim.env import EnvConfig, TaskEnv
 from dualmanip.sim.material import MaterialMap

@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -20,7 +21,7 @@ from pykdtree.kdtree import KDTree
 
 from dualmanip.geometric.checkpoint import Checkpoint
 from dualmanip.geometric.evaluation import object_kind
-from dualmanip.geometric.evaluation.evaluate import make_sequences
+from dualmanip.geometric.evaluation.sequences import make_sequences
 from dualmanip.geometric.tracker import GeometricPath, TrackerConfig
 
 
@@ -58,8 +59,9 @@ def measure(
     seed: int = 2000,
     threads: int = 2,
     tracker: TrackerConfig | None = None,
+    cache: Path | None = None,
 ) -> dict[str, object]:
-    seqs = [s for s in make_sequences(task, setting, range(seed, seed + 3)) if s.targets]
+    seqs = [s for s in make_sequences(task, setting, range(seed, seed + 3), cache=cache) if s.targets]
     if not seqs:
         raise RuntimeError(f"no visible frames of {task}'s object to time")
     base = tracker or TrackerConfig()
