@@ -132,7 +132,8 @@ def test_single_change_displaces_turns_and_reposes_the_toy_which_keeps_standing(
     assert set(plan.joint_targets) == set(TOY_SERVOS)
     assert plan.joint_targets["toy_hip_r_a"] == pytest.approx(-plan.joint_targets["toy_hip_l_a"])  # a stride
     start = env.task_state().pos("toy")
-    _step(env, 8.0)  # the latest trigger is at 6 s; the change lasts under 1.5 s
+    env.perturber.start_at(1.0)  # no method approves a grasp here: the change comes on the clock
+    _step(env, 3.0)  # the change lasts under 1.5 s
     assert env.perturber.finished
     st = env.task_state()
     moved = np.linalg.norm(st.pos("toy")[:2] - start[:2])
@@ -158,6 +159,7 @@ def test_perturbations_keep_the_toy_in_reach_and_clear_of_the_figurines():
 
 def test_continuous_motion_moves_the_limbs_until_grasped():
     env = _env("continuous", seed=2)
+    env.perturber.start_at(env.plan.start_s)  # no method approves a grasp here: the motion starts on the clock
     m, d = env.sim.model, env.sim.data
     adr = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "toy_shoulder_l")]
     qs = []

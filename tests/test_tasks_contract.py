@@ -14,9 +14,13 @@ CASES = [(t, s) for t in TASK_NAMES for s in SETTINGS]
 NO_RENDER = EnvConfig(render=False)
 
 
-def _run(task: str, setting: str, seed: int, seconds: float) -> tuple[TaskEnv, list[np.ndarray]]:
+def _run(
+    task: str, setting: str, seed: int, seconds: float, *, change_at_s: float | None = None
+) -> tuple[TaskEnv, list[np.ndarray]]:
     env = TaskEnv(task, setting, NO_RENDER)
     env.reset(seed)
+    if change_at_s is not None:
+        env.perturber.start_at(change_at_s)  # no method here approves a grasp: the change comes on the clock
     states = [env.sim.state()]
     for _ in range(int(seconds / env.sim.rates.control_dt_s)):
         obs, _, _, _, _ = env.step(None)
@@ -38,8 +42,8 @@ def test_all_six_paper_tasks_are_registered():
 
 @pytest.mark.parametrize(("task", "setting"), CASES)
 def test_task_builds_resets_steps_and_perturbs_only_when_dynamic(task, setting):
-    # 7 s covers the latest single-change trigger (6 s) and several seconds of continuous motion.
-    env, states = _run(task, setting, seed=3, seconds=7.0)
+    # The change scheduled at 1 s: 4 s cover the single change and several seconds of continuous motion.
+    env, states = _run(task, setting, seed=3, seconds=4.0, change_at_s=1.0)
     assert all(np.all(np.isfinite(s)) for s in states)
     if setting == "static":
         assert not env.perturber.happened

@@ -88,12 +88,13 @@ def register_method(name: str, factory: Callable[[], Method]) -> None:
 
 def get_method(name: str, *, interaction: str = "shared", config: RunConfig | None = None) -> Method:
     """A fresh method by name. ``config``: the run's settings (the interaction module's and the method's own;
-    None: the defaults); ``interaction``: the interaction-module preset (see :func:`interaction_config`)."""
+    None: the defaults; a method registered from outside keeps its own); ``interaction``: the
+    interaction-module preset (see :func:`interaction_config`)."""
     if name not in METHODS:
         raise UnknownNameError("method", name, METHODS)
     if name in _BUILT_IN:
         shared = config.interaction if config is not None else INTERACTION
         return InteractionMethod(_adapter(name, config), interaction_config(name, interaction, shared))
-    if interaction != "shared" or config is not None:
-        raise ConfigError(f"method {name!r} is registered from outside: it takes no interaction preset or config")
+    if interaction != "shared":  # a method registered from outside builds its own loop and settings
+        raise ConfigError(f"method {name!r} is registered from outside: it has no {interaction!r} preset")
     return METHODS[name]()
