@@ -8,7 +8,8 @@ import pytest
 
 from dualmanip.errors import DualManipError, InvalidInputError, UnknownNameError
 from dualmanip.geometry import invert_T
-from dualmanip.sim.cameras import CameraRig, backproject, camera_pose, fuse, intrinsics_from_fovy
+from dualmanip.pointcloud import backproject, fuse
+from dualmanip.sim.cameras import CameraRig, camera_pose, intrinsics_from_fovy
 from dualmanip.sim.depth_noise import StereoDepthNoise
 from dualmanip.sim.world import SceneExtras, build_world_xml, home_qpos_prefix
 from dualmanip.types import CameraFrame

@@ -28,10 +28,10 @@ from dualmanip.interaction.grasp_sampler import (
     get_grasp_sampler,
 )
 from dualmanip.interaction.gripper_model import gripper_boxes, points_in_gripper
+from dualmanip.robot import mjcf as robot_mjcf
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
 from dualmanip.robot.pick import offset_along_approach
 from dualmanip.robot.spec import ROBOTIQ_2F140
-from dualmanip.sim import robot_mjcf
 from dualmanip.sim.simulation import Simulation
 
 # -- point-cloud scenes --------------------------------------------------------------------------------------

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from dualmanip.geometry import swing_of
-from dualmanip.sim.cameras import backproject, fuse
+from dualmanip.pointcloud import backproject, fuse
 from dualmanip.sim.env import EnvConfig, TaskEnv
 from dualmanip.sim.material import MaterialMap
 from dualmanip.sim.tasks.registry import all_task_names

@@ -1,6 +1,6 @@
 """The Robotiq 2F-140 as boxes in its TCP frame, for collision checks against point clouds.
 
-The boxes mirror :func:`dualmanip.sim.robot_mjcf.gripper_xml` geom for geom (the tests compare them with
+The boxes mirror :func:`dualmanip.robot.mjcf.gripper_xml` geom for geom (the tests compare them with
 MuJoCo's own geoms), so a grasp that is collision-free here is collision-free for the simulated gripper.
 TCP frame: origin at the pad centre, z = approach, y = closing axis; the flange is at z = -0.20 m.
 

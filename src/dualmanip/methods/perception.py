@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from dualmanip.sim.cameras import backproject, fuse
+from dualmanip.pointcloud import backproject, fuse
 from dualmanip.types import CameraFrame, FloatArray
 
 ROBOT_BODY_PREFIXES = ("iiwa_", "gripper", "finger_")

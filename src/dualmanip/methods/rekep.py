@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from dualmanip.cell import FIXED_CAMERA
 from dualmanip.errors import ConfigError
 from dualmanip.geometric.template import farthest_point_indices
 from dualmanip.geometry import weighted_rigid_fit
@@ -42,7 +43,6 @@ from dualmanip.methods.adapter import Adaptation, Adapter, Lost, Proposal, carry
 from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.point_tracker import PointTracker, get_tracker
 from dualmanip.methods.semantic_job import SemanticResult
-from dualmanip.sim.world import FIXED_CAMERA
 from dualmanip.types import CameraFrame, FloatArray, Observation
 
 

@@ -13,8 +13,8 @@ import numpy as np
 
 from dualmanip.errors import InvalidInputError, require_finite
 from dualmanip.geometry import make_T
+from dualmanip.robot import mjcf as robot_mjcf
 from dualmanip.robot.spec import ROBOTIQ_2F140
-from dualmanip.sim import robot_mjcf
 from dualmanip.sim.simulation import Simulation
 from dualmanip.types import FloatArray, Proprioception
 

@@ -15,8 +15,8 @@ import numpy as np
 
 from dualmanip.errors import InvalidInputError, WorkspaceError, require_finite
 from dualmanip.geometry import make_T, rotation_angle_rad
+from dualmanip.robot import mjcf as robot_mjcf
 from dualmanip.robot.spec import IIWA14, ROBOTIQ_2F140
-from dualmanip.sim import robot_mjcf
 from dualmanip.types import FloatArray
 
 
@@ -193,6 +193,6 @@ class ArmKinematics:
 
 
 def _home() -> tuple[float, ...]:
-    from dualmanip.sim.world import Q_HOME_RAD
+    from dualmanip.robot.spec import Q_HOME_RAD
 
     return Q_HOME_RAD

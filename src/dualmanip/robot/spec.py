@@ -77,3 +77,6 @@ class GripperSpec:
 
 IIWA14 = IiwaSpec()
 ROBOTIQ_2F140 = GripperSpec()
+
+# The ready posture (rad): the arm up and back, both cameras seeing the table; plans are made from here.
+Q_HOME_RAD = (0.0, 0.55, 0.0, -1.35, 0.0, 1.24, 0.0)

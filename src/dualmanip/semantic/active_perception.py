@@ -14,7 +14,7 @@ Both are method side — they move the arm and read camera frames and propriocep
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Generator, Iterable
+from collections.abc import Generator, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,13 +22,12 @@ import numpy as np
 from dualmanip.geometry import invert_T, make_T
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
+from dualmanip.robot.mjcf import WRIST_CAMERA
 from dualmanip.robot.motion import CartesianServo
 from dualmanip.semantic.anchors import InHandView, capture_view, estimate_in_hand
 from dualmanip.semantic.grounding import Grounding, GroundingError, ground
 from dualmanip.semantic.plan import Stage
 from dualmanip.semantic.segmentation import Segmenter, prompt_for
-from dualmanip.sim.env import TaskEnv
-from dualmanip.sim.robot_mjcf import WRIST_CAMERA
 from dualmanip.types import FloatArray, Observation
 
 
@@ -126,17 +125,6 @@ def look_pose(
 
 
 Steps = Generator[RobotCommand, Observation, object]  # yields commands, is sent each next observation
-
-
-def drive(env: TaskEnv, gen: Generator[RobotCommand, Observation, object], step: Callable[[object], bool]) -> object:
-    """Run a command generator on ``env`` (each command through ``step``); return the generator's value."""
-    try:
-        cmd = next(gen)
-        while True:
-            step(cmd)
-            cmd = gen.send(env.observation())
-    except StopIteration as stop:
-        return stop.value
 
 
 def servo_steps(
@@ -244,34 +232,3 @@ def inspect_in_hand_steps(
     # Back to the lift pose: the placement then starts from the posture the pick left, not from a turned wrist.
     q, _, _ = yield from servo_steps(q, views[0].T_world_tcp, kin, config.move_s, 0.0, dt_s, t)
     return out, q
-
-
-def look_closer(
-    env: TaskEnv,
-    stage: Stage,
-    passive: tuple[Grounding, ...],
-    seg: Segmenter,
-    kin: ArmKinematics,
-    config: PerceptionConfig,
-    step: Callable[[object], bool],
-) -> tuple[Grounding, ...]:
-    """:func:`look_closer_steps` driven on ``env`` (the oracle-pick check's use)."""
-    dt = env.sim.rates.control_dt_s  # type: ignore[union-attr]
-    gen = look_closer_steps(env.observation(), stage, passive, seg, kin, config, dt)
-    return drive(env, gen, step)  # type: ignore[return-value]
-
-
-def inspect_in_hand(
-    env: TaskEnv,
-    views: list[InHandView],
-    seg: Segmenter,
-    prompts: list[str],
-    q_cmd: FloatArray | None,
-    kin: ArmKinematics,
-    config: PerceptionConfig,
-    step: Callable[[object], bool],
-) -> tuple[list[InHandView], FloatArray | None]:
-    """:func:`inspect_in_hand_steps` driven on ``env`` (the oracle-pick check's use)."""
-    dt = env.sim.rates.control_dt_s  # type: ignore[union-attr]
-    gen = inspect_in_hand_steps(env.observation(), views, seg, prompts, q_cmd, kin, config, dt)
-    return drive(env, gen, step)  # type: ignore[return-value]

@@ -28,8 +28,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from dualmanip.errors import InvalidInputError
+from dualmanip.pointcloud import backproject
 from dualmanip.semantic.segmentation import Segmenter
-from dualmanip.sim.cameras import backproject
 from dualmanip.types import CameraFrame, FloatArray
 
 MIN_POINTS = 15

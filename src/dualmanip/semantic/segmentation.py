@@ -28,9 +28,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dualmanip.errors import ConfigError, InvalidInputError, UnknownNameError
+from dualmanip.pointcloud import backproject, fuse
 from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.semantic.plan import ObjectRef
-from dualmanip.sim.cameras import backproject, fuse
 from dualmanip.types import CameraFrame, PointCloud
 
 SAM3_ENV = "DUALMANIP_SAM3_PATH"

@@ -25,22 +25,24 @@ Run it: ``python -m dualmanip.sim.execute_check [TASK ...] [--seeds N]`` (all ta
 from __future__ import annotations
 
 import statistics
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Generator, Iterable
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 
 from dualmanip.geometry import invert_T, rotation_angle_rad
+from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
 from dualmanip.robot.pick import PickPhase, PickPrimitive
 from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
 from dualmanip.runtime.clock import Rates
 from dualmanip.semantic.active_perception import (
+    InHandView,
     PerceptionConfig,
     ground_passives,
-    inspect_in_hand,
-    look_closer,
+    inspect_in_hand_steps,
+    look_closer_steps,
     wants_inspection,
 )
 from dualmanip.semantic.anchors import build_anchors, capture_view, estimate_in_hand
@@ -48,11 +50,11 @@ from dualmanip.semantic.constraint_generation import EmbeddedConstraintGenerator
 from dualmanip.semantic.embedded_planner import EmbeddedPlanner
 from dualmanip.semantic.grounding import Grounding, GroundingError
 from dualmanip.semantic.plan import Plan, Stage
-from dualmanip.semantic.segmentation import prompt_for
+from dualmanip.semantic.segmentation import Segmenter, prompt_for
 from dualmanip.semantic.solver import SolveResult, solve_pose
 from dualmanip.sim.env import EnvConfig, TaskEnv
 from dualmanip.sim.oracle_segmenter import OracleSegmenter
-from dualmanip.types import FloatArray
+from dualmanip.types import FloatArray, Observation
 
 MIN_CLEARANCE_M = 0.12
 
@@ -79,6 +81,48 @@ class CheckResult:
     residuals: dict[str, float] = field(default_factory=dict)
     release_offset_m: float | None = None  # |method - oracle| object position at release (diagnostic)
     release_angle_rad: float | None = None
+
+
+def drive(env: TaskEnv, gen: Generator[RobotCommand, Observation, object], step: Callable[[object], bool]) -> object:
+    """Run a command generator on ``env`` (each command through ``step``); return the generator's value."""
+    try:
+        cmd = next(gen)
+        while True:
+            step(cmd)
+            cmd = gen.send(env.observation())
+    except StopIteration as stop:
+        return stop.value
+
+
+def look_closer(
+    env: TaskEnv,
+    stage: Stage,
+    passive: tuple[Grounding, ...],
+    seg: Segmenter,
+    kin: ArmKinematics,
+    config: PerceptionConfig,
+    step: Callable[[object], bool],
+) -> tuple[Grounding, ...]:
+    """:func:`look_closer_steps` driven on ``env`` (the oracle-pick check's use)."""
+    dt = env.sim.rates.control_dt_s  # type: ignore[union-attr]
+    gen = look_closer_steps(env.observation(), stage, passive, seg, kin, config, dt)
+    return drive(env, gen, step)  # type: ignore[return-value]
+
+
+def inspect_in_hand(
+    env: TaskEnv,
+    views: list[InHandView],
+    seg: Segmenter,
+    prompts: list[str],
+    q_cmd: FloatArray | None,
+    kin: ArmKinematics,
+    config: PerceptionConfig,
+    step: Callable[[object], bool],
+) -> tuple[list[InHandView], FloatArray | None]:
+    """:func:`inspect_in_hand_steps` driven on ``env`` (the oracle-pick check's use)."""
+    dt = env.sim.rates.control_dt_s  # type: ignore[union-attr]
+    gen = inspect_in_hand_steps(env.observation(), views, seg, prompts, q_cmd, kin, config, dt)
+    return drive(env, gen, step)  # type: ignore[return-value]
 
 
 def _clearance(

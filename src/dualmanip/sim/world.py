@@ -14,16 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dualmanip.robot.spec import IIWA14
-from dualmanip.sim import robot_mjcf
-from dualmanip.sim.geometry import look_at_rotation, xyaxes_attr
-
-FIXED_CAMERA = "fixed"
-CAMERAS = (robot_mjcf.WRIST_CAMERA, FIXED_CAMERA)
+from dualmanip.cell import CAMERAS, FIXED_CAMERA
+from dualmanip.geometry import look_at_rotation, xyaxes_attr
+from dualmanip.robot import mjcf as robot_mjcf
+from dualmanip.robot.spec import IIWA14, Q_HOME_RAD
 
 # A comfortable "ready" posture: TCP about 0.55 m in front of the base, 0.35 m above the table,
 # pointing straight down, elbow up.
-Q_HOME_RAD = (0.0, 0.55, 0.0, -1.35, 0.0, 1.24, 0.0)
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualmanip.cell import CAMERAS
 from dualmanip.errors import InvalidInputError
 from dualmanip.geometric.transfer import contact_indices_from_grasp
 from dualmanip.geometry import transform_points
@@ -19,7 +20,6 @@ from dualmanip.sim.cameras import CameraRig
 from dualmanip.sim.depth_noise import StereoDepthNoise
 from dualmanip.sim.env import EnvConfig, TaskEnv
 from dualmanip.sim.material import MaterialMap
-from dualmanip.sim.world import CAMERAS
 
 TARGET_TIMES_S = {"static": (1.0, 2.0), "single-change": (8.0, 9.5), "continuous": (2.0, 4.0, 6.0, 8.0)}
 SINGLE_CHANGE_AT_S = 6.0  # the single change of a sequence starts here; its target frames come after it

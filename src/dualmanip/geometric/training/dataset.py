@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from dualmanip.cell import CAMERAS
 from dualmanip.errors import ConfigError
 from dualmanip.geometric.template import Template, farthest_point_indices, template_from_material
 from dualmanip.geometry import transform_points
@@ -30,7 +31,6 @@ from dualmanip.sim.depth_noise import StereoDepthNoise
 from dualmanip.sim.env import EnvConfig, TaskEnv
 from dualmanip.sim.material import MaterialMap
 from dualmanip.sim.tasks.common import REACH_X_M, REACH_Y_M, pose_xyz_yaw
-from dualmanip.sim.world import CAMERAS
 
 
 @dataclass(frozen=True)

@@ -32,10 +32,10 @@ import mujoco
 import numpy as np
 
 from dualmanip.geometry import invert_T, make_T
+from dualmanip.robot.mjcf import ARM_JOINTS
 from dualmanip.robot.spec import IIWA14
 from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.sim.perturbation import PERTURBER_BODY, PERTURBER_WELD, PerturbationPlan, perturber_xml
-from dualmanip.sim.robot_mjcf import ARM_JOINTS
 from dualmanip.sim.tasks.base import Layout, Setting, SuccessResult, Task, TaskState
 from dualmanip.sim.tasks.common import (
     REACH_X_M,

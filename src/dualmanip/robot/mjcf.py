@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from dualmanip.geometry import look_at_rotation, xyaxes_attr
 from dualmanip.robot.spec import IIWA14, ROBOTIQ_2F140, GripperSpec, IiwaSpec
-from dualmanip.sim.geometry import look_at_rotation, xyaxes_attr
 
 ARM_JOINTS = tuple(f"iiwa_j{i}" for i in range(1, 8))
 ARM_ACTUATORS = tuple(f"iiwa_a{i}" for i in range(1, 8))
