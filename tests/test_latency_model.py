@@ -1,11 +1,11 @@
 """Charging computation to simulated time: metered work, latency profiles, and reproducible episodes."""
 
 import json
-import time
 
 import numpy as np
 import pytest
 
+import dualmanip.runtime.latency as latency_mod
 from conftest import TEST_PROFILE
 from dualmanip.errors import ConfigError
 from dualmanip.methods.registry import get_method
@@ -18,18 +18,20 @@ from dualmanip.sim.env import EnvConfig, TaskEnv
 WALL_FIELDS = ("wall_time_s",)
 
 
-def test_nested_work_is_charged_once_each():
+def test_nested_work_is_charged_once_each(monkeypatch):
+    clock = [0.0]  # a fake wall clock: the test advances it, so no real timing is involved
+    monkeypatch.setattr(latency_mod.time, "perf_counter", lambda: clock[0])
     m = WorkMeter("fish")
     with collect_work() as seen, m.work("outer") as w:
-        time.sleep(0.02)
+        clock[0] += 0.02
         with m.work("segmentation"):
-            time.sleep(0.03)
+            clock[0] += 0.03
         w.kind = "outer.renamed"
     kinds = dict((i.kind, i.wall_s) for i in m.items)
-    assert set(kinds) == {"segmentation", "outer.renamed"} and [i.kind for i in seen] == list(kinds)
-    assert 0.03 <= kinds["segmentation"] < 0.045
-    assert 0.02 <= kinds["outer.renamed"] < 0.03  # the inner 30 ms is not the outer block's
-    assert m.wall_s == pytest.approx(sum(kinds.values()))
+    assert [i.kind for i in seen] == list(kinds) == ["segmentation", "outer.renamed"]
+    assert kinds["segmentation"] == pytest.approx(0.03)
+    assert kinds["outer.renamed"] == pytest.approx(0.02)  # the inner 30 ms is not the outer block's
+    assert m.wall_s == pytest.approx(0.05)
 
 
 def test_a_profile_takes_medians_per_object_and_pooled_and_says_what_is_missing():

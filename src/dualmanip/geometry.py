@@ -1,4 +1,5 @@
-"""Rigid-body geometry shared by every part of the package: transforms, rotations, Kabsch, PCA normals.
+"""Rigid-body geometry shared by every part of the package: transforms, rotations, Kabsch, PCA normals,
+and the signed distance to MuJoCo's primitive shapes.
 
 One implementation of each (NumPy/SciPy only). Frames follow the package's convention: ``T_a_b`` maps
 points from frame ``b`` to frame ``a``; SI units.
@@ -6,6 +7,7 @@ points from frame ``b`` to frame ``a``; SI units.
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
@@ -125,3 +127,23 @@ def look_at_rotation(eye: FloatArray, target: FloatArray, up: FloatArray | None 
 def xyaxes_attr(R: FloatArray) -> str:
     """MJCF ``xyaxes`` attribute for a rotation (its first two columns)."""
     return " ".join(f"{v:.6f}" for v in np.concatenate([R[:, 0], R[:, 1]]))
+
+
+def geom_sdf(gtype: int, size: FloatArray, p: FloatArray) -> FloatArray:
+    """Signed distance (m) of (N, 3) points in a primitive geom's own frame (MuJoCo size convention)."""
+    if gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return np.linalg.norm(p, axis=1) - size[0]
+    if gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        z = np.clip(p[:, 2], -size[1], size[1])
+        return np.linalg.norm(p - np.stack([0 * z, 0 * z, z], axis=1), axis=1) - size[0]
+    if gtype == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        d = np.stack([np.linalg.norm(p[:, :2], axis=1) - size[0], np.abs(p[:, 2]) - size[1]], axis=1)
+        return np.linalg.norm(np.maximum(d, 0), axis=1) + np.minimum(d.max(axis=1), 0)
+    if gtype == mujoco.mjtGeom.mjGEOM_BOX:
+        q = np.abs(p) - size[:3]
+        return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
+    if gtype == mujoco.mjtGeom.mjGEOM_ELLIPSOID:  # first-order approximation, exact on the axes
+        k0 = np.linalg.norm(p / size[:3], axis=1)
+        k1 = np.linalg.norm(p / size[:3] ** 2, axis=1)
+        return k0 * (k0 - 1.0) / np.maximum(k1, 1e-12)
+    raise NotImplementedError(f"geom type {gtype} has no analytic SDF; use primitives for manipulated objects")

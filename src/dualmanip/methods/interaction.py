@@ -27,6 +27,7 @@ Nothing the gate did not approve is ever pursued. Settings are :class:`Interacti
 from __future__ import annotations
 
 from collections.abc import Callable, Generator
+from dataclasses import replace
 
 import numpy as np
 
@@ -36,7 +37,7 @@ from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
 from dualmanip.methods.adapter import Adapter, Proposal, carry_region
 from dualmanip.methods.back_off import back_off_steps
 from dualmanip.methods.holding import HoldMonitor
-from dualmanip.methods.perception import ObjectView, object_view, robot_geom_lut, scene_cloud
+from dualmanip.methods.perception import ObjectView, object_view, scene_cloud, table_height
 from dualmanip.methods.placement import Placement, PlaceResult, look_steps, place_steps
 from dualmanip.methods.rules import InteractionConfig
 from dualmanip.methods.semantic_job import SemanticResult, Snapshot, failed_job, initial_grasp, make_plan, snapshot
@@ -44,6 +45,7 @@ from dualmanip.methods.tracking_jobs import BLIND, TrackingJobs, frame_time
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.pick import PickPhase, PickPrimitive
+from dualmanip.robot.self_filter import SelfFilter
 from dualmanip.runtime.async_worker import AsyncWorker
 from dualmanip.runtime.latency import FEASIBILITY, Work, WorkMeter, feasibility_kind
 from dualmanip.runtime.method import MethodContext, MethodStats
@@ -105,12 +107,15 @@ class InteractionMethod:
         self.jobs = TrackingJobs(self)  # what the tracking worker does with a frame
         self._prev_width: float | None = None
         self.kin = ctx.kinematics
-        self.checker = FeasibilityChecker(self.kin, self.config.feasibility)
+        self.self_filter = SelfFilter()  # the robot's own points, from its model at the measured joints
+        self._scene: tuple[Observation, FloatArray] | None = None  # scene()'s observation and cloud
+        self.table_z_m = table_height(obs.frames)  # the table the robot stands on, from depth
+        feasibility = replace(self.config.feasibility, table_z_m=self.table_z_m)
+        self.checker = FeasibilityChecker(self.kin, feasibility)
         self.gate = GraspGate(self.checker)
         self.worker: AsyncWorker[SemanticResult] = AsyncWorker(sequenced=self.model.sequenced)
         # A second checker with its own MjData for the worker thread (thread-safe).
-        self.worker_checker = FeasibilityChecker(ArmKinematics(self.kin.model), self.config.feasibility)
-        self.robot_lut = robot_geom_lut(self.kin.model)
+        self.worker_checker = FeasibilityChecker(ArmKinematics(self.kin.model), feasibility)
         self.planner = get_planner(self.config.planner)
         self.rng = np.random.default_rng([ctx.seed, 11])  # every method: the same initial grasp
         try:
@@ -151,6 +156,15 @@ class InteractionMethod:
                 self._view = (obs, object_view(obs.frames, self.ctx.segmenter, self.object_prompt, None))
         return self._view[1]
 
+    def scene(self, obs: Observation) -> FloatArray:
+        """Everything the cameras see above the table, the robot filtered out: once per observation."""
+        if self._scene is None or self._scene[0] is not obs:
+            self._scene = (
+                obs,
+                scene_cloud(obs.frames, self.self_filter, obs.proprio, table_z_m=self.table_z_m),
+            )
+        return self._scene[1]
+
     def rename_work(self, kind: str) -> None:
         """Name the adapter's own work on this frame (``dualmanip.search``: a heading search)."""
         if self._adapt_work is not None:
@@ -173,7 +187,7 @@ class InteractionMethod:
         assert obs.proprio is not None
         rng = np.random.default_rng(self.rng.integers(2**31))
         try:
-            snap = snapshot(obs, self.ctx.segmenter, self.grasp_stage, self.move_stage, self.robot_lut)
+            snap = snapshot(obs, self.ctx.segmenter, self.grasp_stage, self.move_stage, self.scene(obs))
         except DualManipError as exc:  # a passive object out of view: the semantic path fails, routed as such
             return failed_job(exc)
         self.pending_snapshot = snap
@@ -194,7 +208,7 @@ class InteractionMethod:
                 verdict = self.checker.check(
                     p.T_world_grasp,
                     opening,
-                    scene_points=scene_cloud(obs.frames, self.robot_lut),
+                    scene_points=self.scene(obs),
                     object_points=p.object_points_m,
                     region_mask=p.in_region,
                     confidence=p.confidence,

@@ -1,8 +1,8 @@
 """Method-side perception helpers: clouds from camera frames and the shared segmenter's masks.
 
 Everything here uses what a robot has: depth frames, camera poses (calibration), masks from the
-segmenter, and the robot's own geometry (to drop its own pixels, as any robot's self-filter does) and
-the table plane it is bolted to.
+segmenter, the robot's own model at its measured joints (to drop its own points, as any robot's
+self-filter does, :mod:`~dualmanip.robot.self_filter`) and the table plane, estimated from depth.
 """
 
 from __future__ import annotations
@@ -10,22 +10,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 from dualmanip.pointcloud import backproject, fuse
-from dualmanip.types import CameraFrame, FloatArray
-
-ROBOT_BODY_PREFIXES = ("iiwa_", "gripper", "finger_")
-
-
-def robot_geom_lut(model: mujoco.MjModel) -> np.ndarray:
-    """(ngeom,) bool: geoms of the robot itself (from the robot's own model, not the scene's state)."""
-    lut = np.zeros(model.ngeom, bool)
-    for g in range(model.ngeom):
-        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.geom_bodyid[g])) or ""
-        lut[g] = name.startswith(ROBOT_BODY_PREFIXES)
-    return lut
+from dualmanip.robot.self_filter import SelfFilter
+from dualmanip.types import CameraFrame, FloatArray, Proprioception
 
 
 @dataclass(frozen=True)
@@ -64,13 +53,29 @@ def object_view(
 
 
 def scene_cloud(
-    frames: Mapping[str, CameraFrame], robot_lut: np.ndarray, *, table_z_m: float = 0.0, stride: int = 2
+    frames: Mapping[str, CameraFrame],
+    robot: SelfFilter,
+    proprio: Proprioception | None,
+    *,
+    table_z_m: float = 0.0,
+    stride: int = 2,
 ) -> FloatArray:
-    """Everything the cameras see except the robot itself and the table top it stands on."""
-    clouds = []
-    for f in frames.values():
-        seg = f.segmentation
-        not_robot = (seg < 0) | ~robot_lut[np.clip(seg, 0, None)]
-        clouds.append(backproject(f, not_robot & (f.depth_m > 0), stride=stride))
-    pts = fuse(clouds).points_world_m
-    return pts[pts[:, 2] > table_z_m + 0.005]
+    """Everything the cameras see above the table top it stands on (``table_z_m``, estimated from depth:
+    :func:`table_height`), the robot itself filtered out at its measured joints (``proprio``)."""
+    pts = fuse([backproject(f, f.depth_m > 0, stride=stride) for f in frames.values()]).points_world_m
+    pts = pts[pts[:, 2] > table_z_m + 0.005]
+    return pts if proprio is None else pts[~robot.on_robot(pts, proprio)]
+
+
+def table_height(frames: Mapping[str, CameraFrame], *, bin_m: float = 0.002, window_m: float = 0.4) -> float:
+    """The table top's height (m, world z) from depth: the most populated 2 mm slice of heights within
+    ``window_m`` of the world origin's (the robot stands on it) — the table is the largest horizontal
+    surface every camera sees. 0.0 when the frames show no depth."""
+    pts = fuse([backproject(f, f.depth_m > 0, stride=4) for f in frames.values()]).points_world_m
+    z = pts[np.abs(pts[:, 2]) < window_m, 2]
+    if len(z) < 100:
+        return 0.0
+    counts, edges = np.histogram(z, bins=np.arange(-window_m, window_m + bin_m, bin_m))
+    k = int(np.argmax(counts))
+    in_peak = z[(z >= edges[max(k - 1, 0)]) & (z < edges[min(k + 2, len(edges) - 1)])]
+    return round(float(np.median(in_peak)), 3)

@@ -43,6 +43,7 @@ from dualmanip.methods.adapter import Adaptation, Adapter, Lost, Proposal, carry
 from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.point_tracker import PointTracker, get_tracker
 from dualmanip.methods.semantic_job import SemanticResult
+from dualmanip.pointcloud import backproject
 from dualmanip.types import CameraFrame, FloatArray, Observation
 
 
@@ -194,7 +195,7 @@ class ReKep(Adapter):
             valid[np.setdiff1d(np.flatnonzero(valid), used)] = False  # off the rigid fit: a wrong track
         self._reseed(frame, pts, valid, T)
         if T is None:
-            if self._robot_hides(frame, uv, ~valid):
+            if self._robot_hides(frame, uv, ~valid, obs):
                 return None  # the gripper itself hides the keypoints: keep the last grasp, not a failure
             return Lost(f"only {int(valid.sum())} of {len(valid)} keypoints tracked")
         T = level_small_tilt(T, self._centre_ref, np.deg2rad(self.loop.config.min_tilt_deg))
@@ -280,13 +281,16 @@ class ReKep(Adapter):
         if agree.any():
             self.tracker.reseed(lost[agree], uv[agree])
 
-    def _robot_hides(self, frame: CameraFrame, uv: FloatArray, which: np.ndarray) -> bool:
-        """At least half of the ``which`` keypoints sit on the robot's own pixels."""
-        h, w = frame.segmentation.shape
+    def _robot_hides(self, frame: CameraFrame, uv: FloatArray, which: np.ndarray, obs: Observation) -> bool:
+        """At least half of the ``which`` keypoints sit on the robot's own pixels: their depth lifts onto the
+        robot's own shapes at its measured joints (the loop's self-filter)."""
+        h, w = frame.depth_m.shape
         px = np.rint(uv[which]).astype(int)
-        inside = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
-        seg = frame.segmentation[px[inside, 1], px[inside, 0]]
-        on_robot = (seg >= 0) & self.loop.robot_lut[np.clip(seg, 0, None)]
+        px = px[(px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)]
+        mask = np.zeros((h, w), bool)
+        mask[px[:, 1], px[:, 0]] = True
+        seen = backproject(frame, mask & (frame.depth_m > 0)).points_world_m
+        on_robot = self.loop.self_filter.on_robot(seen, obs.proprio) if obs.proprio is not None else np.zeros(0, bool)
         return bool(which.sum()) and on_robot.sum() * 2 >= which.sum()
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from dualmanip.errors import DualManipError
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityVerdict
 from dualmanip.interaction.grasp_sampler import AntipodalSampler, GraspCandidate
-from dualmanip.methods.perception import ObjectView, object_view, scene_cloud
+from dualmanip.methods.perception import ObjectView, object_view
 from dualmanip.scene import Catalogue
 from dualmanip.semantic.grounding import Grounding, ground
 from dualmanip.semantic.plan import Plan, Stage
@@ -70,7 +70,7 @@ def make_plan(planner: Planner, instruction: str, catalogue: Catalogue) -> tuple
 
 
 def snapshot(
-    obs: Observation, segmenter: Segmenter, grasp_stage: Stage, move_stage: Stage, robot_lut: np.ndarray
+    obs: Observation, segmenter: Segmenter, grasp_stage: Stage, move_stage: Stage, scene_m: FloatArray
 ) -> Snapshot:
     view = object_view(
         obs.frames, segmenter, prompt_for(grasp_stage.active, region=False), prompt_for(grasp_stage.active)
@@ -78,7 +78,7 @@ def snapshot(
     passive = tuple(
         ground(obs.frames, segmenter, prompt_for(ref), description=ref.description) for ref in move_stage.passive
     )
-    return Snapshot(obs.time_s, obs, view, scene_cloud(obs.frames, robot_lut), passive, grasp_stage, move_stage)
+    return Snapshot(obs.time_s, obs, view, scene_m, passive, grasp_stage, move_stage)
 
 
 def initial_grasp(

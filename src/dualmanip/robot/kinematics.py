@@ -8,6 +8,7 @@ the simulation.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import mujoco
@@ -104,6 +105,12 @@ class ArmKinematics:
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
 
+    @classmethod
+    def for_robot(cls, config: IKConfig = IKConfig()) -> ArmKinematics:
+        """Kinematics of the robot alone (:func:`~dualmanip.robot.mjcf.robot_model_xml`): what a method may
+        use, on a real cell as in simulation — no cell, no objects."""
+        return cls(_robot_model(), config)
+
     # -- forward -------------------------------------------------------------------------------------
     def _set(self, q: FloatArray) -> None:
         self._data.qpos[self.qpos_adr] = q
@@ -196,3 +203,8 @@ def _home() -> tuple[float, ...]:
     from dualmanip.robot.spec import Q_HOME_RAD
 
     return Q_HOME_RAD
+
+
+@functools.lru_cache(maxsize=1)
+def _robot_model() -> mujoco.MjModel:
+    return mujoco.MjModel.from_xml_string(robot_mjcf.robot_model_xml())

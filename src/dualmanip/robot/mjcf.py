@@ -169,3 +169,15 @@ def robot_contact_excludes_xml() -> str:
     <exclude body1="iiwa_base" body2="iiwa_link2"/>
     <exclude body1="gripper" body2="finger_left_body"/>
     <exclude body1="gripper" body2="finger_right_body"/>"""
+
+
+def robot_model_xml(s: IiwaSpec = IIWA14, g: GripperSpec = ROBOTIQ_2F140) -> str:
+    """The robot alone (its base at the world origin, no cell, no objects): what the robot knows of itself,
+    for its kinematics and its self-filter, on a real cell as in simulation."""
+    return f"""<mujoco model="iiwa14_2f140">
+  <compiler angle="radian" autolimits="true"/>
+  <default>{robot_defaults_xml()}
+  </default>
+  <worldbody>{arm_xml(s, g)}
+  </worldbody>
+</mujoco>"""

@@ -66,7 +66,7 @@ def run_episode(
     timeline = Timeline()
     env.attach(timeline)
     ctx = MethodContext(
-        kinematics=ArmKinematics(env.sim.model),
+        kinematics=ArmKinematics.for_robot(),
         segmenter=OracleSegmenter(env.sim.model, env.sim.data, cat),
         catalogue=cat,
         instruction=env.task.instruction,

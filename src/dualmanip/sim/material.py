@@ -16,7 +16,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from dualmanip.geometry import invert_T, make_T, swing_of, transform_points
+from dualmanip.geometry import geom_sdf, invert_T, make_T, swing_of, transform_points
 from dualmanip.scene import ObjectEntry
 from dualmanip.types import FloatArray
 
@@ -29,26 +29,6 @@ def _T_world_body(data: mujoco.MjData, b: int) -> FloatArray:
 
 def _T_world_geom(data: mujoco.MjData, g: int) -> FloatArray:
     return make_T(data.geom_xmat[g].reshape(3, 3).copy(), data.geom_xpos[g].copy())
-
-
-def geom_sdf(gtype: int, size: FloatArray, p: FloatArray) -> FloatArray:
-    """Signed distance (m) of (N, 3) points in a primitive geom's own frame (MuJoCo size convention)."""
-    if gtype == _G.mjGEOM_SPHERE:
-        return np.linalg.norm(p, axis=1) - size[0]
-    if gtype == _G.mjGEOM_CAPSULE:
-        z = np.clip(p[:, 2], -size[1], size[1])
-        return np.linalg.norm(p - np.stack([0 * z, 0 * z, z], axis=1), axis=1) - size[0]
-    if gtype == _G.mjGEOM_CYLINDER:
-        d = np.stack([np.linalg.norm(p[:, :2], axis=1) - size[0], np.abs(p[:, 2]) - size[1]], axis=1)
-        return np.linalg.norm(np.maximum(d, 0), axis=1) + np.minimum(d.max(axis=1), 0)
-    if gtype == _G.mjGEOM_BOX:
-        q = np.abs(p) - size[:3]
-        return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
-    if gtype == _G.mjGEOM_ELLIPSOID:  # first-order approximation, exact on the axes
-        k0 = np.linalg.norm(p / size[:3], axis=1)
-        k1 = np.linalg.norm(p / size[:3] ** 2, axis=1)
-        return k0 * (k0 - 1.0) / np.maximum(k1, 1e-12)
-    raise NotImplementedError(f"geom type {gtype} has no analytic SDF; use primitives for manipulated objects")
 
 
 def _sample_geom_surface(gtype: int, size: FloatArray, n: int, rng: np.random.Generator) -> tuple[FloatArray, float]:
