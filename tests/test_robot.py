@@ -9,11 +9,12 @@ from conftest import down_grasp
 from dualmanip.errors import InvalidInputError, WorkspaceError
 from dualmanip.geometry import rotation_angle_rad
 from dualmanip.robot.gripper import GraspState
-from dualmanip.robot.io import RobotCommand, SimRobotIO
+from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics, Workspace
 from dualmanip.robot.motion import CartesianServo, JointTrajectory
-from dualmanip.robot.pick import PickPhase, PickPrimitive, run_pick
+from dualmanip.robot.pick import PickPhase, PickPrimitive
 from dualmanip.robot.spec import IIWA14, ROBOTIQ_2F140
+from dualmanip.sim.robot_io import SimRobotIO, run_pick
 from dualmanip.sim.simulation import Simulation
 from dualmanip.sim.world import SceneExtras
 

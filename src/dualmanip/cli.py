@@ -80,9 +80,10 @@ def reach(
     import numpy as np
 
     from dualmanip.errors import UnreachableError
-    from dualmanip.robot.io import RobotCommand, SimRobotIO
+    from dualmanip.robot.io import RobotCommand
     from dualmanip.robot.kinematics import ArmKinematics, Workspace
     from dualmanip.robot.motion import JointTrajectory
+    from dualmanip.sim.robot_io import SimRobotIO
     from dualmanip.sim.simulation import Simulation
 
     a = np.deg2rad(yaw_deg)

@@ -12,13 +12,12 @@ closing axis, origin at the pad centre).
 from __future__ import annotations
 
 import enum
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from dualmanip.robot.gripper import GraspDetector, GraspState
-from dualmanip.robot.io import RobotCommand, SimRobotIO
+from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.motion import CartesianServo, ServoLimits
 from dualmanip.robot.spec import ROBOTIQ_2F140
@@ -152,26 +151,3 @@ class PickPrimitive:
         else:  # DONE / FAILED: hold, keep the fingers as they are
             width = 0.0 if self.phase is PickPhase.DONE else c.open_width_m
         return RobotCommand(self._q_cmd.copy(), width)
-
-
-def run_pick(
-    io: SimRobotIO,
-    primitive: PickPrimitive,
-    T_world_grasp: FloatArray,
-    *,
-    max_time_s: float = 20.0,
-    on_tick: Callable[[float], None] | None = None,
-) -> PickPhase:
-    """Drive a pick to completion in simulation (blocking; for tests, the oracle and `doctor`)."""
-    sim = io.sim
-    dt = sim.rates.control_dt_s
-    primitive.reset(T_world_grasp, io.proprio())
-    t_end = sim.time_s + max_time_s
-    while not primitive.finished and sim.time_s < t_end:
-        io.apply(primitive.step(io.proprio(), io.finger_speed_m_s(), dt))
-        sim.step_control()
-        if on_tick is not None:
-            on_tick(sim.time_s)
-    if not primitive.finished:
-        primitive._enter(PickPhase.FAILED, sim.time_s, f"pick did not finish in {max_time_s:.0f} s")
-    return primitive.phase

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from dualmanip.cell import CAMERAS
-from dualmanip.robot.io import RobotCommand, SimRobotIO
+from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.mjcf import FINGER_PAD_GEOMS
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.timeline import Timeline
@@ -23,6 +23,7 @@ from dualmanip.sim.cameras import CameraRig
 from dualmanip.sim.depth_noise import StereoDepthNoise
 from dualmanip.sim.gl import configure_gl
 from dualmanip.sim.perturbation import PerturbationPlan, Perturber
+from dualmanip.sim.robot_io import SimRobotIO
 from dualmanip.sim.simulation import Simulation
 from dualmanip.sim.tasks.base import Layout, Setting, SuccessResult, Task, TaskState
 from dualmanip.sim.tasks.registry import check_setting, get_task

@@ -1,7 +1,7 @@
 """A MuJoCo model + data with the cell's robot wired up, stepped at the control rate.
 
 This is the only place that touches ``MjData`` for stepping. The robot side reads and writes it through
-:class:`dualmanip.robot.io.SimRobotIO`; the cameras render from it; task scenes (later) add objects.
+:class:`dualmanip.sim.robot_io.SimRobotIO`; the cameras render from it; task scenes (later) add objects.
 """
 
 from __future__ import annotations
