@@ -39,6 +39,14 @@ def test_method_runs_an_episode_and_pursues_only_approved_grasps(name, monkeypat
     monkeypatch.setattr(PickPrimitive, "step", recording_step)
     method = get_method(name)
     assert method.name == name
+    seen: list[object] = []  # the geom-id images of every frame the method was handed (a real camera has none)
+    method_step = method.step
+
+    def watching_step(obs):
+        seen.extend(f.segmentation for f in obs.frames.values())
+        return method_step(obs)
+
+    monkeypatch.setattr(method, "step", watching_step)
     result = run_episode(TaskEnv("block-placement", "static", FAST_ENV), method, 0, latency=FAST_LATENCY, settle_s=0.2)
 
     assert result.reason and result.method_status
@@ -56,6 +64,7 @@ def test_method_runs_an_episode_and_pursues_only_approved_grasps(name, monkeypat
     for T in stepped:  # pursued ⇒ approved (the gate may hand back the pose's 180° twin)
         assert any(np.allclose(T, A, atol=1e-6) or np.allclose(T, symmetric_twin(A), atol=1e-6) for A in approved)
     assert stepped, f"{name}: the arm never moved towards a grasp"
+    assert seen and all(ids is None for ids in seen), f"{name} was handed the simulator's geom ids"
 
 
 def test_every_method_shares_one_interaction_setting_and_the_old_ones_can_be_asked_for():

@@ -33,7 +33,7 @@ def backproject(frame: CameraFrame, mask: NDArray[np.bool_] | None = None, *, st
     """World-frame points of the frame's valid depth pixels (depth > 0 and finite).
 
     ``mask``: optional (H, W) boolean selection. ``stride``: keep every ``stride``-th row and column.
-    Colours and geom ids come from the same pixels.
+    Colours and (on the simulator's own frames) geom ids come from the same pixels.
     """
     require_finite("T_world_cam", frame.T_world_cam)
     if stride < 1:
@@ -54,7 +54,8 @@ def backproject(frame: CameraFrame, mask: NDArray[np.bool_] | None = None, *, st
     points_cam = _ray_grid(frame.intrinsics)[sl][valid] * z[valid, None].astype(np.float64)
     R, t = frame.T_world_cam[:3, :3], frame.T_world_cam[:3, 3]
     colors = frame.rgb[sl][valid] if frame.rgb is not None else None
-    return PointCloud(points_cam @ R.T + t, colors, frame.segmentation[sl][valid])
+    ids = frame.segmentation[sl][valid] if frame.segmentation is not None else None
+    return PointCloud(points_cam @ R.T + t, colors, ids)
 
 
 def fuse(clouds: Sequence[PointCloud]) -> PointCloud:

@@ -42,14 +42,15 @@ class CameraFrame:
 
     ``rgb``: (H, W, 3) uint8, or None when the colour pass was skipped. ``depth_m``: (H, W) float32 metric z-depth along the optical axis, 0 where
     invalid (no return or dropped by the noise model). ``segmentation``: (H, W) int32 MuJoCo geom id, -1
-    for background; only the :class:`~dualmanip.sim` oracle exposes it as masks to methods.
+    for background, on the simulator's own frames only; the frames a method sees carry None (a real camera
+    has no such image), and the oracle segmenter turns the simulator's ids into masks.
     """
 
     camera: str
     time_s: float
     rgb: NDArray[np.uint8] | None
     depth_m: NDArray[np.float32]
-    segmentation: NDArray[np.int32]
+    segmentation: NDArray[np.int32] | None
     intrinsics: CameraIntrinsics
     T_world_cam: FloatArray
 

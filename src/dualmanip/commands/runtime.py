@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import typer
@@ -15,6 +15,8 @@ from dualmanip.runtime.method import LatencyPolicy
 
 if TYPE_CHECKING:
     from dualmanip.config import RunConfig
+    from dualmanip.runtime.cell import Cell
+    from dualmanip.runtime.method import Method
 
 console = Console()
 DEFAULT_OUT = Path("outputs")
@@ -72,6 +74,7 @@ def run_one(
     from dualmanip.geometry import transform_points
     from dualmanip.methods.registry import get_method
     from dualmanip.runtime.episode import run_episode
+    from dualmanip.sim.cell import SimCell
     from dualmanip.sim.env import TaskEnv
     from dualmanip.sim.tasks.registry import check_setting, get_task
 
@@ -103,7 +106,8 @@ def run_one(
         seen = [0]
         norm_inv: dict[int, np.ndarray] = {}
 
-        def on_tick(e: TaskEnv, m: object) -> None:
+        def on_tick(c: Cell, m: Method) -> None:
+            e = cast(SimCell, c).env
             prog.update(bar, completed=min(e.sim.time_s, limit + 1.5) if e.sim else 0)
             if rec is None or e.sim is None:
                 return
@@ -128,7 +132,7 @@ def run_one(
                         t_now, transform_points(T, path.template.points_m), corr.points_m, corr.A.argmax(axis=1)
                     )
 
-        result = run_episode(env, method, seed, latency=latency or LatencyPolicy(), on_tick=on_tick)
+        result = run_episode(SimCell(env), method, seed, latency=latency or LatencyPolicy(), on_tick=on_tick)
     env.close()
     files = rec.close() if rec is not None else []
     return result.to_dict(), files

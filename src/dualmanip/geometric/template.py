@@ -57,26 +57,12 @@ def farthest_point_indices(points: FloatArray, n: int, *, start: int = 0) -> np.
     )
 
 
-def _finish(name: str, pts: FloatArray, normals: FloatArray, geoms: np.ndarray, n: int) -> Template:
+def finish_template(name: str, pts: FloatArray, normals: FloatArray, geoms: np.ndarray, n: int) -> Template:
     idx = farthest_point_indices(pts, n)
     pts, normals, geoms = pts[idx], normals[idx], geoms[idx]
     center = pts.mean(axis=0)
     scale = float(np.sqrt(((pts - center) ** 2).sum(axis=1).mean()))
     return Template(name, pts, normals, geoms, center, scale)
-
-
-def template_from_material(material: object, n: int = 1024, *, seed: int = 0) -> Template:
-    """From a :class:`~dualmanip.sim.material.MaterialMap` (the object's own geometry at rest)."""
-    from dualmanip.sim.material import MaterialMap
-
-    assert isinstance(material, MaterialMap)
-    rng = np.random.default_rng(seed)
-    pts, geoms = material.sample_rest_surface(20 * n, rng)
-    eps = 1e-4
-    d0 = material.rest_sdf(pts)
-    grad = np.stack([(material.rest_sdf(pts + eps * e) - d0) / eps for e in np.eye(3)], axis=1)
-    normals = grad / np.maximum(np.linalg.norm(grad, axis=1, keepdims=True), 1e-12)
-    return _finish(material.obj.name, pts, normals, geoms, n)
 
 
 def template_from_mesh(path: Path, n: int = 1024, *, name: str | None = None, scale: float = 1.0) -> Template:
@@ -94,7 +80,7 @@ def template_from_mesh(path: Path, n: int = 1024, *, name: str | None = None, sc
     mesh.apply_scale(scale)
     pts, faces = trimesh.sample.sample_surface(mesh, 20 * n, seed=0)
     normals = mesh.face_normals[faces]
-    return _finish(name or path.stem, np.asarray(pts), np.asarray(normals), np.full(len(pts), -1), n)
+    return finish_template(name or path.stem, np.asarray(pts), np.asarray(normals), np.full(len(pts), -1), n)
 
 
 def normalizer(template: Template) -> FloatArray:

@@ -1,9 +1,9 @@
-"""One episode: a task world, a method, the shared execution backend and the referee.
+"""One episode: a cell (the simulator, a real robot, a bag), a method, and the cell's verdict.
 
 This is the function the CLI (`dualmanip run`), the demo and the benchmark call. The method gets the
-observation every control tick and returns commands; every command goes through the robot I/O's
-validation; after the method finishes (or the episode's time runs out) the scene settles and the task's
-success check judges the physical outcome.
+observation every control tick and returns commands; every command goes through the robot backend's
+validation; after the method finishes (or the episode's time runs out) the scene settles and the cell
+judges the outcome (the simulator's success check).
 """
 
 from __future__ import annotations
@@ -11,13 +11,17 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from dualmanip.robot.kinematics import ArmKinematics
+from dualmanip.runtime.cell import Cell
 from dualmanip.runtime.method import LatencyPolicy, Method, MethodContext
 from dualmanip.runtime.timeline import Timeline
-from dualmanip.sim.env import TaskEnv
+
+if TYPE_CHECKING:
+    from dualmanip.sim.env import TaskEnv
 
 
 @dataclass(frozen=True)
@@ -49,28 +53,32 @@ class EpisodeResult:
 
 
 def run_episode(
-    env: TaskEnv,
+    cell: Cell | TaskEnv,
     method: Method,
     seed: int,
     *,
     latency: LatencyPolicy = LatencyPolicy(),
     settle_s: float = 1.5,
-    on_tick: Callable[[TaskEnv, Method], None] | None = None,
+    on_tick: Callable[[Cell, Method], None] | None = None,
 ) -> EpisodeResult:
-    from dualmanip.sim.oracle_segmenter import OracleSegmenter
+    """One episode of ``method`` on ``cell`` (a :class:`~dualmanip.sim.env.TaskEnv` is wrapped in a
+    :class:`~dualmanip.sim.cell.SimCell`). The method is reset with the first observation and stepped every
+    control period until it is done or time is up; then the arm holds for ``settle_s`` and the cell judges."""
+    if not hasattr(cell, "verdict"):  # a TaskEnv: the simulator's cell
+        from dualmanip.sim.cell import SimCell
 
+        cell = cast(Cell, SimCell(cast("TaskEnv", cell)))
+    cell = cast(Cell, cell)
     wall0 = time.perf_counter()
-    obs, _ = env.reset(seed)
-    assert env.sim is not None
-    cat = env.task.catalogue()
+    obs = cell.reset(seed)
     timeline = Timeline()
-    env.attach(timeline)
+    cell.attach(timeline)
     ctx = MethodContext(
         kinematics=ArmKinematics.for_robot(),
-        segmenter=OracleSegmenter(env.sim.model, env.sim.data, cat),
-        catalogue=cat,
-        instruction=env.task.instruction,
-        rates=env.config.rates,
+        segmenter=cell.segmenter,
+        catalogue=cell.catalogue,
+        instruction=cell.instruction,
+        rates=cell.rates,
         latency=latency,
         seed=seed,
         timeline=timeline,
@@ -78,15 +86,15 @@ def run_episode(
     method.reset(ctx, obs)
     truncated = False
     while not method.done and not truncated:
-        obs, _, _, truncated, _ = env.step(method.step(obs))
+        obs, truncated = cell.step(method.step(obs))
         if on_tick is not None:
-            on_tick(env, method)
-    hold = env.io.hold()
-    for _ in range(int(settle_s / env.sim.rates.control_dt_s)):
-        env.step(hold)
+            on_tick(cell, method)
+    hold = cell.hold()
+    for _ in range(int(settle_s / cell.rates.control_dt_s)):
+        obs, _ = cell.step(hold)
         if on_tick is not None:
-            on_tick(env, method)
-    verdict = env.success()
+            on_tick(cell, method)
+    verdict = cell.verdict()
     st = method.stats
     lat = np.asarray(st.adaptation_latency_s) * 1e3
     status = method.failure_reason or ("finished" if method.done else "episode time limit")
@@ -96,21 +104,21 @@ def run_episode(
         else f"{verdict.reason} ({method.failure_reason})"
     )
     return EpisodeResult(
-        task=env.task.name,
-        setting=env.setting,
+        task=cell.name,
+        setting=cell.setting,
         method=method.name,
         seed=seed,
         success=verdict.success,
         reason=reason,
         method_status=status,
-        sim_time_s=round(env.sim.time_s, 3),
+        sim_time_s=round(obs.time_s, 3),
         wall_time_s=round(time.perf_counter() - wall0, 3),
         geometric_updates=st.geometric_updates,
         replans=st.replans,
         rejected_grasps=st.rejected_grasps,
         adaptation_latency_median_ms=round(float(np.median(lat)), 2) if len(lat) else None,
         adaptation_latency_p95_ms=round(float(np.percentile(lat, 95)), 2) if len(lat) else None,
-        perturbation_events=[f"{t:.2f}s {e}" for t, e in env.perturber.events],
+        perturbation_events=cell.events(),
         notes=list(st.notes),
         adaptation_latency_s=[round(float(x), 6) for x in st.adaptation_latency_s],
         adaptations=[a.to_dict() for a in getattr(method, "adaptations", [])],

@@ -169,9 +169,11 @@ class Sam3Segmenter:
 
 
 def _oracle(*args: Any, **kwargs: Any) -> Segmenter:
-    from dualmanip.sim.oracle_segmenter import OracleSegmenter
+    """The simulator's oracle (it reads the simulator: only a simulated cell can build it)."""
+    import importlib
 
-    return OracleSegmenter(*args, **kwargs)
+    cls = importlib.import_module("dualmanip.sim.oracle_segmenter").OracleSegmenter
+    return cls(*args, **kwargs)
 
 
 SEGMENTERS: dict[str, Callable[..., Segmenter]] = {"oracle": _oracle, "sam3": Sam3Segmenter}

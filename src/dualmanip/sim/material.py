@@ -16,6 +16,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from dualmanip.geometric.template import Template, finish_template
 from dualmanip.geometry import geom_sdf, invert_T, make_T, swing_of, transform_points
 from dualmanip.scene import ObjectEntry
 from dualmanip.types import FloatArray
@@ -174,3 +175,15 @@ class MaterialMap:
         pts, geoms = np.concatenate(pts_all), np.concatenate(geoms_all)
         idx = rng.choice(len(pts), size=min(n, len(pts)), replace=False)
         return pts[idx], geoms[idx]
+
+
+def template_from_material(material: MaterialMap, n: int = 1024, *, seed: int = 0) -> Template:
+    """The object's template from its own geometry at rest: ``n`` farthest-point surface samples with their
+    outward normals (the SDF's gradient) and geoms."""
+    rng = np.random.default_rng(seed)
+    pts, geoms = material.sample_rest_surface(20 * n, rng)
+    eps = 1e-4
+    d0 = material.rest_sdf(pts)
+    grad = np.stack([(material.rest_sdf(pts + eps * e) - d0) / eps for e in np.eye(3)], axis=1)
+    normals = grad / np.maximum(np.linalg.norm(grad, axis=1, keepdims=True), 1e-12)
+    return finish_template(material.obj.name, pts, normals, geoms, n)

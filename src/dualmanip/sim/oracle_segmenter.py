@@ -11,7 +11,7 @@ but a mask: no pose, no coordinate ever leaves it.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import mujoco
 import numpy as np
@@ -29,13 +29,24 @@ class OracleSegmenter:
     ``data`` must hold the state the frame was rendered at (the latest camera frame is at most one camera
     period old; for objects at rest that is the same state): a region cut by a box in a frame more than
     ``max_frame_age_s`` older than ``data`` raises :class:`InvalidInputError`. See the module doc.
+
+    A method's frames carry no geom ids (``segmentation`` is None): ``id_image`` finds the simulator's id
+    image of such a frame (:class:`~dualmanip.sim.cell.SimCell` keeps the recent ones); the simulator's own
+    frames carry theirs.
     """
 
     def __init__(
-        self, model: mujoco.MjModel, data: mujoco.MjData, catalogue: Catalogue, *, max_frame_age_s: float = 0.3
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        catalogue: Catalogue,
+        *,
+        max_frame_age_s: float = 0.3,
+        id_image: Callable[[CameraFrame], NDArray[np.int32] | None] | None = None,
     ) -> None:
         self.model, self.data, self.catalogue = model, data, catalogue
         self.max_frame_age_s = max_frame_age_s
+        self._id_image = id_image
         self._body_ids: dict[str, int] = {}
 
     @property
@@ -50,8 +61,19 @@ class OracleSegmenter:
             self._body_ids[body] = int(i)
         return self._body_ids[body]
 
-    def _pixels_of(self, frame: CameraFrame, bodies: Sequence[str]) -> NDArray[np.bool_]:
+    def _ids(self, frame: CameraFrame) -> NDArray[np.int32]:
         seg = frame.segmentation
+        if seg is None and self._id_image is not None:
+            seg = self._id_image(frame)
+        if seg is None:
+            raise InvalidInputError(
+                f"the oracle segmenter has no geom ids for the {frame.camera!r} frame at {frame.time_s:.3f} s; "
+                "it segments only frames the simulator rendered recently"
+            )
+        return seg
+
+    def _pixels_of(self, frame: CameraFrame, bodies: Sequence[str]) -> NDArray[np.bool_]:
+        seg = self._ids(frame)
         ids = np.array([self._bid(b) for b in bodies])
         body_of_pixel = np.where(seg >= 0, self.model.geom_bodyid[np.clip(seg, 0, None)], -1)
         return np.isin(body_of_pixel, ids)
@@ -96,7 +118,7 @@ class OracleSegmenter:
         mujoco.mj_multiRay(
             self.model, self.data, origin, rays_world.reshape(-1), None, True, -1, geomid, dist, None, n, 10.0
         )
-        hit_ok = (geomid == frame.segmentation[rows, cols]) & (dist > 0)
+        hit_ok = (geomid == self._ids(frame)[rows, cols]) & (dist > 0)
         depth = frame.depth_m[rows, cols].astype(float)
         z = np.where(hit_ok, dist, depth)  # mj_multiRay's distance is along the ray, whose z component is 1
         valid = z > 0

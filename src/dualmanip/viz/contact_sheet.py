@@ -35,7 +35,8 @@ def contact_sheet(frames: Mapping[str, CameraFrame]) -> Image.Image:
     rows = []
     for name, f in frames.items():
         rgb = f.rgb if f.rgb is not None else np.zeros((*f.depth_m.shape, 3), np.uint8)
-        tiles = [rgb, colorize_depth(f.depth_m), colorize_ids(f.segmentation)]
+        ids = f.segmentation if f.segmentation is not None else np.full(f.depth_m.shape, -1, np.int32)
+        tiles = [rgb, colorize_depth(f.depth_m), colorize_ids(ids)]
         row = Image.fromarray(np.concatenate(tiles, axis=1))
         ImageDraw.Draw(row).text((6, 4), f"{name}  RGB | depth | segmentation", fill=(255, 255, 255))
         rows.append(row)

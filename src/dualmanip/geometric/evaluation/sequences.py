@@ -54,14 +54,16 @@ def _observe(
     noisy, clean, geoms, views, colours = [], [], [], [], []
     for cam in CAMERAS:
         f = rig.render(env.sim.data, cam)
+        ids = f.segmentation
+        assert ids is not None  # the rig's own frames carry geom ids
         nz = noise.apply(f.depth_m, f.intrinsics.fx, rng)
-        v, u = np.nonzero(mat.is_object(f.segmentation) & (nz > 0))
+        v, u = np.nonzero(mat.is_object(ids) & (nz > 0))
         rays = np.stack(
             [(u - f.intrinsics.cx) / f.intrinsics.fx, (v - f.intrinsics.cy) / f.intrinsics.fy, np.ones(len(u))], 1
         )
         clean.append(transform_points(f.T_world_cam, rays * f.depth_m[v, u, None]))
         noisy.append(transform_points(f.T_world_cam, rays * nz[v, u, None]))
-        geoms.append(f.segmentation[v, u])
+        geoms.append(ids[v, u])
         views.append(np.broadcast_to(f.T_world_cam[:3, 3], (len(u), 3)))
         assert f.rgb is not None  # rendered with colour
         colours.append(f.rgb[v, u])

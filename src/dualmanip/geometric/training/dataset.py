@@ -23,13 +23,13 @@ from scipy.spatial.transform import Rotation
 
 from dualmanip.cell import CAMERAS
 from dualmanip.errors import ConfigError
-from dualmanip.geometric.template import Template, farthest_point_indices, template_from_material
+from dualmanip.geometric.template import Template, farthest_point_indices
 from dualmanip.geometry import transform_points
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.sim.cameras import CameraRig
 from dualmanip.sim.depth_noise import StereoDepthNoise
 from dualmanip.sim.env import EnvConfig, TaskEnv
-from dualmanip.sim.material import MaterialMap
+from dualmanip.sim.material import MaterialMap, template_from_material
 from dualmanip.sim.tasks.common import REACH_X_M, REACH_Y_M, pose_xyz_yaw
 
 
@@ -129,7 +129,9 @@ def generate(task: str, cfg: DatasetConfig = DatasetConfig(), progress: object |
             kp_world = mat.rest_to_world(env.sim.data, template.points_m[kp_idx], template.geom_ids[kp_idx])
             for ci, cam in enumerate(CAMERAS):
                 f = rig.render(env.sim.data, cam, rgb=False)
-                obj_mask = mat.is_object(f.segmentation)
+                ids = f.segmentation
+                assert ids is not None  # the rig's own frames carry geom ids
+                obj_mask = mat.is_object(ids)
                 noisy = noise.apply(f.depth_m, f.intrinsics.fx, rng)
                 valid = obj_mask & (f.depth_m > 0) & (noisy > 0)
                 v, u = np.nonzero(valid)
@@ -143,7 +145,7 @@ def generate(task: str, cfg: DatasetConfig = DatasetConfig(), progress: object |
                 )
                 clean = transform_points(f.T_world_cam, rays * f.depth_m[v, u, None])
                 noisy_pts = transform_points(f.T_world_cam, rays * noisy[v, u, None])
-                Z = mat.material_coords(env.sim.data, clean, f.segmentation[v, u])
+                Z = mat.material_coords(env.sim.data, clean, ids[v, u])
                 out["pts"].append(noisy_pts.astype(np.float32))
                 out["Z"].append(Z.astype(np.float32))
                 out["uv"].append(np.stack([u, v], 1).astype(np.float32))

@@ -1,0 +1,174 @@
+"""What an episode runs on: a :class:`Cell` — a robot, its cameras, a clock and what the task names.
+
+The episode runner (:func:`~dualmanip.runtime.episode.run_episode`) and every method see the world only
+through these interfaces, so the same code runs on the simulator
+(:class:`~dualmanip.sim.cell.SimCell`), on a real robot (:class:`RealCell` over a :class:`~dualmanip.robot.io.Robot`
+and :class:`Camera`\\ s) and on a recorded bag (``dualmanip replay``):
+
+* :class:`Camera` — timestamped RGB-D frames with their intrinsics and ``T_world_cam``;
+* :class:`~dualmanip.robot.io.Robot` — proprioception in, joint and gripper commands out;
+* a segmenter (:class:`~dualmanip.semantic.segmentation.Segmenter`), a planner
+  (:class:`~dualmanip.semantic.planner.Planner`) and a grasp detector (:class:`GraspDetector`), each chosen
+  by name, the embedded defaults or the real models.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Protocol
+
+import numpy as np
+
+from dualmanip.errors import InvalidInputError
+from dualmanip.robot.io import Robot, RobotCommand
+from dualmanip.runtime.clock import Rates
+from dualmanip.runtime.timeline import Timeline
+from dualmanip.scene import Catalogue
+from dualmanip.semantic.segmentation import Segmenter
+from dualmanip.types import CameraFrame, FloatArray, Observation
+
+
+class Camera(Protocol):
+    """One RGB-D camera of the cell, by name (``wrist``, ``fixed``)."""
+
+    name: str
+
+    def frame(self) -> CameraFrame | None:
+        """The newest frame (its ``time_s`` on the cell's clock), or None when none has arrived yet."""
+        ...
+
+
+class GraspDetector(Protocol):
+    """Grasp candidates on an object's cloud, inside its grounded region (the embedded antipodal sampler,
+    AnyGrasp)."""
+
+    def sample(
+        self, points_m: FloatArray, in_region: np.ndarray, *, rng: np.random.Generator, n_candidates: int
+    ) -> list[object]: ...
+
+
+class Verdict(Protocol):
+    @property
+    def success(self) -> bool: ...
+
+    @property
+    def reason(self) -> str: ...
+
+
+class Cell(Protocol):
+    """An episode's world, as a method sees it, and the clock that runs it."""
+
+    @property
+    def name(self) -> str:
+        """The task's (or the cell's) name."""
+        ...
+
+    @property
+    def setting(self) -> str: ...
+
+    @property
+    def instruction(self) -> str: ...
+
+    @property
+    def catalogue(self) -> Catalogue: ...
+
+    @property
+    def rates(self) -> Rates: ...
+
+    @property
+    def segmenter(self) -> Segmenter:
+        """The shared one: every method sees the same masks."""
+        ...
+
+    def reset(self, seed: int) -> Observation:
+        """Start an episode; the first observation."""
+        ...
+
+    def step(self, command: RobotCommand | None) -> tuple[Observation, bool]:
+        """One control period with ``command`` (None: hold); the next observation and whether time is up."""
+        ...
+
+    def hold(self) -> RobotCommand: ...
+
+    def attach(self, timeline: Timeline) -> None:
+        """Follow the episode's milestones (a simulated change waits for the first approved grasp)."""
+        ...
+
+    def verdict(self) -> Verdict:
+        """Whether the task succeeded, and why (the simulator's referee; a real cell's operator)."""
+        ...
+
+    def events(self) -> list[str]:
+        """What happened to the scene, for the record (the simulator's changes; nothing on a real cell)."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class _Unjudged:
+    success = False
+    reason = "not judged: a real cell has no referee; check the scene"
+
+
+class RealCell:
+    """A :class:`Cell` over a real robot and cameras, paced by the wall clock at the control rate.
+
+    Nothing here knows the hardware: the user's :class:`~dualmanip.robot.io.Robot` and :class:`Camera`
+    implementations do (``docs/real-robot.md``). Every command has passed the method's feasibility check
+    and the gate before it reaches :meth:`step`; the robot backend validates it once more.
+    """
+
+    setting = "real"
+
+    def __init__(
+        self,
+        robot: Robot,
+        cameras: Sequence[Camera],
+        *,
+        name: str,
+        instruction: str,
+        catalogue: Catalogue,
+        segmenter: Segmenter,
+        rates: Rates = Rates(camera_hz=10.0),
+        max_episode_s: float = 60.0,
+        sleep: bool = True,
+    ) -> None:
+        if not cameras:
+            raise InvalidInputError("a cell needs at least one camera")
+        self.robot, self.cameras = robot, list(cameras)
+        self.name, self.instruction, self.catalogue, self.segmenter = name, instruction, catalogue, segmenter
+        self.rates, self.max_episode_s, self.sleep = rates, max_episode_s, sleep
+        self._t0 = 0.0
+
+    def _observe(self) -> Observation:
+        frames = {c.name: f for c in self.cameras if (f := c.frame()) is not None}
+        proprio = self.robot.proprio()
+        return Observation(time_s=proprio.time_s, frames=frames, proprio=proprio)
+
+    def reset(self, seed: int) -> Observation:
+        self._t0 = time.monotonic()
+        return self._observe()
+
+    def step(self, command: RobotCommand | None) -> tuple[Observation, bool]:
+        t_next = time.monotonic() + self.rates.control_dt_s
+        self.robot.apply(command if command is not None else self.robot.hold())
+        if self.sleep:
+            time.sleep(max(0.0, t_next - time.monotonic()))
+        obs = self._observe()
+        return obs, time.monotonic() - self._t0 >= self.max_episode_s
+
+    def hold(self) -> RobotCommand:
+        return self.robot.hold()
+
+    def attach(self, timeline: Timeline) -> None:
+        pass  # nothing in a real cell waits for the method's milestones
+
+    def verdict(self) -> Verdict:
+        return _Unjudged()
+
+    def events(self) -> list[str]:
+        return []
+
+    def close(self) -> None:
+        pass

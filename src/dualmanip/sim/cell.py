@@ -1,0 +1,85 @@
+"""The simulator as a :class:`~dualmanip.runtime.cell.Cell`: a task world, its oracle segmenter and its referee."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import deque
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dualmanip.robot.io import RobotCommand
+from dualmanip.runtime.clock import Rates
+from dualmanip.runtime.timeline import Timeline
+from dualmanip.scene import Catalogue
+from dualmanip.semantic.segmentation import Segmenter
+from dualmanip.sim.env import TaskEnv
+from dualmanip.sim.oracle_segmenter import OracleSegmenter
+from dualmanip.sim.tasks.base import SuccessResult
+from dualmanip.types import CameraFrame, Observation
+
+
+class SimCell:
+    """``SimCell(env)``: the episode runner's view of a :class:`~dualmanip.sim.env.TaskEnv`.
+
+    The frames it hands on carry no geom ids, as a real camera's do not; it keeps the simulator's id images
+    of the last ``keep_frames`` frames per camera for the oracle segmenter alone.
+    """
+
+    def __init__(self, env: TaskEnv, *, keep_frames: int = 8) -> None:
+        self.env = env
+        self._ids: dict[str, deque[tuple[float, NDArray[np.int32], CameraFrame]]] = {}
+        self._keep = keep_frames
+        self.name, self.setting = env.task.name, env.setting
+        self.instruction = env.task.instruction
+        self.catalogue: Catalogue = env.task.catalogue()
+        self.rates: Rates = env.config.rates
+        self.segmenter: Segmenter  # the oracle, over this episode's simulator (set by reset)
+
+    def reset(self, seed: int) -> Observation:
+        obs, _ = self.env.reset(seed)
+        assert self.env.sim is not None
+        self._ids.clear()
+        self.segmenter = OracleSegmenter(self.env.sim.model, self.env.sim.data, self.catalogue, id_image=self._id_image)
+        return self._strip(obs)
+
+    def step(self, command: RobotCommand | None) -> tuple[Observation, bool]:
+        obs, _, _, truncated, _ = self.env.step(command)
+        return self._strip(obs), truncated
+
+    def _strip(self, obs: Observation) -> Observation:
+        frames = {}
+        for name, f in obs.frames.items():
+            if f.segmentation is None:
+                frames[name] = f
+                continue
+            kept = self._ids.setdefault(name, deque(maxlen=self._keep))
+            if not kept or kept[-1][0] != f.time_s:
+                kept.append((f.time_s, f.segmentation, dataclasses.replace(f, segmentation=None)))
+            frames[name] = kept[-1][2]
+        return dataclasses.replace(obs, frames=frames)
+
+    def _id_image(self, frame: CameraFrame) -> NDArray[np.int32] | None:
+        for t, ids, _ in self._ids.get(frame.camera, ()):
+            if t == frame.time_s:
+                return ids
+        return None
+
+    def hold(self) -> RobotCommand:
+        return self.env.io.hold()
+
+    def attach(self, timeline: Timeline) -> None:
+        self.env.attach(timeline)
+
+    def verdict(self) -> SuccessResult:
+        return self.env.success()
+
+    def events(self) -> list[str]:
+        return [f"{t:.2f}s {e}" for t, e in self.env.perturber.events]
+
+    @property
+    def time_s(self) -> float:
+        return self.env.sim.time_s if self.env.sim is not None else 0.0
+
+    def close(self) -> None:
+        self.env.close()
