@@ -33,6 +33,25 @@ def test_doctor_json_prints_figures_and_writes_contact_sheet(tmp_path):
         (["reach", "nan", "0.1", "0.2"], "NaN"),
         (["reach", "0.5", "0", "--", "-0.1"], "below the table"),
         (["snapshot", "--camera", "wirst"], "Did you mean 'wrist'"),
+        # the real backends, selected by name on run / bench / demo, missing here: how to configure each
+        (["run", "-t", "block-placement", "--planner", "vlm"], "needs --vlm-model"),
+        (
+            [
+                "bench",
+                "-t",
+                "block-placement",
+                "--planner",
+                "vlm",
+                "--vlm-model",
+                "m",
+                "--vlm-url",
+                "http://127.0.0.1:9/v1",
+            ],
+            "no VLM endpoint answers at http://127.0.0.1:9/v1",
+        ),
+        (["demo", "--segmenter", "sam3"], "set DUALMANIP_SAM3_PATH"),
+        (["run", "-t", "block-placement", "--grasps", "anygrasp"], "DUALMANIP_ANYGRASP_DIR is not set"),
+        (["run", "-t", "block-placement", "--grasps", "dexnet"], "Expected one of ('antipodal', 'anygrasp')"),
     ],
 )
 def test_bad_input_gives_one_line_and_nonzero_exit(args, message, tmp_path):

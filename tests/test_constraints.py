@@ -344,3 +344,27 @@ def test_model_output_is_never_executed(tmp_path):
     with pytest.raises(VLMOutputError):
         VLMConstraintGenerator(client).generate(_stage(), _anchors())
     assert not marker.exists()
+
+
+class _FailingClient:
+    config = None
+
+    def chat_validated(self, *args, **kwargs):
+        raise VLMOutputError("no JSON object in the reply")
+
+
+def test_the_placement_falls_back_to_the_embedded_relations_when_the_model_fails():
+    """A VLM constraint generator in the loop (the placement's): a failed call is a noted fallback to the
+    embedded relations, and its time is metered as a model call (charged as measured)."""
+    from dualmanip.methods.placement import _constraints
+    from dualmanip.runtime.latency import MODEL_CALL, WorkMeter
+
+    notes: list[str] = []
+    meter = WorkMeter()
+    got = _constraints(
+        VLMConstraintGenerator(_FailingClient(), model_name="m"), _stage(), _anchors(), meter, notes.append
+    )
+    assert len(notes) == 1 and "using the embedded generator" in notes[0] and "no JSON object" in notes[0]
+    assert meter.kinds == (f"{MODEL_CALL}constraints",)
+    assert [r.kind for r in got.relations] == ["above", "parallel", "parallel"]
+    assert got.source == EmbeddedConstraintGenerator().generate(_stage(), _anchors()).source

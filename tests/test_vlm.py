@@ -6,12 +6,9 @@ malformed JSON, slow answers, HTTP errors. It records every request so the tests
 
 import base64
 import io
-import json
 import logging
 import socket
-import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
@@ -28,6 +25,7 @@ from dualmanip.semantic.vlm import (
     VLMPlanner,
     image_data_uri,
 )
+from fake_openai import FakeOpenAI, completion, error, good, serve, slow, text  # noqa: F401
 
 SNAKE = Catalogue(
     (
@@ -64,74 +62,10 @@ PLAN = {
 KEY = "sk-test-very-secret-0123456789"
 
 
-def completion(content: str) -> dict:
-    msg = {"role": "assistant", "content": content}
-    return {"id": "c1", "object": "chat.completion", "choices": [{"index": 0, "message": msg, "finish_reason": "stop"}]}
-
-
-def good(obj=PLAN):
-    return lambda req: (200, completion(json.dumps(obj)), 0.0)
-
-
-def text(content):
-    return lambda req: (200, completion(content), 0.0)
-
-
-def error(status, message):
-    return lambda req: (status, {"error": {"message": message, "type": "invalid_request_error"}}, 0.0)
-
-
-def slow(delay_s):
-    return lambda req: (200, completion(json.dumps(PLAN)), delay_s)
-
-
-class FakeOpenAI(ThreadingHTTPServer):
-    daemon_threads = True
-
-    def __init__(self):
-        super().__init__(("127.0.0.1", 0), _Handler)
-        self.script = []  # behaviours, one per request; the last repeats
-        self.requests = []  # {"path", "headers", "body"} per request
-        self.stop = threading.Event()
-        self.base_url = f"http://127.0.0.1:{self.server_address[1]}/v1"
-
-    def handle_error(self, request, client_address):  # a client that timed out hung up: not an error here
-        pass
-
-
-class _Handler(BaseHTTPRequestHandler):
-    server: FakeOpenAI
-
-    def do_POST(self):
-        body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-        srv = self.server
-        srv.requests.append({"path": self.path, "headers": dict(self.headers), "body": body})
-        if self.path != "/v1/chat/completions":
-            status, payload, delay = 404, {"error": {"message": "not found"}}, 0.0
-        else:
-            status, payload, delay = (srv.script.pop(0) if len(srv.script) > 1 else srv.script[0])(body)
-        if delay and srv.stop.wait(delay):
-            return
-        data = json.dumps(payload).encode()
-        self.send_response(status)
-        self.send_header("Content-Type", "application/json")
-        self.send_header("Content-Length", str(len(data)))
-        self.end_headers()
-        self.wfile.write(data)
-
-    def log_message(self, *args):
-        pass
-
-
 @pytest.fixture
 def server():
-    srv = FakeOpenAI()
-    thread = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True)
-    thread.start()
-    yield srv
-    srv.stop.set()
-    srv.shutdown()
-    srv.server_close()
+    with serve() as srv:
+        yield srv
 
 
 @pytest.fixture
@@ -145,7 +79,7 @@ def config(srv, **kw):
 
 
 def test_good_reply_becomes_a_validated_plan_with_measured_latency(server, key):
-    server.script = [good()]
+    server.script = [good(PLAN)]
     plan = VLMPlanner(config(server)).plan("put the snake in the bowl", SNAKE)
     assert [s.describe() for s in plan.stages] == [
         "grasp the soft snake (middle)",
@@ -164,7 +98,7 @@ def test_good_reply_becomes_a_validated_plan_with_measured_latency(server, key):
 
 
 def test_malformed_then_good_is_retried_with_the_reason(server, key):
-    server.script = [text("Sure! Here is the plan: {stages: [grasp the snake]}"), good()]
+    server.script = [text("Sure! Here is the plan: {stages: [grasp the snake]}"), good(PLAN)]
     plan = VLMPlanner(config(server)).plan("put the snake in the bowl", SNAKE)
     assert plan.stages[1].passive_names == ("bowl",)
     assert len(server.requests) == 2
@@ -175,7 +109,7 @@ def test_malformed_then_good_is_retried_with_the_reason(server, key):
 
 def test_a_plan_failing_validation_is_sent_back_with_the_validation_error(server, key):
     wrong = {"stages": [{**PLAN["stages"][0], "active": {"name": "banana", "region": None, "description": ""}}]}
-    server.script = [good(wrong), good()]
+    server.script = [good(wrong), good(PLAN)]
     VLMPlanner(config(server)).plan("put the snake in the bowl", SNAKE)
     feedback = server.requests[1]["body"]["messages"][-1]["content"]
     assert "unknown object 'banana'" in feedback and "soft snake, bowl" in feedback
@@ -189,7 +123,7 @@ def test_a_model_that_never_gives_valid_json_is_an_error_after_the_retries(serve
 
 
 def test_slow_server_raises_timeout_quickly(server, key):
-    server.script = [slow(3.0)]
+    server.script = [slow(3.0, PLAN)]
     t0 = time.perf_counter()
     with pytest.raises(VLMTimeoutError, match="did not answer within 0.3 s"):
         VLMPlanner(config(server, timeout_s=0.3)).plan("put the snake in the bowl", SNAKE)
@@ -217,7 +151,7 @@ def test_missing_key_is_named_and_no_authorization_header_is_sent(server, monkey
 def test_key_comes_from_the_configured_env_var_only(server, monkeypatch):
     monkeypatch.setenv("MY_QWEN_KEY", "local-key-42")
     monkeypatch.setenv("OPENAI_API_KEY", KEY)
-    server.script = [good()]
+    server.script = [good(PLAN)]
     cfg = config(server, api_key_env="MY_QWEN_KEY")
     client = VLMClient(cfg)
     VLMPlanner(cfg, client=client).plan("put the snake in the bowl", SNAKE)
@@ -226,7 +160,7 @@ def test_key_comes_from_the_configured_env_var_only(server, monkeypatch):
 
 
 def test_json_schema_rejected_falls_back_to_json_object(server, key):
-    server.script = [error(400, "response_format json_schema is not supported by this model"), good()]
+    server.script = [error(400, "response_format json_schema is not supported by this model"), good(PLAN)]
     planner = VLMPlanner(config(server))
     planner.plan("put the snake in the bowl", SNAKE)
     formats = [r["body"].get("response_format", {}).get("type") for r in server.requests]
@@ -237,7 +171,7 @@ def test_json_schema_rejected_falls_back_to_json_object(server, key):
 
 
 def test_images_are_sent_as_png_data_uris(server, key, rng):
-    server.script = [good()]
+    server.script = [good(PLAN)]
     images = [rng.integers(0, 256, (24, 32, 3), dtype=np.uint8), rng.random((8, 6, 3))]
     VLMPlanner(config(server)).plan("put the snake in the bowl", SNAKE, images=images)
     parts = server.requests[0]["body"]["messages"][1]["content"]
@@ -258,7 +192,7 @@ def test_bad_image_is_refused_before_any_request(server, key):
 
 
 def test_server_errors_are_retried_then_reported(server, key):
-    server.script = [error(500, "overloaded"), good()]
+    server.script = [error(500, "overloaded"), good(PLAN)]
     VLMPlanner(config(server)).plan("put the snake in the bowl", SNAKE)
     assert len(server.requests) == 2
     server.requests.clear()
@@ -294,7 +228,7 @@ def test_chat_json_is_reusable_for_other_questions(server, key):
 
 
 def test_declared_latency_and_registry(server, key):
-    server.script = [good()]
+    server.script = [good(PLAN)]
     planner = get_planner("vlm", base_url=server.base_url, model="qwen", declared_latency_s=QWEN_CALL_LATENCY_S)
     plan = planner.plan("put the snake in the bowl", SNAKE)
     assert plan.charged_latency_s == 4.329 and plan.latency_s < 4.329 and plan.planner == "vlm:qwen"

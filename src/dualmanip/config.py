@@ -1,7 +1,8 @@
 """Every setting of an experiment, reachable from the command line: an experiment is a command.
 
 :class:`RunConfig` gathers the typed configs of one episode — the simulated cell (``env``), the shared
-interaction module (``interaction``) and each method's own (``dualmanip``, ``rekep``, ``omnimanip``,
+interaction module (``interaction``), the models behind the shared interfaces (``backends``: ``--planner``,
+``--segmenter``, ``--grasps`` and ``--vlm-*`` set them too) and each method's own (``dualmanip``, ``rekep``, ``omnimanip``,
 ``clea``). Any field can be overridden on ``run``, ``bench``, ``demo`` and ``latency --methods`` with
 ``--PATH VALUE`` (``--dualmanip.tracker.readout.name rigid``, ``--interaction.failures-to-replan 6``,
 ``--env.rates.camera-hz 15``; ``_`` and ``-`` are the same) or from a YAML/JSON file (``--config FILE``,
@@ -26,6 +27,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
+from dualmanip.backends import Backends
 from dualmanip.errors import ConfigError
 from dualmanip.geometric.tracker import TrackerConfig
 from dualmanip.methods.clea import CLEAConfig
@@ -40,8 +42,10 @@ C = TypeVar("C")
 
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
-    """One episode's settings: the cell, the shared interaction module and every method's own."""
+    """One episode's settings: the models behind the shared interfaces, the cell, the shared interaction
+    module and every method's own."""
 
+    backends: Backends = dataclasses.field(default_factory=Backends)
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     interaction: InteractionConfig = dataclasses.field(default_factory=InteractionConfig)
     dualmanip: DualManipConfig = dataclasses.field(default_factory=DualManipConfig)

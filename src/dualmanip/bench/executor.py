@@ -38,7 +38,7 @@ def run_spec(spec: EpisodeSpec, git_rev: str = "unknown") -> EpisodeRow:
         env_cfg = cfg.env if spec.max_episode_s is None else replace(cfg.env, max_episode_s=spec.max_episode_s)
         env = TaskEnv(spec.task, spec.setting, env_cfg)
         method = get_method(spec.method, interaction=spec.interaction, config=cfg)
-        r = run_episode(env, method, spec.seed, latency=spec.latency)
+        r = run_episode(env, method, spec.seed, latency=spec.latency, backends=cfg.backends)
         return _row(
             spec,
             git_rev,

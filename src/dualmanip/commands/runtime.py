@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, cast
 
@@ -32,14 +33,37 @@ def latency_policy(mode: str, profile: Path | None) -> LatencyPolicy:
 
 
 OVERRIDES = {"allow_extra_args": True, "ignore_unknown_options": True}  # `--PATH VALUE` config overrides
-CONFIG_HELP = "YAML/JSON file of config overrides (then any `--PATH VALUE` after the options; see `dualmanip config`)."
+CONFIG_HELP = (
+    "YAML/JSON file of config overrides (then any `--PATH VALUE` after the options; see `dualmanip config`). "
+    "The models: --planner embedded|vlm (with --vlm-url, --vlm-model, --vlm-api-key-env), --segmenter "
+    "oracle|sam3, --grasps antipodal|anygrasp."
+)
 
 
 def run_config(ctx: typer.Context, file: Path | None) -> RunConfig:
-    """The run's settings: the defaults, the file's overrides, then the command line's (``ctx.args``)."""
+    """The run's settings: the defaults, the file's overrides, then the command line's (``ctx.args``, where
+    the backend options are short for ``--backends.…``); every real backend chosen is built once now (a
+    missing endpoint, key or weights: a one-line error)."""
     from dualmanip.config import RunConfig, resolve
 
-    return resolve(RunConfig, list(ctx.args), file=file)
+    cfg = resolve(RunConfig, backend_aliases(ctx.args), file=file)
+    cfg.backends.preflight()
+    return cfg
+
+
+# The backends' options, the same on run, bench, demo and replay (see dualmanip.backends).
+BACKEND_OPTIONS = ("planner", "segmenter", "grasps", "vlm-url", "vlm-model", "vlm-api-key-env")
+
+
+def backend_aliases(args: Sequence[str]) -> list[str]:
+    """``--planner vlm`` → ``--backends.planner vlm`` (and ``--planner=vlm``), for each backend option."""
+    out = []
+    for a in args:
+        name, eq, value = a.partition("=")
+        if name.startswith("--") and name[2:].replace("_", "-") in BACKEND_OPTIONS:
+            a = f"--backends.{name[2:]}{eq}{value}"
+        out.append(a)
+    return out
 
 
 LATENCY_HELP = "How local computation is charged: measured (wall time) | modelled (the latency profile)."
@@ -132,7 +156,14 @@ def run_one(
                         t_now, transform_points(T, path.template.points_m), corr.points_m, corr.A.argmax(axis=1)
                     )
 
-        result = run_episode(SimCell(env), method, seed, latency=latency or LatencyPolicy(), on_tick=on_tick)
+        result = run_episode(
+            SimCell(env, backends=cfg.backends),
+            method,
+            seed,
+            latency=latency or LatencyPolicy(),
+            backends=cfg.backends,
+            on_tick=on_tick,
+        )
     env.close()
     files = rec.close() if rec is not None else []
     return result.to_dict(), files

@@ -26,11 +26,13 @@ Nothing the gate did not approve is ever pursued. Settings are :class:`Interacti
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Generator
 from dataclasses import replace
 
 import numpy as np
 
+from dualmanip.cell import FIXED_CAMERA
 from dualmanip.errors import DualManipError
 from dualmanip.interaction.feasibility import FeasibilityChecker
 from dualmanip.interaction.gate import ApprovedGrasp, GraspGate
@@ -40,7 +42,15 @@ from dualmanip.methods.holding import HoldMonitor
 from dualmanip.methods.perception import ObjectView, object_view, scene_cloud, table_height
 from dualmanip.methods.placement import Placement, PlaceResult, look_steps, place_steps
 from dualmanip.methods.rules import InteractionConfig
-from dualmanip.methods.semantic_job import SemanticResult, Snapshot, failed_job, initial_grasp, make_plan, snapshot
+from dualmanip.methods.semantic_job import (
+    SemanticFailure,
+    SemanticResult,
+    Snapshot,
+    failed_job,
+    initial_grasp,
+    make_plan,
+    snapshot,
+)
 from dualmanip.methods.tracking_jobs import BLIND, TrackingJobs, frame_time
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
@@ -50,13 +60,19 @@ from dualmanip.runtime.async_worker import AsyncWorker
 from dualmanip.runtime.latency import FEASIBILITY, Work, WorkMeter, feasibility_kind
 from dualmanip.runtime.method import MethodContext, MethodStats
 from dualmanip.runtime.occupancy import AdaptationRecord, OccupancyWorker
-from dualmanip.semantic.planner import get_planner
+from dualmanip.semantic.plan import Plan
 from dualmanip.semantic.segmentation import prompt_for
 from dualmanip.types import FloatArray, Observation
 
 Gen = Generator[RobotCommand | None, Observation, None]
 _ADAPTING = (PickPhase.PREGRASP, PickPhase.APPROACH)
 OPEN_M = 0.14
+
+
+def _fixed_camera_pose(obs: Observation) -> FloatArray | None:
+    """``T_world_cam`` of the fixed camera (the frame AnyGrasp's workspace is set in), if it has a frame."""
+    f = obs.frames.get(FIXED_CAMERA)
+    return None if f is None else f.T_world_cam
 
 
 class InteractionMethod:
@@ -116,15 +132,24 @@ class InteractionMethod:
         self.worker: AsyncWorker[SemanticResult] = AsyncWorker(sequenced=self.model.sequenced)
         # A second checker with its own MjData for the worker thread (thread-safe).
         self.worker_checker = FeasibilityChecker(ArmKinematics(self.kin.model), feasibility)
-        self.planner = get_planner(self.config.planner)
         self.rng = np.random.default_rng([ctx.seed, 11])  # every method: the same initial grasp
+        self._plan_call_s = 0.0  # a real planner's measured call, charged to the first semantic result
+        self._replanning = False
         try:
-            self.plan, self.grasp_stage, self.move_stage = make_plan(self.planner, ctx.instruction, ctx.catalogue)
+            self.planner = ctx.backends.make_planner()
+            self.constraints = ctx.backends.make_constraints()
+            t0 = time.perf_counter()
+            self.plan, self.grasp_stage, self.move_stage = make_plan(
+                self.planner, ctx.instruction, ctx.catalogue, self._images(obs)
+            )
         except DualManipError as exc:  # a planner that timed out, refused or answered nonsense: end, with why
             self._fail(f"planner failed: {exc}")
             self._done = True
             self.worker.close()
             return
+        if ctx.backends.real_planner:
+            self._plan_call_s = time.perf_counter() - t0
+            self.event(obs.time_s, f"plan from {self.planner.name} in {self._plan_call_s:.2f} s")
         self.entry = ctx.catalogue.get(self.grasp_stage.active.name)
         self.meter = WorkMeter(self.entry.name)
         self.object_prompt = prompt_for(self.grasp_stage.active, region=False)
@@ -152,7 +177,7 @@ class InteractionMethod:
         """The active object's fused cloud on this observation (object mask only; no region segmentation),
         segmented once per observation however often it is asked for, charged to the frame's work."""
         if self._view is None or self._view[0] is not obs:
-            with self.meter.work("segmentation"):
+            with self.meter.work(self.ctx.segmentation_kind):
                 self._view = (obs, object_view(obs.frames, self.ctx.segmenter, self.object_prompt, None))
         return self._view[1]
 
@@ -193,11 +218,32 @@ class InteractionMethod:
         self.pending_snapshot = snap
         q_seed = obs.proprio.q_rad.copy()
 
+        sampler = self.ctx.backends.make_sampler(_fixed_camera_pose(obs))
+        replan = self._replanning
+        images = self._images(obs) if replan and self.ctx.backends.real_planner else []
+
         def job() -> SemanticResult:
-            g, v, tried, rej = initial_grasp(snap, checker, q_seed, rng)
-            return SemanticResult(self.plan, snap, g, v, tried, rej)
+            plan = self._replan(images) if images else self.plan
+            g, v, tried, rej = initial_grasp(snap, checker, q_seed, rng, sampler=sampler)
+            return SemanticResult(plan, snap, g, v, tried, rej)
 
         return job
+
+    def _images(self, obs: Observation) -> list[np.ndarray]:
+        """The RGB frames a real planner is shown (the embedded one reads no images)."""
+        if not self.ctx.backends.real_planner:
+            return []
+        return [f.rgb for f in obs.frames.values() if f.rgb is not None]
+
+    def _replan(self, images: list[np.ndarray]) -> Plan:
+        """A semantic re-plan with a real planner asks it again, on the current images (off the loop); the
+        new plan must grasp the same object, or the re-plan fails with why."""
+        plan, grasp, _ = make_plan(self.planner, self.ctx.instruction, self.ctx.catalogue, images)
+        if grasp.active.name != self.grasp_stage.active.name:
+            raise SemanticFailure(
+                f"the re-plan grasps {grasp.active.name!r}, the episode's plan {self.grasp_stage.active.name!r}"
+            )
+        return plan
 
     def approve(self, p: Proposal, obs: Observation) -> tuple[ApprovedGrasp | None, str]:
         """Feasibility on the latest scene, then the gate. Malformed input is a refusal, never a crash."""
@@ -228,9 +274,15 @@ class InteractionMethod:
         self._failure = reason
 
     def _request_semantic(self, obs: Observation, *, replan: bool = False) -> None:
+        self._replanning = replan
         job = self.semantic_job(obs, self.worker_checker)
-        declared = self.adapter.replan_call_s() if replan else self.ctx.latency.vlm_call_s  # the first: shared
-        self.worker.submit(job, input_time_s=obs.time_s, declared_latency_s=declared, label="semantic")
+        if self.ctx.backends.real_planner:  # the real calls' measured time (the first plan's was made in reset)
+            declared, extra = None, (0.0 if replan else self._plan_call_s)
+        else:  # the first: shared by every method
+            declared, extra = (self.adapter.replan_call_s() if replan else self.ctx.latency.vlm_call_s), 0.0
+        self.worker.submit(
+            job, input_time_s=obs.time_s, declared_latency_s=declared, extra_latency_s=extra, label="semantic"
+        )
 
     def _back_off_and_replan(
         self, obs: Observation, q_cmd: FloatArray | None
@@ -373,7 +425,15 @@ class InteractionMethod:
         assert self.result is not None
         passive = self.refined_passive or self.result.snapshot.passive
         how = Placement(
-            self.ctx.segmenter, self.move_stage, passive, self.kin, self.entry, self.ctx.rates.control_dt_s, self.model
+            self.ctx.segmenter,
+            self.move_stage,
+            passive,
+            self.kin,
+            self.entry,
+            self.ctx.rates.control_dt_s,
+            self.model,
+            self.constraints,
+            self.event,
         )
         monitor = HoldMonitor(self.ctx.segmenter, self.object_prompt)
         return (yield from place_steps(obs, how, pick.q_cmd, monitor=monitor))

@@ -7,17 +7,18 @@ generated and solved for the release pose with the arm's IK (see :mod:`dualmanip
 
 from __future__ import annotations
 
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import NamedTuple, TypeVar
 
 import numpy as np
 
+from dualmanip.errors import DualManipError
 from dualmanip.methods.holding import HoldMonitor, ObjectLost, watched
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
 from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
-from dualmanip.runtime.latency import LatencyModel, WorkMeter
+from dualmanip.runtime.latency import MODEL_CALL, LatencyModel, WorkMeter
 from dualmanip.scene import ObjectEntry
 from dualmanip.semantic.active_perception import (
     PerceptionConfig,
@@ -25,8 +26,9 @@ from dualmanip.semantic.active_perception import (
     look_closer_steps,
     wants_inspection,
 )
-from dualmanip.semantic.anchors import InHandView, build_anchors, capture_view, estimate_in_hand
-from dualmanip.semantic.constraint_generation import EmbeddedConstraintGenerator
+from dualmanip.semantic.anchors import AnchorSet, InHandView, build_anchors, capture_view, estimate_in_hand
+from dualmanip.semantic.constraint_generation import ConstraintGenerator, EmbeddedConstraintGenerator
+from dualmanip.semantic.constraints import ConstraintSet
 from dualmanip.semantic.grounding import Grounding
 from dualmanip.semantic.plan import Stage
 from dualmanip.semantic.segmentation import Segmenter, prompt_for
@@ -114,9 +116,14 @@ def plan_release(
     *,
     margin_m: float = 0.05,
     views: list[InHandView] | None = None,
+    constraints: ConstraintGenerator | None = None,
+    meter: WorkMeter | None = None,
+    note: Callable[[str], None] | None = None,
 ) -> ReleasePlan:
     """The release pose for ``stage`` from the object held now. ``views``: in-hand views already gathered
-    (an inspection, see :func:`inspection_steps`); by default this observation's alone."""
+    (an inspection, see :func:`inspection_steps`); by default this observation's alone. ``constraints``:
+    the generator that picks the relations (default: the embedded one); a real model's call is metered as
+    one (``meter``), and when it fails the embedded generator is used instead, ``note`` told why."""
     from dualmanip.errors import DualManipError
 
     assert obs.proprio is not None
@@ -132,11 +139,11 @@ def plan_release(
         deformable=entry.kind == "deformable",
     )
     anchors = build_anchors(active, passive)
-    constraints = EmbeddedConstraintGenerator().generate(stage, anchors)
+    constraint_set = _constraints(constraints, stage, anchors, meter or WorkMeter(), note)
     # Reachable from here: no random IK restarts (a folded-over posture the servo cannot follow).
     local = ArmKinematics(kin.model, IKConfig(max_restarts=0))
     res = solve_pose(
-        constraints,
+        constraint_set,
         active.T_tcp_object,
         T_world_object_ref=active.T_world_object,
         kinematics=local,
@@ -149,6 +156,25 @@ def plan_release(
     low = (res.T_world_object @ np.array([*anchors["active.bottom"], 1.0]))[2]
     top = max(g.top_z_m for g in passive) if passive else 0.0
     return ReleasePlan(res.T_world_tcp, max(MIN_CLEARANCE_M, top + margin_m - low), res)
+
+
+def _constraints(
+    generator: ConstraintGenerator | None,
+    stage: Stage,
+    anchors: AnchorSet,
+    meter: WorkMeter,
+    note: Callable[[str], None] | None,
+) -> ConstraintSet:
+    embedded = EmbeddedConstraintGenerator()
+    if generator is None or generator.name == embedded.name:
+        return embedded.generate(stage, anchors)
+    try:
+        with meter.work(f"{MODEL_CALL}constraints"):
+            return generator.generate(stage, anchors)
+    except DualManipError as exc:  # a late, refused or malformed answer: the rule-based relations instead
+        if note is not None:
+            note(f"{generator.name} gave no constraints ({exc}); using the embedded generator")
+        return embedded.generate(stage, anchors)
 
 
 class PlaceResult(NamedTuple):
@@ -172,6 +198,8 @@ class Placement:
     entry: ObjectEntry
     dt_s: float
     latency: LatencyModel
+    constraints: ConstraintGenerator | None = None  # None: the embedded generator
+    note: Callable[[float, str], None] | None = None  # told (time, text) of a fallback
 
 
 def place_steps(
@@ -213,8 +241,21 @@ def _carry_steps(
             obs = yield hold
     meter = WorkMeter(entry.name)
     try:
+        t = obs.time_s
+        note = (lambda text: how.note(t, text)) if how.note is not None else None  # type: ignore[misc]
         with meter.work("placement.solve"):
-            release = plan_release(obs, segmenter, stage, passive, kin, entry, views=views)
+            release = plan_release(
+                obs,
+                segmenter,
+                stage,
+                passive,
+                kin,
+                entry,
+                views=views,
+                constraints=how.constraints,
+                meter=meter,
+                note=note,
+            )
     except Exception as exc:  # a typed grounding/solver failure ends the episode with its reason
         return f"no release pose: {exc}", None, obs
     t_ready = obs.time_s + how.latency.charge_s(meter)

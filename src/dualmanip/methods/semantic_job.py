@@ -2,20 +2,21 @@
 
 :func:`snapshot` is taken in the control loop (it calls the shared segmenter on the current frames, which
 in simulation reads the renderer's id image); :func:`run_semantic` then runs in the worker thread on that
-snapshot only, so it never races the simulation. Its model calls are charged at the declared VLM latency
-by the caller (:class:`~dualmanip.runtime.async_worker.AsyncWorker`).
+snapshot only, so it never races the simulation. The caller charges it
+(:class:`~dualmanip.runtime.async_worker.AsyncWorker`) the declared VLM latency with the embedded planner,
+and its measured time, the planner's call included, with a real one.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from dualmanip.errors import DualManipError
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityVerdict
-from dualmanip.interaction.grasp_sampler import AntipodalSampler, GraspCandidate
+from dualmanip.interaction.grasp_sampler import AntipodalSampler, GraspCandidate, GraspSampler
 from dualmanip.methods.perception import ObjectView, object_view
 from dualmanip.scene import Catalogue
 from dualmanip.semantic.grounding import Grounding, ground
@@ -60,8 +61,11 @@ def failed_job(exc: BaseException) -> Callable[[], SemanticResult]:
     return job
 
 
-def make_plan(planner: Planner, instruction: str, catalogue: Catalogue) -> tuple[Plan, Stage, Stage]:
-    plan = planner.plan(instruction, catalogue)
+def make_plan(
+    planner: Planner, instruction: str, catalogue: Catalogue, images: Sequence[np.ndarray] = ()
+) -> tuple[Plan, Stage, Stage]:
+    """The planner's plan, and its first grasp stage and the first stage that moves the grasped object."""
+    plan = planner.plan(instruction, catalogue, images)
     grasp = next((s for s in plan.stages if s.action == "grasp"), None)
     move = next((s for s in plan.stages if s.action != "grasp"), None)
     if grasp is None or move is None:
@@ -82,15 +86,22 @@ def snapshot(
 
 
 def initial_grasp(
-    snap: Snapshot, checker: FeasibilityChecker, q_seed: FloatArray, rng: np.random.Generator, *, n_candidates: int = 48
+    snap: Snapshot,
+    checker: FeasibilityChecker,
+    q_seed: FloatArray,
+    rng: np.random.Generator,
+    *,
+    n_candidates: int = 48,
+    sampler: GraspSampler | None = None,
 ) -> tuple[GraspCandidate, FeasibilityVerdict, int, tuple[str, ...]]:
-    """Best feasible grasp among the sampler's candidates whose contacts lie in the grounded region."""
+    """Best feasible grasp among the sampler's candidates (default: the embedded antipodal sampler) whose
+    contacts lie in the grounded region."""
     v = snap.view
     if len(v.points_m) < 32 or v.in_region.sum() < 8:
         raise SemanticFailure(
             f"the object or its grasp region is not visible ({len(v.points_m)} points, {int(v.in_region.sum())} in the region)"
         )
-    cands = AntipodalSampler().sample(v.points_m, v.in_region, rng=rng, n_candidates=n_candidates)
+    cands = (sampler or AntipodalSampler()).sample(v.points_m, v.in_region, rng=rng, n_candidates=n_candidates)
     if not cands:
         # Thin or single-sided views (a lying snake seen from above and one side) show no antipodal pair:
         # fall back to top-down grasps across the region's long axis, sized by its visible extent.

@@ -45,7 +45,7 @@ class TrackingJobs:
         """The plan's grasp on the latest frame (the plan is a model call old), see ``plan_region``."""
         if self.loop.config.plan_region == "carry":
             return self.loop.approve(self.loop.planned_proposal(obs), obs)
-        with self.loop.meter.work("segmentation"):
+        with self.loop.meter.work(self.loop.ctx.segmentation_kind):
             latest = object_view(
                 obs.frames, self.loop.ctx.segmenter, self.loop.object_prompt, prompt_for(self.loop.grasp_stage.active)
             )

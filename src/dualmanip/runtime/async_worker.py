@@ -46,6 +46,7 @@ class _Job(Generic[T]):
     future: Future[tuple[T | None, BaseException | None, float]]
     input_time_s: float
     declared_s: float | None
+    extra_s: float = 0.0
 
 
 class AsyncWorker(Generic[T]):
@@ -63,14 +64,22 @@ class AsyncWorker(Generic[T]):
             return None, exc, time.perf_counter() - t0
 
     def submit(
-        self, fn: Callable[[], T], *, input_time_s: float, declared_latency_s: float | None = None, label: str = ""
+        self,
+        fn: Callable[[], T],
+        *,
+        input_time_s: float,
+        declared_latency_s: float | None = None,
+        extra_latency_s: float = 0.0,
+        label: str = "",
     ) -> None:
+        """Run ``fn`` for a result due ``declared_latency_s`` (None: its measured wall time) plus
+        ``extra_latency_s`` (work already done for it, such as a model call) after ``input_time_s``."""
         if self._pool is None:  # sequenced: run it now; its result waits for its simulated ready time
             fut: Future[tuple[T | None, BaseException | None, float]] = Future()
             fut.set_result(self._timed(fn))
         else:
             fut = self._pool.submit(self._timed, fn)
-        self._jobs.append(_Job(label, fut, input_time_s, declared_latency_s))
+        self._jobs.append(_Job(label, fut, input_time_s, declared_latency_s, extra_latency_s))
 
     @property
     def busy(self) -> bool:
@@ -82,7 +91,7 @@ class AsyncWorker(Generic[T]):
         for job in self._jobs:
             if job.future.done():
                 value, err, wall = job.future.result()
-                latency = job.declared_s if job.declared_s is not None else wall
+                latency = (job.declared_s if job.declared_s is not None else wall) + job.extra_s
                 ready_t = job.input_time_s + latency
                 if now_s >= ready_t - 1e-9:
                     ready.append(JobResult(job.label, value, err, job.input_time_s, ready_t, wall, job.declared_s))

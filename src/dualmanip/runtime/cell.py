@@ -8,8 +8,9 @@ and :class:`Camera`\\ s) and on a recorded bag (``dualmanip replay``):
 * :class:`Camera` — timestamped RGB-D frames with their intrinsics and ``T_world_cam``;
 * :class:`~dualmanip.robot.io.Robot` — proprioception in, joint and gripper commands out;
 * a segmenter (:class:`~dualmanip.semantic.segmentation.Segmenter`), a planner
-  (:class:`~dualmanip.semantic.planner.Planner`) and a grasp detector (:class:`GraspDetector`), each chosen
-  by name, the embedded defaults or the real models.
+  (:class:`~dualmanip.semantic.planner.Planner`) and a grasp detector
+  (:class:`~dualmanip.interaction.grasp_sampler.GraspSampler`), each chosen by name
+  (:class:`~dualmanip.backends.Backends`): the embedded defaults or the real models.
 """
 
 from __future__ import annotations
@@ -18,15 +19,13 @@ import time
 from collections.abc import Sequence
 from typing import Protocol
 
-import numpy as np
-
 from dualmanip.errors import InvalidInputError
 from dualmanip.robot.io import Robot, RobotCommand
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.timeline import Timeline
 from dualmanip.scene import Catalogue
 from dualmanip.semantic.segmentation import Segmenter
-from dualmanip.types import CameraFrame, FloatArray, Observation
+from dualmanip.types import CameraFrame, Observation
 
 
 class Camera(Protocol):
@@ -37,15 +36,6 @@ class Camera(Protocol):
     def frame(self) -> CameraFrame | None:
         """The newest frame (its ``time_s`` on the cell's clock), or None when none has arrived yet."""
         ...
-
-
-class GraspDetector(Protocol):
-    """Grasp candidates on an object's cloud, inside its grounded region (the embedded antipodal sampler,
-    AnyGrasp)."""
-
-    def sample(
-        self, points_m: FloatArray, in_region: np.ndarray, *, rng: np.random.Generator, n_candidates: int
-    ) -> list[object]: ...
 
 
 class Verdict(Protocol):

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
+from dualmanip.backends import Backends
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.runtime.cell import Cell
 from dualmanip.runtime.method import LatencyPolicy, Method, MethodContext
@@ -58,16 +59,19 @@ def run_episode(
     seed: int,
     *,
     latency: LatencyPolicy = LatencyPolicy(),
+    backends: Backends = Backends(),
     settle_s: float = 1.5,
     on_tick: Callable[[Cell, Method], None] | None = None,
 ) -> EpisodeResult:
     """One episode of ``method`` on ``cell`` (a :class:`~dualmanip.sim.env.TaskEnv` is wrapped in a
     :class:`~dualmanip.sim.cell.SimCell`). The method is reset with the first observation and stepped every
-    control period until it is done or time is up; then the arm holds for ``settle_s`` and the cell judges."""
+    control period until it is done or time is up; then the arm holds for ``settle_s`` and the cell judges.
+    ``backends``: the planner and grasp detector the method uses (and, for a simulated cell built here,
+    its segmenter)."""
     if not hasattr(cell, "verdict"):  # a TaskEnv: the simulator's cell
         from dualmanip.sim.cell import SimCell
 
-        cell = cast(Cell, SimCell(cast("TaskEnv", cell)))
+        cell = cast(Cell, SimCell(cast("TaskEnv", cell), backends=backends))
     cell = cast(Cell, cell)
     wall0 = time.perf_counter()
     obs = cell.reset(seed)
@@ -82,6 +86,7 @@ def run_episode(
         latency=latency,
         seed=seed,
         timeline=timeline,
+        backends=backends,
     )
     method.reset(ctx, obs)
     truncated = False

@@ -18,6 +18,9 @@ charges for that work depends on the mode:
 Costs are looked up per object and kind (``"soft_snake/dualmanip.warm"``), falling back to the kind
 pooled over every object (``"*/dualmanip.warm"``). A kind the profile has never seen is a
 :class:`~dualmanip.errors.ConfigError` that says how to make a profile that has it.
+
+A call to a real model (a VLM endpoint, SAM 3, AnyGrasp; kinds under :data:`MODEL_CALL`) is charged its
+measured wall time in either mode: no profile can say how long someone else's server takes.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ LATENCY_MODES: tuple[LatencyMode, ...] = ("measured", "modelled")
 PROFILE_SCHEMA = "dualmanip-latency-profile/1"
 ANY_OBJECT = "*"
 FEASIBILITY = "feasibility"  # the kinds of the shared feasibility check start with this
+MODEL_CALL = "model."  # the kinds of a real model's calls start with this: always charged as measured
 
 
 def feasibility_kind(verdict: object) -> str:
@@ -176,6 +180,8 @@ class LatencyProfile:
         """The median wall time of every (object, kind) seen, and of every kind pooled over objects."""
         groups: dict[str, list[float]] = defaultdict(list)
         for i in items:
+            if i.kind.startswith(MODEL_CALL):
+                continue  # a real model's calls are charged as measured, never from a profile
             groups[f"{i.object_name}/{i.kind}"].append(i.wall_s)
             groups[f"{ANY_OBJECT}/{i.kind}"].append(i.wall_s)
         costs = {k: round(float(np.median(v)), 6) for k, v in sorted(groups.items())}
@@ -241,7 +247,9 @@ class LatencyModel:
         if self.mode == "measured":
             return float(sum(i.wall_s for i in items))
         assert self.profile is not None
-        return self.profile.charge_s(items)
+        calls = [i for i in items if i.kind.startswith(MODEL_CALL)]
+        local = [i for i in items if not i.kind.startswith(MODEL_CALL)]
+        return float(sum(i.wall_s for i in calls)) + self.profile.charge_s(local)
 
     def describe(self) -> dict[str, object]:
         """What a stored row records about how its latency was charged."""

@@ -19,10 +19,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from dualmanip.backends import Backends
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.runtime.clock import Rates
-from dualmanip.runtime.latency import LatencyMode, LatencyModel, LatencyProfile
+from dualmanip.runtime.latency import MODEL_CALL, LatencyMode, LatencyModel, LatencyProfile
 from dualmanip.runtime.timeline import Timeline
 from dualmanip.scene import Catalogue
 from dualmanip.types import Observation
@@ -67,6 +68,12 @@ class MethodContext:
     latency: LatencyPolicy = field(default_factory=LatencyPolicy)
     seed: int = 0
     timeline: Timeline = field(default_factory=Timeline)  # the loop marks its milestones here
+    backends: Backends = field(default_factory=Backends)  # the planner and grasp detector every method uses
+
+    @property
+    def segmentation_kind(self) -> str:
+        """The work kind of a segmentation: a real model's call (measured) or the oracle's (modelled)."""
+        return "segmentation" if self.backends.segmenter == "oracle" else f"{MODEL_CALL}segmentation"
 
 
 @dataclass

@@ -155,6 +155,23 @@ class VLMClient:
     def _key(self) -> str | None:
         return os.environ.get(self.config.api_key_env) or None
 
+    def ping(self, *, timeout_s: float = 5.0) -> None:
+        """Raise :class:`ConfigError` when nothing answers at the endpoint (``GET /models``). Any HTTP
+        answer, even an error, shows a server is there; only a refused or unanswered connection fails."""
+        url = self.config.base_url.rstrip("/") + "/models"
+        request = urllib.request.Request(url, headers={"Accept": "application/json"}, method="GET")
+        try:
+            with self._opener.open(request, timeout=timeout_s) as resp:
+                resp.read()
+        except urllib.error.HTTPError:
+            return
+        except (urllib.error.URLError, TimeoutError, OSError) as exc:
+            reason = getattr(exc, "reason", exc)
+            raise ConfigError(
+                f"no VLM endpoint answers at {self.config.base_url} ({reason}); start an OpenAI-compatible server "
+                "(vLLM: `vllm serve MODEL`; Ollama: `ollama serve`) or set --vlm-url, --vlm-model and --vlm-api-key-env"
+            ) from None
+
     def chat(
         self, messages: Sequence[dict[str, Any]], *, schema: dict[str, Any] | None = None, name: str = "reply"
     ) -> str:

@@ -8,6 +8,7 @@ from collections import deque
 import numpy as np
 from numpy.typing import NDArray
 
+from dualmanip.backends import Backends
 from dualmanip.robot.io import RobotCommand
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.timeline import Timeline
@@ -26,15 +27,15 @@ class SimCell:
     of the last ``keep_frames`` frames per camera for the oracle segmenter alone.
     """
 
-    def __init__(self, env: TaskEnv, *, keep_frames: int = 8) -> None:
-        self.env = env
+    def __init__(self, env: TaskEnv, *, backends: Backends = Backends(), keep_frames: int = 8) -> None:
+        self.env, self.backends = env, backends
         self._ids: dict[str, deque[tuple[float, NDArray[np.int32], CameraFrame]]] = {}
         self._keep = keep_frames
         self.name, self.setting = env.task.name, env.setting
         self.instruction = env.task.instruction
         self.catalogue: Catalogue = env.task.catalogue()
         self.rates: Rates = env.config.rates
-        self.segmenter: Segmenter  # the oracle, over this episode's simulator (set by reset)
+        self.segmenter: Segmenter  # the oracle over this episode's simulator, or SAM 3 (set by reset)
 
     def reset(self, seed: int) -> Observation:
         obs, _ = self.env.reset(seed)
