@@ -104,3 +104,22 @@ def test_unknown_task_and_setting_names_suggest_the_right_one():
         get_task("snake-placment")
     with pytest.raises(UnknownNameError, match="Did you mean 'continuous'"):
         TaskEnv("block-placement", "continous", NO_RENDER)
+
+
+def test_a_layout_that_leaves_no_valid_change_is_drawn_again():
+    """Seed 1000's first snake layout admits no continuous bend within reach: the episode gets the next
+    layout of the same stream, and a seed whose first layout is fine keeps it."""
+    from dualmanip.sim.env import _seed_streams
+    from dualmanip.sim.tasks.common import LayoutError
+
+    task = get_task("snake-placement")
+    env = TaskEnv(task, "continuous", EnvConfig(render=False))
+    first = task.sample_layout(_seed_streams(1000)[0], 1000)
+    with pytest.raises(LayoutError):
+        task.perturbation("continuous", _seed_streams(1000)[1], first)
+    env.reset(1000)
+    assert any(not np.allclose(env.layout.poses[b], first.poses[b]) for b in first.poses)
+    env.reset(0)
+    first0 = task.sample_layout(_seed_streams(0)[0], 0)
+    assert all(np.allclose(env.layout.poses[b], first0.poses[b]) for b in first0.poses)
+    env.close()

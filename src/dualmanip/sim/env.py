@@ -26,8 +26,11 @@ from dualmanip.sim.perturbation import PerturbationPlan, Perturber
 from dualmanip.sim.robot_io import SimRobotIO
 from dualmanip.sim.simulation import Simulation
 from dualmanip.sim.tasks.base import Layout, Setting, SuccessResult, Task, TaskState
+from dualmanip.sim.tasks.common import LayoutError
 from dualmanip.sim.tasks.registry import check_setting, get_task
 from dualmanip.types import CameraFrame, FloatArray, Observation
+
+LAYOUT_ATTEMPTS = 8  # layouts drawn per seed until the setting's change is valid in one
 
 
 @dataclass(frozen=True)
@@ -64,7 +67,7 @@ class TaskEnv:
     def reset(self, seed: int) -> tuple[Observation, dict[str, Any]]:
         rng_layout, rng_perturb, self._rng_noise = _seed_streams(seed)
         self.seed = seed
-        self.layout = self.task.sample_layout(rng_layout, seed)
+        self.layout, self.plan = self._layout_and_change(rng_layout, rng_perturb, seed)
         self.close_renderer()
         self.sim = Simulation(self.task.scene(self.layout), rates=self.config.rates, model_name=self.task.name)
         for joint, q in self.task.initial_joint_qpos(self.layout).items():
@@ -72,7 +75,6 @@ class TaskEnv:
             self.sim.data.qpos[adr : adr + len(q)] = q
         mujoco.mj_forward(self.sim.model, self.sim.data)
         self.io = SimRobotIO(self.sim)
-        self.plan: PerturbationPlan = self.task.perturbation(self.setting, rng_perturb, self.layout)
         self._state = TaskState(self.sim.model, self.sim.data)
         self._active = self.task.catalogue().get(self.task.active_object)
         self.perturber = Perturber(self.sim.model, self.sim.data, self.plan, trigger_body=self._active.root_body)
@@ -94,6 +96,20 @@ class TaskEnv:
             )
             self._render()
         return self.observation(), {"seed": seed, "task": self.task.name, "setting": self.setting}
+
+    def _layout_and_change(
+        self, rng_layout: np.random.Generator, rng_perturb: np.random.Generator, seed: int
+    ) -> tuple[Layout, PerturbationPlan]:
+        """The seed's layout and scene change; a layout that leaves the setting no valid change is drawn
+        again (from the same streams, so every other seed's episode is unchanged)."""
+        for attempt in range(LAYOUT_ATTEMPTS):
+            layout = self.task.sample_layout(rng_layout, seed)
+            try:
+                return layout, self.task.perturbation(self.setting, rng_perturb, layout)
+            except LayoutError:
+                if attempt == LAYOUT_ATTEMPTS - 1:
+                    raise
+        raise AssertionError("unreachable")
 
     def _settle(self) -> None:
         """Let objects come to rest on the table before the episode clock starts (robot held at home)."""

@@ -20,6 +20,7 @@ import numpy as np
 from dualmanip.errors import UnknownNameError
 from dualmanip.geometry import make_T
 from dualmanip.scene import Catalogue
+from dualmanip.sim.tasks.common import LayoutError
 from dualmanip.sim.world import SceneExtras
 from dualmanip.types import FloatArray
 
@@ -139,7 +140,7 @@ class Task(abc.ABC):
             plan = PerturbationPlan.sample(setting, self.perturbation_body(), rng)
             if self.perturbation_valid(layout, start + np.array([*plan.displacement_m, 0.0])):
                 return plan
-        raise RuntimeError(f"{self.name}: no valid perturbation for seed {layout.seed}")
+        raise LayoutError(f"{self.name}: no valid perturbation for seed {layout.seed}")
 
     def perturbation_valid(self, layout: Layout, new_pos_world_m: FloatArray) -> bool:
         """Whether a single change may move the object to ``new_pos_world_m`` (override per task)."""
