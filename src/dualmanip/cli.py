@@ -201,8 +201,9 @@ def view(
 
 
 def _register_commands() -> None:
-    from dualmanip.commands import bench, geometric, runtime, semantic
+    from dualmanip.commands import bag, bench, geometric, runtime, semantic
 
+    bag.register(app)
     bench.register(app)
     bench.register_compare(app)
     bench.register_change_report(app)

@@ -8,10 +8,10 @@ material coordinates stay on the simulator's side (:class:`~dualmanip.sim.tasks.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
 
-from dualmanip.errors import UnknownNameError
+from dualmanip.errors import InvalidInputError, UnknownNameError
 
 
 @dataclass(frozen=True)
@@ -67,3 +67,29 @@ class Catalogue:
                 return o
         known = [o.name for o in self.objects] + [a for o in self.objects for a in o.aliases]
         raise UnknownNameError("object", name, known)
+
+    def to_dict(self) -> dict[str, object]:
+        """Plain data (JSON-able): what a recorded bag stores of its scene."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: object) -> Catalogue:
+        """The inverse of :meth:`to_dict`; a malformed description is an InvalidInputError."""
+
+        def tup(x: object) -> object:
+            return tuple(tup(v) for v in x) if isinstance(x, list | tuple) else x
+
+        try:
+            objs = []
+            for o in data["objects"]:  # type: ignore[index]
+                regions = tuple(
+                    Region(r["name"], r["description"], tuple(r["bodies"]), tup(r.get("local_box")))  # type: ignore[arg-type]
+                    for r in o.get("regions", ())
+                )
+                fields: dict[str, Any] = {
+                    k: (tup(v) if isinstance(v, list) else v) for k, v in o.items() if k != "regions"
+                }
+                objs.append(ObjectEntry(**fields, regions=regions))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InvalidInputError(f"not a scene catalogue ({type(exc).__name__}: {exc})") from None
+        return cls(tuple(objs))

@@ -94,7 +94,10 @@ def run_one(
     latency: LatencyPolicy | None = None,
     interaction: str = "shared",
     config: RunConfig | None = None,
+    bag: Path | None = None,
 ) -> tuple[dict[str, object], list[Path]]:
+    """One episode on the simulator; ``record``: a rerun recording and a video; ``bag``: write what the
+    cell showed as a rosbag2 there (``dualmanip record``)."""
     from dualmanip.geometry import transform_points
     from dualmanip.methods.registry import get_method
     from dualmanip.runtime.episode import run_episode
@@ -131,7 +134,7 @@ def run_one(
         norm_inv: dict[int, np.ndarray] = {}
 
         def on_tick(c: Cell, m: Method) -> None:
-            e = cast(SimCell, c).env
+            e = cast(SimCell, c).env  # a SimCell, or the RecordingCell around one
             prog.update(bar, completed=min(e.sim.time_s, limit + 1.5) if e.sim else 0)
             if rec is None or e.sim is None:
                 return
@@ -156,16 +159,18 @@ def run_one(
                         t_now, transform_points(T, path.template.points_m), corr.points_m, corr.A.argmax(axis=1)
                     )
 
-        result = run_episode(
-            SimCell(env, backends=cfg.backends),
-            method,
-            seed,
-            latency=latency or LatencyPolicy(),
-            backends=cfg.backends,
-            on_tick=on_tick,
-        )
-    env.close()
-    files = rec.close() if rec is not None else []
+        cell: Cell = SimCell(env, backends=cfg.backends)
+        if bag is not None:
+            from dualmanip.sim.bag_record import RecordingCell
+
+            cell = RecordingCell(cast(SimCell, cell), bag)
+        try:
+            result = run_episode(
+                cell, method, seed, latency=latency or LatencyPolicy(), backends=cfg.backends, on_tick=on_tick
+            )
+        finally:  # a bag or recording cut short is still closed and readable
+            cell.close()
+            files = rec.close() if rec is not None else []
     return result.to_dict(), files
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from dualmanip.geometric.checkpoint import default_path, load_checkpoint
-from dualmanip.geometric.tracker import GeometricPath, TrackerConfig, canonical_coords
+from dualmanip.geometric.tracker import GeometricPath, TrackerConfig, TransferResult, canonical_coords
 from dualmanip.methods.adapter import Adaptation, Adapter, Lost, Proposal
 from dualmanip.methods.interaction import InteractionMethod
 from dualmanip.methods.levelling import level_small_tilt
@@ -42,6 +42,7 @@ class DualManipAdapter(Adapter):
 
     def __init__(self, config: DualManipConfig = DualManipConfig()) -> None:
         self.config = config
+        self.last_update: TransferResult | None = None
 
     def attach(self, loop: InteractionMethod) -> None:
         super().attach(loop)
@@ -68,6 +69,7 @@ class DualManipAdapter(Adapter):
         loop = self.loop
         view = loop.current_view(obs)
         res = self.path.update(view.points_m, view.viewpoints_m, view.colors_rgb)
+        self.last_update = res  # the transfer's result (its contacts), for recordings and replays
         loop.rename_work("dualmanip.search" if "reinitialised" in res.timings_ms else "dualmanip.warm")
         if not (
             res.ok

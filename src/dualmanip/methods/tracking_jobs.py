@@ -11,7 +11,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from dualmanip.interaction.gate import ApprovedGrasp
-from dualmanip.methods.adapter import Lost, Proposal
+from dualmanip.methods.adapter import Adaptation, Lost, Proposal
 from dualmanip.methods.perception import object_view
 from dualmanip.methods.rules import unchanged_since, within_deadband
 from dualmanip.methods.semantic_job import SemanticResult
@@ -91,6 +91,7 @@ class TrackingJobs:
                 self.loop._adapt_work = w
                 a = self.loop.adapter.adapt(obs, T_pursued)
                 self.loop._adapt_work = None
+            self.last_adaptation: Adaptation = a
             if a is None:
                 return None, False, "nothing to update"
             self.loop._stats.geometric_updates += tracks
@@ -128,6 +129,20 @@ class TrackingJobs:
         if fresh and self.loop.config.unchanged:
             self._ref_tree = cKDTree(p.object_points_m)  # a fresh adaptation was approved on this frame
         return approved, judged, f"{prefix}approved"
+
+    def judge(
+        self, obs: Observation, T_pursued: FloatArray | None
+    ) -> tuple[ApprovedGrasp | str | None, str, Adaptation]:
+        """One frame through the shared rules at once, off the clock (a replay): what would be delivered,
+        the outcome, and the adapter's own proposal (None when a rule decided without adapting)."""
+        self.last_adaptation = None
+        payload, _, outcome = self._update(obs, WorkMeter(self.loop.entry.name), T_pursued)
+        return payload, outcome, self.last_adaptation
+
+    def check_plan(self, result: SemanticResult, obs: Observation) -> tuple[ApprovedGrasp | None, str]:
+        """The adapter anchors on the plan and its grasp is re-checked on ``obs``, off the clock (a replay)."""
+        self.loop.adapter.begin(result, obs)
+        return self._check_plan(result, obs)
 
     def plan_check(self, worker: Worker, result: SemanticResult, obs: Observation) -> None:
         """The tracking worker's first job on a plan: the adapter anchors on it (once per grasp) and the

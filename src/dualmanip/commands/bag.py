@@ -1,0 +1,167 @@
+"""`dualmanip record` (a simulated episode as a rosbag2), `dualmanip replay` (DualManip on a bag, commanding
+nothing) and `dualmanip calibration` (the simulated cell's calibration file)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import typer
+from rich.console import Console
+
+from dualmanip.commands.runtime import CONFIG_HELP, LATENCY_HELP, OVERRIDES, PROFILE_HELP
+from dualmanip.scene import Catalogue
+
+if TYPE_CHECKING:
+    from dualmanip.replay import ReplayFrame
+    from dualmanip.semantic.segmentation import Segmenter
+    from dualmanip.types import Observation
+
+console = Console(stderr=True)
+
+
+def _catalogue(episode: dict[str, object], objects: list[str]) -> Catalogue:
+    """The bag's recorded scene catalogue, or one from ``--object`` names (a real cell's bag)."""
+    from dualmanip.errors import ConfigError
+    from dualmanip.scene import ObjectEntry
+
+    if objects:
+        return Catalogue(
+            tuple(
+                ObjectEntry(name=o.strip().lower(), aliases=(), bodies=(), root_body="", kind="rigid", manipulable=True)
+                for o in objects
+            )
+        )
+    if "catalogue" in episode:
+        return Catalogue.from_dict(episode["catalogue"])
+    raise ConfigError("this bag names no objects: say which with --object NAME (repeatable)")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command(context_settings=OVERRIDES)
+    def record(
+        ctx: typer.Context,
+        task: str = typer.Option(..., "--task", "-t"),
+        setting: str = typer.Option("static", "--setting", "-s"),
+        seed: int = typer.Option(0, "--seed"),
+        method: str = typer.Option("dualmanip", "--method", "-m", help="The method that drives the arm."),
+        out: Path = typer.Option(Path("outputs/bags"), help="Folder the bag folder goes in."),
+        latency: str = typer.Option("modelled", "--latency", help=LATENCY_HELP),
+        latency_profile: Path | None = typer.Option(None, "--latency-profile", help=PROFILE_HELP),
+        config_file: Path | None = typer.Option(None, "--config", help=CONFIG_HELP),
+    ) -> None:
+        """Run one simulated episode and write it as a rosbag2 (MCAP): colour, depth, camera info, joint
+        states, tf, and the oracle's masks; the cell's calibration file goes in the bag folder."""
+        from dualmanip.commands.runtime import latency_policy, run_config, run_one
+
+        cfg = run_config(ctx, config_file)
+        policy = latency_policy(latency, latency_profile)
+        bag = out / f"{task}_{setting}_{seed}"
+        result, _ = run_one(task, setting, method, seed, record=False, out=out, latency=policy, config=cfg, bag=bag)
+        print(json.dumps({"bag": str(bag), "calibration": str(bag / "cell.yaml"), **result}, indent=2))
+
+    @app.command(context_settings=OVERRIDES)
+    def replay(
+        ctx: typer.Context,
+        bag: Path = typer.Argument(..., help="A rosbag2 folder or an .mcap file."),
+        calibration: Path | None = typer.Option(None, help="The cell's calibration file (default: BAG/cell.yaml)."),
+        objects: list[str] = typer.Option(
+            [], "--object", help="An object in the scene (repeatable; default: the bag's)."
+        ),
+        instruction: str | None = typer.Option(None, help="What to do (default: the bag's recorded instruction)."),
+        grasp_at: float | None = typer.Option(
+            None, "--grasp-at", help="Plan on the first frames at or after this time (s)."
+        ),
+        seed: int = typer.Option(0, help="Seed of the grasp initialisation (default: the bag's)."),
+        json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+        record_rrd: bool = typer.Option(False, "--record", help="Write a rerun recording of the replay."),
+        out: Path = typer.Option(Path("outputs/replay"), help="Where the JSON and the recording go."),
+        config_file: Path | None = typer.Option(None, "--config", help=CONFIG_HELP),
+    ) -> None:
+        """Run DualManip on a recorded bag, commanding nothing: the semantic path on the first frames, the
+        geometric path and the feasibility check on every later one. Writes the transferred grasps and
+        verdicts as JSON (and with --record a rerun recording)."""
+        from dualmanip.bag.reader import BagSource
+        from dualmanip.bag.recorded_masks import RecordedMasks
+        from dualmanip.calibration import load_calibration
+        from dualmanip.commands.runtime import run_config
+        from dualmanip.errors import ConfigError
+        from dualmanip.replay import replay as run_replay
+
+        cfg = run_config(ctx, config_file)
+        cal_path = calibration or (bag / "cell.yaml" if bag.is_dir() else None)
+        if cal_path is None or not cal_path.exists():
+            raise ConfigError(f"no calibration file for {bag}: pass --calibration CELL.yaml")
+        cal = load_calibration(cal_path)
+        with BagSource(bag, cal) as src:
+            ep = src.episode
+            catalogue = _catalogue(ep, objects)
+            text = instruction or str(ep.get("instruction", ""))
+            if not text:
+                raise ConfigError("this bag records no instruction: pass --instruction TEXT")
+            segmenter: Segmenter
+            if cfg.backends.segmenter == "oracle":
+                segmenter = RecordedMasks(src.masks(), catalogue)  # the oracle's masks, recorded with the bag
+            else:
+                segmenter = cfg.backends.make_segmenter()
+            rec = None
+            if record_rrd:
+                from dualmanip.viz.recording import EpisodeRecorder
+
+                rec = EpisodeRecorder(out / f"{bag.stem}_replay.rrd", None, title=f"replay | {bag.name}")
+
+            def on_frame(obs: Observation, f: ReplayFrame) -> None:
+                if rec is None:
+                    return
+                import numpy as np
+
+                rec.frames(obs.time_s, obs.frames)
+                T = f.T_world_approved or f.T_world_grasp
+                if T is not None:
+                    c = None if f.contacts_world_m is None else np.asarray(f.contacts_world_m)
+                    rec.grasp(obs.time_s, np.asarray(T), c, f.approved, f.outcome)
+
+            result = run_replay(
+                src.observations(),
+                cameras=list(cal.cameras),
+                catalogue=catalogue,
+                instruction=text,
+                segmenter=segmenter,
+                backends=cfg.backends,
+                dualmanip=cfg.dualmanip,
+                interaction=cfg.interaction,
+                seed=int(ep.get("seed", seed)) if seed == 0 else seed,
+                grasp_at_s=grasp_at,
+                on_frame=on_frame,
+            )
+        files = rec.close() if rec is not None else []
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / f"{bag.stem}_replay.json"
+        d = result.to_dict() | {"bag": str(bag), "files": [str(f) for f in [path, *files]]}
+        path.write_text(json.dumps(d, indent=1))
+        if json_out:
+            print(json.dumps(d, indent=1))
+        else:
+            n = len(result.frames)
+            print(
+                f"planned at {result.planned_at_s:.2f} s: {'; '.join(result.plan)}\n"
+                f"{d['approved_frames']} of {n} later frames gave an approved grasp; wrote {path}"
+                + "".join(f", {f}" for f in files)
+            )
+
+    @app.command()
+    def calibration(
+        task: str = typer.Option("block-placement", "--task", "-t", help="Any task: the cell is the same."),
+        out: Path = typer.Option(Path("outputs/cell.yaml")),
+    ) -> None:
+        """Write the simulated cell's calibration file (the format a real cell's file takes)."""
+        from dualmanip.sim.calibration import sim_calibration
+        from dualmanip.sim.env import TaskEnv
+
+        env = TaskEnv(task, "static")
+        env.reset(0)
+        try:
+            print(sim_calibration(env).save(out))
+        finally:
+            env.close()
