@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
@@ -18,11 +19,14 @@ from dualmanip.commands.runtime import (
     check_interaction,
 )
 
+if TYPE_CHECKING:
+    from dualmanip.bench.store import EpisodeRow
+
 console = Console()
 DEFAULT_DIR = Path("outputs/bench")
 
 
-def report(rows: list, out: Path) -> list[Path]:
+def report(rows: list[EpisodeRow], out: Path) -> list[Path]:
     """Write Tables I–III (Markdown + CSV, and all three in tables.md) and the plots; return the paths."""
     from dualmanip.bench.grid import tasks_by_category
     from dualmanip.bench.plots import latency_plot, success_plot
@@ -47,6 +51,13 @@ def report(rows: list, out: Path) -> list[Path]:
     files.append(success_plot(rows, out / "success.png"))
     files.append(latency_plot(rows, out / "latency.png"))
     return files
+
+
+def store_labels(a: Path, b: Path) -> tuple[str, str]:
+    """Column labels for two stores: their folders' names, or their file names when the folders match."""
+    if a.parent.name and a.parent.name != b.parent.name:
+        return a.parent.name, b.parent.name
+    return a.stem or "A", b.stem or "B"
 
 
 def register(app: typer.Typer) -> None:
@@ -108,8 +119,16 @@ def register(app: typer.Typer) -> None:
             "interaction": interaction,
             "config": "mixed" if mix_configs else digest(cfg),
         }
-        db = ResultStore(store, store_config)
         wanted = {s.key for s in specs}
+        if report_only:  # read only: any store this version can read, whatever configuration made it
+            from dualmanip.bench.store import read_store
+
+            _, stored = read_store(store)
+            kept = [r for r in stored if r.key in wanted]
+            console.print(f"bench --report-only: {len(kept)} episodes of the chosen cells and seeds in {store}")
+            _write_report(kept, out, quick)
+            return
+        db = ResultStore(store, store_config)
         done = db.keys() & wanted
         pending = [s for s in specs if s.key not in done]
         seeds = sorted({s.seed for s in specs})
@@ -138,16 +157,21 @@ def register(app: typer.Typer) -> None:
                         mark = "crashed" if row.crashed else ("ok" if row.success else "fail")
                         prog.update(bar, advance=1, last=f"{row.method} {row.task} {row.setting} s{row.seed}: {mark}")
             except KeyboardInterrupt:
-                stored = len(db.keys() & wanted)
-                console.print(f"interrupted: {stored}/{len(specs)} episodes stored in {store}; rerun to resume")
+                n_stored = len(db.keys() & wanted)
+                console.print(f"interrupted: {n_stored}/{len(specs)} episodes stored in {store}; rerun to resume")
                 raise typer.Exit(130) from None
             console.print(f"ran {len(pending)} episodes in {time.perf_counter() - t0:.0f} s wall ({n_ok} successes)")
         rows = [r for r in db.rows() if r.key in wanted]
         db.close()
-        files = report(rows, out if not quick else out / "quick")
-        console.print((out if not quick else out / "quick").joinpath("tables.md").read_text())
-        for f in files:
-            console.print(f"  wrote {f}")
+        _write_report(rows, out, quick)
+
+
+def _write_report(rows: list[EpisodeRow], out: Path, quick: bool) -> None:
+    where = out if not quick else out / "quick"
+    files = report(rows, where)
+    console.print(where.joinpath("tables.md").read_text())
+    for f in files:
+        console.print(f"  wrote {f}")
 
 
 def register_compare(app: typer.Typer) -> None:
@@ -181,9 +205,7 @@ def register_compare(app: typer.Typer) -> None:
                 out["differing_rows"] = [{"key": list(k), "fields": v} for k, v in diffs.items()]
             print(json.dumps(out, indent=2))
         else:
-            console.print(
-                render(cells, store_a.parent.name or "A", store_b.parent.name or "B"), highlight=False, soft_wrap=True
-            )
+            console.print(render(cells, *store_labels(store_a, store_b)), highlight=False, soft_wrap=True)
             if exact:
                 n = sum(c.pairs for c in cells)
                 print(f"{n - len(diffs)} of {n} paired rows identical (ignoring {', '.join((*WALL_FIELDS, *ignore))})")
