@@ -22,15 +22,13 @@ FAST_LATENCY = LatencyPolicy(vlm_call_s=0.5, local_vlm_call_s=0.5, mode="modelle
 class _TimingOut:
     name = "timing-out"
 
-    def plan(self, instruction, catalogue):
+    def plan(self, instruction, catalogue, images=()):
         raise VLMTimeoutError("the model endpoint did not answer within 30 s")
 
 
 @pytest.mark.parametrize("name", sorted(METHODS))
 def test_a_planner_that_times_out_ends_the_episode_with_the_reason(name, monkeypatch):
-    import dualmanip.methods.interaction as interaction
-
-    monkeypatch.setattr(interaction, "get_planner", lambda _name: _TimingOut())
+    monkeypatch.setattr("dualmanip.semantic.planner.get_planner", lambda _name, **_kw: _TimingOut())
     method = get_method(name)
     r = run_episode(TaskEnv("block-placement", "static", FAST_ENV), method, 0, latency=FAST_LATENCY, settle_s=0.1)
     assert not r.success and "planner failed" in r.reason and "did not answer" in r.reason
