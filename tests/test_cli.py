@@ -87,3 +87,21 @@ def test_corr_eval_without_any_ground_truth_contacts_fails_in_one_line(monkeypat
     monkeypatch.setattr(ev, "make_sequences", lambda *a, **k: [])
     with pytest.raises(InvalidInputError, match="gives ground-truth contacts"):
         ev.evaluate(None, "toy-positioning", "single-change", range(1000, 1002))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--object", "fish"], "the 'oracle' segmenter exists only in simulation"),
+        (["--object", "fish", "--segmenter", "sam3"], "set DUALMANIP_SAM3_PATH"),
+        ([], "name the scene's objects"),
+    ],
+)
+def test_live_without_its_setup_gives_one_line(args, message, tmp_path):
+    r = run_cli("calibration", "--out", str(tmp_path / "cell.yaml"))
+    assert r.returncode == 0, r.stderr
+    cell = ["--calibration", str(tmp_path / "cell.yaml"), "--robot", "my_cell:make_robot"]
+    r = run_cli("live", *cell, "--instruction", "put the fish in the bucket", *args)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode != 0 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert message in lines[0]

@@ -9,6 +9,7 @@ base pose and the workspace bounds, in one YAML file validated by a pydantic sch
     cameras:
       wrist:                       # eye-in-hand: the camera's pose in the TCP frame
         topic: /wrist              # the bag / driver namespace (``/wrist/color/image_raw`` …)
+        serial: "123622270882"     # optional: which device ``dualmanip live`` opens
         T_tcp_cam: {position_m: [...], quaternion_xyzw: [...]}
         intrinsics: {width_px: 320, height_px: 240, fx: 277.1, fy: 277.1, cx: 160, cy: 120,
                      distortion_model: plumb_bob, distortion: [0, 0, 0, 0, 0]}
@@ -30,12 +31,13 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from scipy.spatial.transform import Rotation
 
-from dualmanip.errors import ConfigError, UnknownNameError
+from dualmanip.errors import ConfigError, InvalidInputError, UnknownNameError
 from dualmanip.geometry import make_T
-from dualmanip.types import CameraIntrinsics, FloatArray
+from dualmanip.types import CameraFrame, CameraIntrinsics, FloatArray
 
 SCHEMA = "dualmanip-cell/1"
 _STRICT = ConfigDict(extra="forbid", frozen=True)
@@ -98,6 +100,7 @@ class IntrinsicsSpec(BaseModel):
 class CameraSpec(BaseModel):
     model_config = _STRICT
     topic: str = ""  # the namespace of its topics in a bag or on the driver ("" : /<name>)
+    serial: str = ""  # the device's serial number, for ``dualmanip live`` ("": the only one plugged in)
     intrinsics: IntrinsicsSpec
     T_tcp_cam: PoseSpec | None = None  # eye-in-hand
     T_world_cam: PoseSpec | None = None  # eye-to-hand
@@ -144,6 +147,7 @@ class CameraCalibration:
     distortion: tuple[float, ...]
     T_tcp_cam: FloatArray | None  # eye-in-hand
     T_world_cam_fixed: FloatArray | None  # eye-to-hand
+    serial: str = ""
 
     @property
     def eye_in_hand(self) -> bool:
@@ -161,6 +165,33 @@ class CameraCalibration:
     @property
     def distorted(self) -> bool:
         return self.distortion_model != "none" and any(abs(c) > 0 for c in self.distortion)
+
+    def frame(
+        self, t_s: float, rgb: NDArray[np.uint8], depth_m: NDArray[np.float32], T_world_tcp: FloatArray | None
+    ) -> CameraFrame:
+        """A calibrated frame from one registered colour and depth pair as a driver or bag gives them: the
+        sizes checked against the calibration, undistorted to its pinhole when distorted, posed."""
+        k = self.intrinsics
+        if depth_m.shape != (k.height_px, k.width_px) or rgb.shape[:2] != depth_m.shape:
+            raise InvalidInputError(
+                f"camera {self.name!r}: colour {rgb.shape[:2]} and depth {depth_m.shape} images do not match its "
+                f"calibrated {k.width_px}x{k.height_px}; the depth must be registered to the colour image"
+            )
+        if self.distorted:
+            rgb, depth_m = self.undistort(rgb, depth_m)
+        return CameraFrame(self.name, t_s, rgb, depth_m, None, k, self.T_world_cam(T_world_tcp))
+
+    def undistort(
+        self, rgb: NDArray[np.uint8], depth_m: NDArray[np.float32]
+    ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        """Both images remapped to the calibrated pinhole (depth by nearest neighbour: no blended edges)."""
+        import cv2
+
+        k = self.intrinsics
+        K, D = k.K, np.asarray(self.distortion, float)
+        m1, m2 = cv2.initUndistortRectifyMap(K, D, None, K, (k.width_px, k.height_px), cv2.CV_32FC1)
+        rgb_u = np.asarray(cv2.remap(rgb, m1, m2, cv2.INTER_LINEAR), np.uint8)
+        return rgb_u, np.asarray(cv2.remap(depth_m, m1, m2, cv2.INTER_NEAREST), np.float32)
 
 
 @dataclass(frozen=True)
@@ -188,6 +219,7 @@ class CellCalibration:
             k = c.intrinsics
             d: dict[str, Any] = {
                 "topic": c.topic,
+                **({"serial": c.serial} if c.serial else {}),
                 "intrinsics": {
                     "width_px": k.width_px,
                     "height_px": k.height_px,
@@ -253,6 +285,7 @@ def parse_calibration(data: object, *, source: str = "calibration") -> CellCalib
             distortion=tuple(k.distortion),
             T_tcp_cam=c.T_tcp_cam.T if c.T_tcp_cam else None,
             T_world_cam_fixed=c.T_world_cam.T if c.T_world_cam else None,
+            serial=c.serial,
         )
     return CellCalibration(
         f.robot.model,

@@ -224,23 +224,4 @@ class BagSource:
         return None
 
     def _frame(self, cam: CameraCalibration, t_s: float, rgb: np.ndarray, depth: np.ndarray) -> CameraFrame:
-        k = cam.intrinsics
-        if depth.shape != (k.height_px, k.width_px) or rgb.shape[:2] != depth.shape:
-            raise InvalidInputError(
-                f"camera {cam.name!r}: colour {rgb.shape[:2]} and depth {depth.shape} images do not match its "
-                f"calibrated {k.width_px}x{k.height_px}; the depth must be registered to the colour image"
-            )
-        if cam.distorted:
-            rgb, depth = undistort(cam, rgb, depth)
-        T_tcp = self.proprio_at(t_s).T_world_tcp if cam.eye_in_hand else None
-        return CameraFrame(cam.name, t_s, rgb, depth, None, k, cam.T_world_cam(T_tcp))
-
-
-def undistort(cam: CameraCalibration, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Both images remapped to the calibrated pinhole (depth by nearest neighbour: no blended edges)."""
-    import cv2
-
-    k = cam.intrinsics
-    K, D = k.K, np.asarray(cam.distortion, float)
-    m1, m2 = cv2.initUndistortRectifyMap(K, D, None, K, (k.width_px, k.height_px), cv2.CV_32FC1)
-    return cv2.remap(rgb, m1, m2, cv2.INTER_LINEAR), cv2.remap(depth, m1, m2, cv2.INTER_NEAREST)
+        return cam.frame(t_s, rgb, depth, self.proprio_at(t_s).T_world_tcp if cam.eye_in_hand else None)

@@ -16,7 +16,7 @@ and :class:`Camera`\\ s) and on a recorded bag (``dualmanip replay``):
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Protocol
 
 from dualmanip.errors import InvalidInputError
@@ -102,7 +102,8 @@ class _Unjudged:
 
 
 class RealCell:
-    """A :class:`Cell` over a real robot and cameras, paced by the wall clock at the control rate.
+    """A :class:`Cell` over a real robot and cameras, paced by the wall clock at the control rate; its time
+    (the episode's limit, :meth:`watch`'s duration) is the robot's clock, its proprioception's ``time_s``.
 
     Nothing here knows the hardware: the user's :class:`~dualmanip.robot.io.Robot` and :class:`Camera`
     implementations do (``docs/real-robot.md``). Every command has passed the method's feasibility check
@@ -131,22 +132,37 @@ class RealCell:
         self.rates, self.max_episode_s, self.sleep = rates, max_episode_s, sleep
         self._t0 = 0.0
 
-    def _observe(self) -> Observation:
+    def observe(self) -> Observation:
+        """The cameras' newest frames and the robot's measured state, now."""
         frames = {c.name: f for c in self.cameras if (f := c.frame()) is not None}
         proprio = self.robot.proprio()
         return Observation(time_s=proprio.time_s, frames=frames, proprio=proprio)
 
     def reset(self, seed: int) -> Observation:
-        self._t0 = time.monotonic()
-        return self._observe()
+        obs = self.observe()
+        self._t0 = obs.time_s
+        return obs
+
+    def watch(self, duration_s: float) -> Iterator[Observation]:
+        """Observations at the camera rate for ``duration_s`` of the robot's clock, commanding nothing (a
+        dry run: ``dualmanip live`` without ``--execute``)."""
+        first = self.observe()
+        yield first
+        while True:
+            if self.sleep:
+                time.sleep(1.0 / self.rates.camera_hz)
+            obs = self.observe()
+            if obs.time_s - first.time_s >= duration_s:
+                return
+            yield obs
 
     def step(self, command: RobotCommand | None) -> tuple[Observation, bool]:
         t_next = time.monotonic() + self.rates.control_dt_s
         self.robot.apply(command if command is not None else self.robot.hold())
         if self.sleep:
             time.sleep(max(0.0, t_next - time.monotonic()))
-        obs = self._observe()
-        return obs, time.monotonic() - self._t0 >= self.max_episode_s
+        obs = self.observe()
+        return obs, obs.time_s - self._t0 >= self.max_episode_s
 
     def hold(self) -> RobotCommand:
         return self.robot.hold()
