@@ -79,3 +79,33 @@ def test_every_method_shares_one_interaction_setting_and_the_old_ones_can_be_ask
     assert get_method("dualmanip", interaction="per-method").config == INTERACTION  # type: ignore[attr-defined]
     with pytest.raises(UnknownNameError, match="per-method"):
         get_method("rekep", interaction="permethod")
+
+
+def test_the_oracle_segments_a_frame_a_method_kept_from_long_ago_and_forgets_it_with_the_frame():
+    import gc
+
+    from dualmanip.sim.cell import SimCell
+
+    cell = SimCell(TaskEnv("block-placement", "static", EnvConfig(rates=Rates(camera_hz=10.0))))
+    try:
+        first = cell.reset(0).frames["fixed"]
+        for _ in range(300):  # 3 s: 30 newer frames of each camera
+            cell.step(None)
+        mask = cell.segmenter.segment(first, "block fish")
+        assert mask.mask.any(), "the plan's first frame could no longer be segmented"
+        held = len(cell._ids)
+        del first, mask
+        gc.collect()
+        assert len(cell._ids) < held and len(cell._ids) <= 2  # only the frames still held (the last of each)
+    finally:
+        cell.close()
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_a_plan_that_arrives_after_many_frames_runs_on(name):
+    """The first plan takes longer than many camera periods (as the paper's 6.4 s does): a method that
+    segments the plan's own frame then must still be able to."""
+    slow = LatencyPolicy(vlm_call_s=2.0, local_vlm_call_s=2.0, mode="modelled", profile_path=str(TEST_PROFILE))
+    env = TaskEnv("block-placement", "static", EnvConfig(rates=Rates(camera_hz=10.0), max_episode_s=3.0))
+    result = run_episode(env, get_method(name), 0, latency=slow, settle_s=0.0)
+    assert not result.reason.startswith("crashed"), result.reason

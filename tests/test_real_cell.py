@@ -7,10 +7,11 @@ import pytest
 
 from conftest import TEST_PROFILE
 from dualmanip.calibration import parse_calibration
-from dualmanip.errors import ConfigError
+from dualmanip.errors import ConfigError, WorkspaceError
 from dualmanip.live import load_robot
 from dualmanip.methods.registry import get_method
 from dualmanip.replay import replay
+from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.runtime.cell import RealCell
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.episode import run_episode
@@ -57,7 +58,7 @@ class StandInHardware:
         return [Cam(n) for n in sorted(self.obs.frames)]
 
 
-def _cell(hw: StandInHardware, max_episode_s: float = 30.0) -> RealCell:
+def _cell(hw: StandInHardware, max_episode_s: float = 30.0, workspace_m=None) -> RealCell:
     return RealCell(
         hw,
         hw.cameras(),
@@ -68,6 +69,7 @@ def _cell(hw: StandInHardware, max_episode_s: float = 30.0) -> RealCell:
         rates=FAST_ENV.rates,
         max_episode_s=max_episode_s,
         sleep=False,
+        workspace_m=workspace_m,
     )
 
 
@@ -93,7 +95,8 @@ def test_execution_on_a_real_cell_commands_only_what_the_gate_approved():
     hw = StandInHardware(free_running=False)
     method = get_method("dualmanip")
     try:
-        r = run_episode(_cell(hw, max_episode_s=4.0), method, 0, latency=LATENCY, settle_s=0.0)
+        workspace = (np.array([0.15, -0.75, -0.02]), np.array([1.05, 0.75, 0.9]))  # the simulated cell's
+        r = run_episode(_cell(hw, 4.0, workspace), method, 0, latency=LATENCY, settle_s=0.0)
     finally:
         hw.sim.close()
     assert "not judged" in r.reason  # a real cell has no referee
@@ -104,6 +107,21 @@ def test_execution_on_a_real_cell_commands_only_what_the_gate_approved():
     moving = [t for t, c in hw.applied if np.linalg.norm(c.q_target_rad - q0) > 1e-6]
     assert moving, "the arm never moved"
     assert min(moving) >= min(approved_s)  # it held still until the gate approved a grasp
+
+
+def test_a_command_that_leaves_the_calibrated_workspace_is_not_sent():
+    hw = StandInHardware(free_running=False)
+    kin = ArmKinematics.for_robot()
+    nowhere = (np.array([5.0, 5.0, 5.0]), np.array([6.0, 6.0, 6.0]))
+    try:
+        with pytest.raises(WorkspaceError, match="outside the calibrated workspace.*the arm holds"):
+            run_episode(_cell(hw, 4.0, nowhere), get_method("dualmanip"), 0, latency=LATENCY, settle_s=0.0)
+    finally:
+        hw.sim.close()
+    assert hw.applied  # the holds it was told
+    tcp = [kin.fk(c.q_target_rad)[:3, 3] for _, c in hw.applied]
+    assert not any(np.all(p >= nowhere[0]) and np.all(p <= nowhere[1]) for p in tcp)
+    assert np.allclose(hw.applied[-1][1].q_target_rad, hw.applied[-2][1].q_target_rad)  # it held
 
 
 _CELL = {
@@ -150,3 +168,13 @@ def test_a_users_robot_factory_is_called_with_the_calibration():
         assert robot.proprio().q_rad.shape == (7,)
     finally:
         robot.sim.close()
+
+
+def test_a_cell_this_version_cannot_drive_is_refused_in_one_line():
+    other_arm = _CELL | {"robot": {"model": "ur5e", "T_world_base": _CELL["robot"]["T_world_base"]}}
+    with pytest.raises(ConfigError, match="kinematics of iiwa14-2f140 only"):
+        parse_calibration(other_arm).require_supported_robot()
+    moved = _CELL | {"robot": {"T_world_base": {"position_m": [0.1, 0, 0], "quaternion_xyzw": [0, 0, 0, 1]}}}
+    with pytest.raises(ConfigError, match="give the camera poses in the robot's base frame"):
+        parse_calibration(moved).require_supported_robot()
+    parse_calibration(_CELL).require_supported_robot()

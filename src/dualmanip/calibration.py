@@ -209,6 +209,17 @@ class CellCalibration:
             raise UnknownNameError("camera", name, self.cameras)
         return self.cameras[name]
 
+    def require_supported_robot(self) -> None:
+        """The robot this version drives: the iiwa 14 + 2F-140 model, its base at the world origin (the
+        world frame is the robot's base frame: camera poses are given in it)."""
+        if self.robot_model != "iiwa14-2f140":
+            raise ConfigError(f"robot model {self.robot_model!r}: this version has the kinematics of iiwa14-2f140 only")
+        if not np.allclose(self.T_world_base, np.eye(4), atol=1e-9):
+            raise ConfigError(
+                "robot.T_world_base is not the identity: give the camera poses in the robot's base frame "
+                "(the world frame is the base frame in this version)"
+            )
+
     def in_workspace(self, p_world_m: FloatArray) -> bool:
         p = np.asarray(p_world_m, float)
         return bool(np.all(p >= self.workspace_min_m) and np.all(p <= self.workspace_max_m))

@@ -58,6 +58,17 @@ def backproject(frame: CameraFrame, mask: NDArray[np.bool_] | None = None, *, st
     return PointCloud(points_cam @ R.T + t, colors, ids)
 
 
+def lift_pixels(frame: CameraFrame, px: NDArray[np.int_]) -> FloatArray:
+    """World points (K, 3) of the integer pixels ``px`` (K, 2: column, row) inside the image, one per
+    pixel however often it repeats; NaN where the depth is invalid."""
+    px = np.asarray(px, int).reshape(-1, 2)
+    z = frame.depth_m[px[:, 1], px[:, 0]].astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        z = np.where(np.isfinite(z) & (z > 0), z, np.nan)
+    points_cam = _ray_grid(frame.intrinsics)[px[:, 1], px[:, 0]] * z[:, None]
+    return np.asarray(points_cam @ frame.T_world_cam[:3, :3].T + frame.T_world_cam[:3, 3], float)
+
+
 def fuse(clouds: Sequence[PointCloud]) -> PointCloud:
     """Concatenate clouds; colours / geom ids are kept only if every cloud has them."""
     if not clouds:

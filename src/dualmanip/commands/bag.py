@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import typer
 from rich.console import Console
@@ -26,17 +26,36 @@ console = Console(stderr=True)
 
 
 def _catalogue(episode: dict[str, object], objects: list[str]) -> Catalogue:
-    """The bag's recorded scene catalogue, or one from ``--object`` names (a real cell's bag)."""
+    """The bag's recorded scene catalogue, or one from ``--object NAME[:KIND]`` (a real cell's): KIND is
+    rigid (the default), articulated or deformable — it picks the geometric path's read-out — or fixture
+    (not to be picked up)."""
     from dualmanip.errors import ConfigError
     from dualmanip.scene import ObjectEntry
 
+    kinds: tuple[Literal["rigid", "articulated", "deformable", "fixture"], ...] = (
+        "rigid",
+        "articulated",
+        "deformable",
+        "fixture",
+    )
     if objects:
-        return Catalogue(
-            tuple(
-                ObjectEntry(name=o.strip().lower(), aliases=(), bodies=(), root_body="", kind="rigid", manipulable=True)
-                for o in objects
+        entries = []
+        for spec in objects:
+            name, _, kind = spec.partition(":")
+            kind = kind.strip() or "rigid"
+            if kind not in kinds:
+                raise ConfigError(f"--object {spec!r}: the kind is one of {', '.join(kinds)}")
+            entries.append(
+                ObjectEntry(
+                    name=name.strip().lower(),
+                    aliases=(),
+                    bodies=(),
+                    root_body="",
+                    kind=kinds[kinds.index(kind)],
+                    manipulable=kind != "fixture",
+                )
             )
-        )
+        return Catalogue(tuple(entries))
     if "catalogue" in episode:
         return Catalogue.from_dict(episode["catalogue"])
     raise ConfigError("this bag names no objects: say which with --object NAME (repeatable)")
@@ -71,7 +90,9 @@ def register(app: typer.Typer) -> None:
         bag: Path = typer.Argument(..., help="A rosbag2 folder or an .mcap file."),
         calibration: Path | None = typer.Option(None, help="The cell's calibration file (default: BAG/cell.yaml)."),
         objects: list[str] = typer.Option(
-            [], "--object", help="An object in the scene (repeatable; default: the bag's)."
+            [],
+            "--object",
+            help="An object in the scene, NAME[:rigid|articulated|deformable|fixture] (repeatable; default: the bag's).",
         ),
         instruction: str | None = typer.Option(None, help="What to do (default: the bag's recorded instruction)."),
         grasp_at: float | None = typer.Option(
@@ -130,7 +151,9 @@ def register(app: typer.Typer) -> None:
         ctx: typer.Context,
         calibration: Path = typer.Option(..., help="The cell's calibration file (its cameras' serials too)."),
         robot: str = typer.Option(..., help="Your robot backend: MODULE:FACTORY, FACTORY(calibration) -> Robot."),
-        objects: list[str] = typer.Option([], "--object", help="An object in the scene (repeatable)."),
+        objects: list[str] = typer.Option(
+            [], "--object", help="An object in the scene, NAME[:rigid|articulated|deformable|fixture] (repeatable)."
+        ),
         instruction: str = typer.Option(..., help="What to do."),
         execute: bool = typer.Option(
             False, "--execute", help="Move the arm (every command through the feasibility check and the gate)."
@@ -155,6 +178,7 @@ def register(app: typer.Typer) -> None:
 
         cfg = run_config(ctx, config_file)
         cal = load_calibration(calibration)
+        cal.require_supported_robot()
         if not objects:
             raise ConfigError("name the scene's objects with --object NAME (repeatable)")
         catalogue = _catalogue({}, objects)
@@ -165,6 +189,7 @@ def register(app: typer.Typer) -> None:
         cell = RealCell(
             bot,
             cameras,
+            workspace_m=(cal.workspace_min_m, cal.workspace_max_m),
             name="live",
             instruction=instruction,
             catalogue=catalogue,

@@ -43,7 +43,7 @@ from dualmanip.methods.adapter import Adaptation, Adapter, Lost, Proposal, carry
 from dualmanip.methods.levelling import level_small_tilt
 from dualmanip.methods.point_tracker import PointTracker, get_tracker
 from dualmanip.methods.semantic_job import SemanticResult
-from dualmanip.pointcloud import backproject
+from dualmanip.pointcloud import lift_pixels
 from dualmanip.types import CameraFrame, FloatArray, Observation
 
 
@@ -282,14 +282,13 @@ class ReKep(Adapter):
             self.tracker.reseed(lost[agree], uv[agree])
 
     def _robot_hides(self, frame: CameraFrame, uv: FloatArray, which: np.ndarray, obs: Observation) -> bool:
-        """At least half of the ``which`` keypoints sit on the robot's own pixels: their depth lifts onto the
-        robot's own shapes at its measured joints (the loop's self-filter)."""
+        """At least half of the ``which`` keypoints sit on the robot's own pixels: each one's depth lifts onto
+        the robot's own shapes at its measured joints (the loop's self-filter)."""
         h, w = frame.depth_m.shape
         px = np.rint(uv[which]).astype(int)
         px = px[(px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)]
-        mask = np.zeros((h, w), bool)
-        mask[px[:, 1], px[:, 0]] = True
-        seen = backproject(frame, mask & (frame.depth_m > 0)).points_world_m
+        seen = lift_pixels(frame, px)
+        seen = seen[np.isfinite(seen).all(axis=1)]
         on_robot = self.loop.self_filter.on_robot(seen, obs.proprio) if obs.proprio is not None else np.zeros(0, bool)
         return bool(which.sum()) and on_robot.sum() * 2 >= which.sum()
 

@@ -19,13 +19,16 @@ import time
 from collections.abc import Iterator, Sequence
 from typing import Protocol
 
-from dualmanip.errors import InvalidInputError
+import numpy as np
+
+from dualmanip.errors import InvalidInputError, WorkspaceError
 from dualmanip.robot.io import Robot, RobotCommand
+from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.timeline import Timeline
 from dualmanip.scene import Catalogue
 from dualmanip.semantic.segmentation import Segmenter
-from dualmanip.types import CameraFrame, Observation
+from dualmanip.types import CameraFrame, FloatArray, Observation
 
 
 class Camera(Protocol):
@@ -124,10 +127,13 @@ class RealCell:
         rates: Rates = Rates(camera_hz=10.0),
         max_episode_s: float = 60.0,
         sleep: bool = True,
+        workspace_m: tuple[FloatArray, FloatArray] | None = None,
     ) -> None:
         if not cameras:
             raise InvalidInputError("a cell needs at least one camera")
         self.robot, self.cameras = robot, list(cameras)
+        self.workspace_m = workspace_m
+        self._kinematics: ArmKinematics | None = None
         self.name, self.instruction, self.catalogue, self.segmenter = name, instruction, catalogue, segmenter
         self.rates, self.max_episode_s, self.sleep = rates, max_episode_s, sleep
         self._t0 = 0.0
@@ -158,11 +164,30 @@ class RealCell:
 
     def step(self, command: RobotCommand | None) -> tuple[Observation, bool]:
         t_next = time.monotonic() + self.rates.control_dt_s
+        if command is not None:
+            self._check_workspace(command)
         self.robot.apply(command if command is not None else self.robot.hold())
         if self.sleep:
             time.sleep(max(0.0, t_next - time.monotonic()))
         obs = self.observe()
         return obs, obs.time_s - self._t0 >= self.max_episode_s
+
+    def _check_workspace(self, command: RobotCommand) -> None:
+        """The last guard before the robot: a joint target whose TCP leaves the calibrated workspace is not
+        sent; the arm is told to hold and the episode ends with a WorkspaceError."""
+        if self.workspace_m is None:
+            return
+        if self._kinematics is None:
+            self._kinematics = ArmKinematics.for_robot()
+        p = self._kinematics.fk(command.q_target_rad)[:3, 3]
+        lo, hi = self.workspace_m
+        if np.all(p >= lo) and np.all(p <= hi):
+            return
+        self.robot.apply(self.robot.hold())
+        raise WorkspaceError(
+            f"refused a command: its TCP target {np.round(p, 3).tolist()} m is outside the calibrated workspace "
+            f"{np.round(lo, 3).tolist()} – {np.round(hi, 3).tolist()} m; the arm holds"
+        )
 
     def hold(self) -> RobotCommand:
         return self.robot.hold()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections import deque
+import weakref
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,14 +23,16 @@ from dualmanip.types import CameraFrame, Observation
 class SimCell:
     """``SimCell(env)``: the episode runner's view of a :class:`~dualmanip.sim.env.TaskEnv`.
 
-    The frames it hands on carry no geom ids, as a real camera's do not; it keeps the simulator's id images
-    of the last ``keep_frames`` frames per camera for the oracle segmenter alone.
+    The frames it hands on carry no geom ids, as a real camera's do not; the simulator's id image of each
+    stays with the cell, for the oracle segmenter alone, as long as anyone holds the frame (a method that
+    segments its plan's first frame seconds later still can).
     """
 
-    def __init__(self, env: TaskEnv, *, backends: Backends = Backends(), keep_frames: int = 8) -> None:
+    def __init__(self, env: TaskEnv, *, backends: Backends = Backends()) -> None:
         self.env, self.backends = env, backends
-        self._ids: dict[str, deque[tuple[float, NDArray[np.int32], CameraFrame]]] = {}
-        self._keep = keep_frames
+        # (camera, time) of a handed-on frame -> its id image, while the frame lives
+        self._ids: dict[tuple[str, float], NDArray[np.int32]] = {}
+        self._last: dict[str, CameraFrame] = {}  # per camera: the last frame handed on
         self.name, self.setting = env.task.name, env.setting
         self.instruction = env.task.instruction
         self.catalogue: Catalogue = env.task.catalogue()
@@ -41,6 +43,7 @@ class SimCell:
         obs, _ = self.env.reset(seed)
         assert self.env.sim is not None
         self._ids.clear()
+        self._last.clear()
         self.segmenter = OracleSegmenter(self.env.sim.model, self.env.sim.data, self.catalogue, id_image=self._id_image)
         return self._strip(obs)
 
@@ -54,17 +57,18 @@ class SimCell:
             if f.segmentation is None:
                 frames[name] = f
                 continue
-            kept = self._ids.setdefault(name, deque(maxlen=self._keep))
-            if not kept or kept[-1][0] != f.time_s:
-                kept.append((f.time_s, f.segmentation, dataclasses.replace(f, segmentation=None)))
-            frames[name] = kept[-1][2]
+            last = self._last.get(name)
+            if last is None or last.time_s != f.time_s:
+                last = dataclasses.replace(f, segmentation=None)
+                key = (name, f.time_s)
+                self._ids[key] = f.segmentation
+                weakref.finalize(last, self._ids.pop, key, None)  # forgotten with the frame
+                self._last[name] = last
+            frames[name] = last
         return dataclasses.replace(obs, frames=frames)
 
     def _id_image(self, frame: CameraFrame) -> NDArray[np.int32] | None:
-        for t, ids, _ in self._ids.get(frame.camera, ()):
-            if t == frame.time_s:
-                return ids
-        return None
+        return self._ids.get((frame.camera, frame.time_s))
 
     def hold(self) -> RobotCommand:
         return self.env.io.hold()
