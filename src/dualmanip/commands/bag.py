@@ -183,7 +183,6 @@ def register(app: typer.Typer) -> None:
             raise ConfigError("name the scene's objects with --object NAME (repeatable)")
         catalogue = _catalogue({}, objects)
         segmenter = cfg.backends.make_segmenter()  # the oracle exists only in simulation: a one-line error
-        cfg.backends.preflight()
         bot = load_robot(robot, cal)
         cameras = realsense_cameras(cal, bot)
         cell = RealCell(

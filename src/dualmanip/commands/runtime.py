@@ -36,7 +36,7 @@ OVERRIDES = {"allow_extra_args": True, "ignore_unknown_options": True}  # `--PAT
 CONFIG_HELP = (
     "YAML/JSON file of config overrides (then any `--PATH VALUE` after the options; see `dualmanip config`). "
     "The models: --planner embedded|vlm (with --vlm-url, --vlm-model, --vlm-api-key-env), --segmenter "
-    "oracle|sam3, --grasps antipodal|anygrasp."
+    "oracle|sam3 (with --sam3-path), --grasps antipodal|anygrasp (with --anygrasp-dir)."
 )
 
 
@@ -52,7 +52,16 @@ def run_config(ctx: typer.Context, file: Path | None) -> RunConfig:
 
 
 # The backends' options, the same on run, bench, demo and replay (see dualmanip.backends).
-BACKEND_OPTIONS = ("planner", "segmenter", "grasps", "vlm-url", "vlm-model", "vlm-api-key-env")
+BACKEND_OPTIONS = (
+    "planner",
+    "segmenter",
+    "grasps",
+    "vlm-url",
+    "vlm-model",
+    "vlm-api-key-env",
+    "sam3-path",
+    "anygrasp-dir",
+)
 
 
 def backend_aliases(args: Sequence[str]) -> list[str]:
