@@ -57,6 +57,8 @@ def run_spec(spec: EpisodeSpec, git_rev: str = "unknown") -> EpisodeRow:
             adaptations=r.adaptations,
             timeline=r.timeline,
             latency=r.latency,
+            scoring=r.scoring,
+            failure=r.failure,
             config=to_dict(cfg),
             config_hash=digest(cfg),
         )
@@ -85,6 +87,7 @@ def crashed_row(spec: EpisodeSpec, why: str, git_rev: str) -> EpisodeRow:
         git_rev,
         success=False,
         reason=f"crashed: {why}",
+        failure="crashed",
         method_status="crashed",
         crashed=True,
         sim_time_s=None,

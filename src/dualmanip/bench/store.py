@@ -14,13 +14,14 @@ import sqlite3
 import subprocess
 import time
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from dualmanip.errors import ConfigError, DualManipError
 
-SCHEMA = "dualmanip-bench/3"
-READABLE = ("dualmanip-bench/2", SCHEMA)  # schema 2 rows read with no config
+SCHEMA = "dualmanip-bench/4"
+# older rows read with what they lack empty: schema 2 no config, 3 no scoring or failure class
+READABLE = ("dualmanip-bench/2", "dualmanip-bench/3", SCHEMA)
 
 
 class StoreError(DualManipError):
@@ -49,10 +50,21 @@ _COLUMNS = (
     ("latency", "TEXT NOT NULL"),  # JSON object: how computation was charged (mode, profile digest)
     ("config", "TEXT NOT NULL"),  # JSON object: the resolved RunConfig the episode ran under
     ("config_hash", "TEXT NOT NULL"),  # its digest
+    ("scoring", "TEXT NOT NULL"),  # JSON object: placement errors against the simulator's truth (mm)
+    ("failure", "TEXT NOT NULL"),  # why it failed, in one class ("" on success)
     ("git_rev", "TEXT NOT NULL"),
     ("finished_at", "TEXT NOT NULL"),
 )
-_JSON = {"adaptation_latency_s", "perturbation_events", "notes", "adaptations", "timeline", "latency", "config"}
+_JSON = {
+    "adaptation_latency_s",
+    "perturbation_events",
+    "notes",
+    "adaptations",
+    "timeline",
+    "latency",
+    "config",
+    "scoring",
+}
 
 
 @dataclass(frozen=True)
@@ -80,6 +92,8 @@ class EpisodeRow:
     config_hash: str
     git_rev: str
     finished_at: str
+    scoring: dict[str, float] = field(default_factory=dict)
+    failure: str = ""
 
     @property
     def key(self) -> tuple[str, str, str, int]:
@@ -197,7 +211,13 @@ def read_store(path: Path) -> tuple[dict[str, object], list[EpisodeRow]]:
         raise StoreError(f"{path} is not a benchmark store ({exc})") from exc
     rows = []
     for r in raw:
-        d: dict[str, object] = {"config": "{}", "config_hash": "", **dict(zip(names, r, strict=True))}
+        d: dict[str, object] = {
+            "config": "{}",
+            "config_hash": "",
+            "scoring": "{}",
+            "failure": "",
+            **dict(zip(names, r, strict=True)),
+        }
         rows.append(_row_of(d))
     return json.loads(meta["run_config"]), rows
 

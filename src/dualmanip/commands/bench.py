@@ -27,7 +27,9 @@ DEFAULT_DIR = Path("outputs/bench")
 
 
 def report(rows: list[EpisodeRow], out: Path) -> list[Path]:
-    """Write Tables I–III (Markdown + CSV, and all three in tables.md) and the plots; return the paths."""
+    """Write Tables I–III (Markdown + CSV, and all three in tables.md), the failures by class with the
+    placement errors (failures.md, also in tables.md) and the plots; return the paths."""
+    from dualmanip.bench.failures import failure_table
     from dualmanip.bench.grid import tasks_by_category
     from dualmanip.bench.plots import latency_plot, success_plot
     from dualmanip.bench.tables import table_i, table_ii, table_iii
@@ -45,8 +47,15 @@ def report(rows: list[EpisodeRow], out: Path) -> list[Path]:
     crashed = sum(r.crashed for r in rows)
     revs = sorted({r.git_rev for r in rows})
     head = f"{n} episodes ({crashed} crashed), git {', '.join(revs) or '—'}\n\n"
+    failures = (
+        "**Failures by class, and placement errors against the simulator's truth (median mm: the in-hand "
+        "estimate's centre at the release, the release's centre, the arm's TCP, where it came to rest "
+        "across)**\n\n" + failure_table(rows) + "\n"
+    )
+    (out / "failures.md").write_text(failures)
+    files.append(out / "failures.md")
     combined = out / "tables.md"
-    combined.write_text(head + "\n".join(t.markdown() for t in tables.values()))
+    combined.write_text(head + "\n".join(t.markdown() for t in tables.values()) + "\n" + failures)
     files.append(combined)
     files.append(success_plot(rows, out / "success.png"))
     files.append(latency_plot(rows, out / "latency.png"))

@@ -200,6 +200,8 @@ class Placement:
     latency: LatencyModel
     constraints: ConstraintGenerator | None = None  # None: the embedded generator
     note: Callable[[float, str], None] | None = None  # told (time, text) of a fallback
+    # told (time, planned T_world_tcp, planned T_world_object) when the gripper starts to open at the release
+    on_release: Callable[[float, FloatArray, FloatArray], None] | None = None
 
 
 def place_steps(
@@ -267,4 +269,6 @@ def _carry_steps(
     while not place.finished and place.phase is not PlacePhase.RELEASE:
         assert obs.proprio is not None
         obs = yield place.step(obs.proprio, dt_s)
+    if place.phase is PlacePhase.RELEASE and how.on_release is not None:
+        how.on_release(obs.time_s, release.T_world_tcp, release.solve.T_world_object)
     return None, place, obs

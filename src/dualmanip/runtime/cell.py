@@ -96,6 +96,11 @@ class Cell(Protocol):
         """What happened to the scene, for the record (the simulator's changes; nothing on a real cell)."""
         ...
 
+    def scoring(self) -> dict[str, float]:
+        """What was measured against the world's truth for the report (the simulator's placement errors;
+        nothing on a real cell). Never shown to a method."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -200,6 +205,9 @@ class RealCell:
 
     def events(self) -> list[str]:
         return []
+
+    def scoring(self) -> dict[str, float]:
+        return {}
 
     def close(self) -> None:
         pass

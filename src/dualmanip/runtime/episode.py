@@ -18,6 +18,7 @@ import numpy as np
 from dualmanip.backends import Backends
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.runtime.cell import Cell
+from dualmanip.runtime.failures import classify
 from dualmanip.runtime.method import LatencyPolicy, Method, MethodContext
 from dualmanip.runtime.timeline import Timeline
 
@@ -48,6 +49,8 @@ class EpisodeResult:
     adaptations: list[dict[str, object]] = field(default_factory=list)
     latency: dict[str, object] = field(default_factory=dict)  # how computation was charged (LatencyPolicy)
     timeline: dict[str, float | None] = field(default_factory=dict)  # Timeline.to_dict(): the milestones
+    scoring: dict[str, float] = field(default_factory=dict)  # Cell.scoring(): errors against truth (report only)
+    failure: str = ""  # why it failed, in one class (runtime.failures.classify); "" on success
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -129,4 +132,6 @@ def run_episode(
         adaptations=[a.to_dict() for a in getattr(method, "adaptations", [])],
         latency=latency.describe(),
         timeline=timeline.to_dict(),
+        scoring=cell.scoring(),
+        failure=classify(verdict.success, status, getattr(verdict, "failure", "")),
     )

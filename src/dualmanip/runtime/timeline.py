@@ -28,13 +28,17 @@ class Timeline:
     change_started_s: float | None = None  # the scene change began (simulation: the perturber)
     change_ended_s: float | None = None  # … and ended
     grasped_s: float | None = None  # both pads first touched the object (simulation: the referee)
+    # the gripper began to open at the placement's release pose; its pose payload is (2, 4, 4): the planned
+    # T_world_tcp of the release and T_world_object, the object frame the in-hand estimate fitted
+    released_s: float | None = None
     _listeners: list[Listener] = field(default_factory=list, repr=False, compare=False)
 
     def subscribe(self, listener: Listener) -> None:
-        """``listener(name, time_s, T_world_grasp | None)`` on every milestone marked for the first time."""
+        """``listener(name, time_s, pose | None)`` on every milestone marked for the first time (``pose``:
+        the grasp's ``T_world_tcp`` (4, 4), or ``released``'s (2, 4, 4) plan)."""
         self._listeners.append(listener)
 
-    def mark(self, name: str, time_s: float, T_world_grasp: FloatArray | None = None) -> None:
+    def mark(self, name: str, time_s: float, pose: FloatArray | None = None) -> None:
         """Set milestone ``name`` (a field without ``_s``) at ``time_s`` unless it is set already."""
         key = f"{name}_s"
         if key not in self.names():
@@ -42,9 +46,9 @@ class Timeline:
         if getattr(self, key) is not None:
             return
         setattr(self, key, round(float(time_s), 6))
-        grasp = None if T_world_grasp is None else np.array(T_world_grasp, float)
+        payload = None if pose is None else np.array(pose, float)
         for listener in self._listeners:
-            listener(name, float(time_s), grasp)
+            listener(name, float(time_s), payload)
 
     @classmethod
     def names(cls) -> tuple[str, ...]:

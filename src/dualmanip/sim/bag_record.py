@@ -72,6 +72,9 @@ class RecordingCell:
     def verdict(self) -> SuccessResult:
         return self.cell.verdict()
 
+    def scoring(self) -> dict[str, float]:
+        return self.cell.scoring()
+
     def events(self) -> list[str]:
         return self.cell.events()
 

@@ -79,6 +79,9 @@ class SimCell:
     def verdict(self) -> SuccessResult:
         return self.env.success()
 
+    def scoring(self) -> dict[str, float]:
+        return self.env.score()
+
     def events(self) -> list[str]:
         return [f"{t:.2f}s {e}" for t, e in self.env.perturber.events]
 

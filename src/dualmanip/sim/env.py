@@ -85,6 +85,8 @@ class TaskEnv:
         self.frames = {}
         self._tick = 0
         self.timeline: Timeline | None = None
+        self.scoring: dict[str, float] = {}
+        self._planned_centre: FloatArray | None = None
         self._settle()
         if self.config.render:
             self.rig = CameraRig(
@@ -126,10 +128,44 @@ class TaskEnv:
         world's milestones on it: the change's start and end, and when both pads first touch the object."""
         self.timeline = timeline
 
-        def heard(name: str, time_s: float, T_world_grasp: FloatArray | None) -> None:
-            self.perturber.on_milestone(name, time_s, T_world_grasp, self.io.proprio().T_world_tcp[:3, 3])
+        def heard(name: str, time_s: float, pose: FloatArray | None) -> None:
+            if name == "released" and pose is not None:
+                self._score_release(pose)
+                return
+            self.perturber.on_milestone(name, time_s, pose, self.io.proprio().T_world_tcp[:3, 3])
 
         timeline.subscribe(heard)
+
+    # -- scoring (privileged: for the report only) -------------------------------------------------------
+    def _object_centre(self) -> FloatArray:
+        """The active object's true centre of mass (world, m)."""
+        assert self.sim is not None
+        return np.array(self.sim.data.subtree_com[self._state.body_id(self._active.root_body)], float)
+
+    def _score_release(self, plan: FloatArray) -> None:
+        """At the first release: the method's in-hand estimate and release plan against the truth. The
+        method's object frame is the one it fitted to the observed points; its origin stands for the
+        object's centre, compared with the true centre of mass (so a view-biased centre counts as error)."""
+        T_tcp_plan, T_obj_plan = plan[0], plan[1]
+        T_tcp_now = self.io.proprio().T_world_tcp
+        predicted = (T_tcp_now @ np.linalg.inv(T_tcp_plan) @ T_obj_plan)[:3, 3]  # the estimate, at the real TCP
+        centre = self._object_centre()
+        self.scoring = {
+            "in_hand_error_mm": round(1e3 * float(np.linalg.norm(predicted - centre)), 2),
+            "release_error_mm": round(1e3 * float(np.linalg.norm(T_obj_plan[:3, 3] - centre)), 2),
+            "arm_error_mm": round(1e3 * float(np.linalg.norm(T_tcp_now[:3, 3] - T_tcp_plan[:3, 3])), 2),
+        }
+        self._planned_centre = T_obj_plan[:3, 3].copy()
+
+    def score(self) -> dict[str, float]:
+        """What was measured against the simulator's truth for the report: the first release's in-hand,
+        release and arm errors (mm), and how far across (x, y) from the planned centre the object came to
+        rest (mm; it may fall further down on purpose)."""
+        out = dict(self.scoring)
+        if self._planned_centre is not None:
+            off = self._object_centre()[:2] - self._planned_centre[:2]
+            out["rest_offset_xy_mm"] = round(1e3 * float(np.linalg.norm(off)), 2)
+        return out
 
     def step(self, command: RobotCommand | None = None) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         assert self.sim is not None, "call reset() first"

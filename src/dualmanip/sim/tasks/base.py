@@ -43,8 +43,23 @@ class Layout:
 
 @dataclass(frozen=True)
 class SuccessResult:
+    """The referee's verdict; ``failure``: its class (one of :data:`VERDICT_FAILURES`), "" on success."""
+
     success: bool
     reason: str
+    failure: str = ""
+
+
+# What a failed verdict can say, task by task alike (``bench --report-only --failures`` counts them).
+VERDICT_FAILURES = (
+    "placement off",
+    "on the rim",
+    "seated short",
+    "across the slot",
+    "tilted",
+    "not released",
+    "still moving",
+)
 
 
 class TaskState:

@@ -134,13 +134,15 @@ class BlockPlacement(Task):
         c = state.pos("bucket")
         r = float(np.linalg.norm(p[:2] - c[:2]))
         if r > BUCKET_RADIUS_M - 0.005:
-            return SuccessResult(False, f"fish is {100 * r:.1f} cm from the bucket's axis (outside the bucket)")
+            return SuccessResult(
+                False, f"fish is {100 * r:.1f} cm from the bucket's axis (outside the bucket)", "placement off"
+            )
         if p[2] > BUCKET_HEIGHT_M:
-            return SuccessResult(False, f"fish is above the bucket's rim (z = {100 * p[2]:.1f} cm)")
+            return SuccessResult(False, f"fish is above the bucket's rim (z = {100 * p[2]:.1f} cm)", "on the rim")
         if state.speed("fish") > 0.05:
-            return SuccessResult(False, "fish is still moving")
+            return SuccessResult(False, "fish is still moving", "still moving")
         if state.in_contact(("fish",), ("finger_left_body", "finger_right_body")):
-            return SuccessResult(False, "fish is still in the gripper")
+            return SuccessResult(False, "fish is still in the gripper", "not released")
         return SuccessResult(True, "fish is in the bucket")
 
     def oracle_grasp(self, state: TaskState) -> FloatArray:

@@ -172,21 +172,27 @@ class FanPlacement(Task):
         T = invert_T(state.T_world(FAN_MOUNT_BODY)) @ state.T_world("fan")
         off = float(np.linalg.norm(T[:2, 3]))
         if off > MAX_OFFSET_M:
-            return SuccessResult(False, f"fan is {1000 * off:.1f} mm from the fan mount's centre (max 5 mm)")
+            return SuccessResult(
+                False, f"fan is {1000 * off:.1f} mm from the fan mount's centre (max 5 mm)", "placement off"
+            )
         tilt = float(np.arccos(np.clip(abs(T[2, 2]), -1.0, 1.0)))  # either face up
         if tilt > MAX_TILT_RAD:
-            return SuccessResult(False, f"fan is tilted {np.rad2deg(tilt):.1f} deg (not flat on the mount)")
+            return SuccessResult(False, f"fan is tilted {np.rad2deg(tilt):.1f} deg (not flat on the mount)", "tilted")
         yaw = float(np.arctan2(T[1, 0], T[0, 0]))
         yaw_off = abs((yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)
         if yaw_off > MAX_YAW_RAD:
-            return SuccessResult(False, f"fan is turned {np.rad2deg(yaw_off):.1f} deg from the mount's square (max 10)")
+            return SuccessResult(
+                False, f"fan is turned {np.rad2deg(yaw_off):.1f} deg from the mount's square (max 10)", "placement off"
+            )
         lift = T[2, 3] - FAN_HALF_H_M
         if lift > 0.003:
-            return SuccessResult(False, f"fan is {1000 * lift:.1f} mm above the mount's seat (not down on it)")
+            return SuccessResult(
+                False, f"fan is {1000 * lift:.1f} mm above the mount's seat (not down on it)", "seated short"
+            )
         if state.speed("fan") > 0.05:
-            return SuccessResult(False, "fan is still moving")
+            return SuccessResult(False, "fan is still moving", "still moving")
         if state.in_contact(("fan", "fan_rotor"), GRIPPER_BODIES):
-            return SuccessResult(False, "fan is still in the gripper")
+            return SuccessResult(False, "fan is still in the gripper", "not released")
         return SuccessResult(True, f"fan sits on its mount ({1000 * off:.1f} mm off centre)")
 
     def oracle_grasp(self, state: TaskState) -> FloatArray:

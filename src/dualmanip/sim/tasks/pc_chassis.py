@@ -303,18 +303,21 @@ class Insertion:
                 False,
                 f"{name}'s contact edge is not in the {slot}: {lat:.1f} mm across and {ax:.1f} mm along the slot "
                 f"from its centre (tolerance +-{1000 * lat_tol:.1f} / +-{1000 * ax_tol:.1f} mm)",
+                "across the slot" if abs(lat) > 1000 * lat_tol else "placement off",
             )
         ends = T @ np.array([[-self.edge_length_m / 2, 0, 0, 1], [self.edge_length_m / 2, 0, 0, 1]]).T
         depth, need = -float(np.max(ends[2])), 0.7 * s.depth_m  # the shallower end counts
         if depth < need:
             of = f"(needs {1000 * need:.1f} of {1000 * s.depth_m:.0f} mm)"
-            return SuccessResult(False, f"{name} is only {1000 * depth:.1f} mm into the {slot} {of}")
+            return SuccessResult(False, f"{name} is only {1000 * depth:.1f} mm into the {slot} {of}", "seated short")
         tilt = rotation_angle_rad(T[:3, :3], np.eye(3))
         if tilt > self.max_tilt_rad:
             limit = f"(max {np.rad2deg(self.max_tilt_rad):.0f})"
-            return SuccessResult(False, f"{name} is tilted {np.rad2deg(tilt):.1f} deg from the {slot}'s axis {limit}")
+            return SuccessResult(
+                False, f"{name} is tilted {np.rad2deg(tilt):.1f} deg from the {slot}'s axis {limit}", "tilted"
+            )
         if state.speed(self.body) > 0.05:
-            return SuccessResult(False, f"{name} is still moving")
+            return SuccessResult(False, f"{name} is still moving", "still moving")
         if state.in_contact((self.body,), GRIPPER_BODIES):
-            return SuccessResult(False, f"{name} is still in the gripper")
+            return SuccessResult(False, f"{name} is still in the gripper", "not released")
         return SuccessResult(True, f"{name} is seated {1000 * depth:.1f} mm deep in the {slot}")

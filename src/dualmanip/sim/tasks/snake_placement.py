@@ -337,14 +337,15 @@ class SnakePlacement(Task):
                 False,
                 f"only {int(inside.sum())} of {N_SEG} snake segments are in the bowl "
                 f"({int(wide.sum())} beyond its rim radius, {int((high & ~wide).sum())} above its rim)",
+                "on the rim" if (high & ~wide).any() else "placement off",
             )
         if not inside[MID]:
-            return SuccessResult(False, "the snake's middle is not in the bowl")
+            return SuccessResult(False, "the snake's middle is not in the bowl", "placement off")
         if state.in_contact(SEGS, ("finger_left_body", "finger_right_body", "gripper")):
-            return SuccessResult(False, "the snake is still touching the gripper")
+            return SuccessResult(False, "the snake is still touching the gripper", "not released")
         v = max(state.speed(s) for s in SEGS)
         if v > 0.05:
-            return SuccessResult(False, f"the snake is still moving ({100 * v:.0f} cm/s)")
+            return SuccessResult(False, f"the snake is still moving ({100 * v:.0f} cm/s)", "still moving")
         return SuccessResult(True, f"{int(inside.sum())} of {N_SEG} snake segments rest in the bowl")
 
     # -- oracle ---------------------------------------------------------------------------------------

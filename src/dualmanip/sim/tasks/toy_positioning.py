@@ -356,18 +356,21 @@ class ToyPositioning(Task):
         T = state.T_world("toy")
         tilt_deg = float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
         if tilt_deg > UPRIGHT_DEG:
-            return SuccessResult(False, f"toy is not upright (torso tilted {tilt_deg:.0f} degrees from vertical)")
+            return SuccessResult(
+                False, f"toy is not upright (torso tilted {tilt_deg:.0f} degrees from vertical)", "tilted"
+            )
         t, lateral = _segment_coords(T[:2, 3], state.pos("monster")[:2], state.pos("astronaut")[:2])
         if not BETWEEN_T[0] < t < BETWEEN_T[1] or lateral > BETWEEN_LATERAL_M:
             return SuccessResult(
                 False,
                 f"toy is not between the figurines (t = {t:.2f} along monster→astronaut, "
                 f"{100 * lateral:.1f} cm off their line)",
+                "placement off",
             )
         if state.speed("toy") > 0.05:
-            return SuccessResult(False, "toy is still moving")
+            return SuccessResult(False, "toy is still moving", "still moving")
         if state.in_contact(TOY_BODIES, FINGERS):
-            return SuccessResult(False, "toy is still in the gripper")
+            return SuccessResult(False, "toy is still in the gripper", "not released")
         return SuccessResult(True, "toy stands between the monster and the astronaut")
 
     # -- oracle -----------------------------------------------------------------------------------------

@@ -1,0 +1,47 @@
+"""Why an episode failed, in one class: how the method ended (no grasp found, updates refused, the grasp
+missed or lost, no release pose) or, when it placed the object, what the referee found wrong with the
+placement (the task's :data:`~dualmanip.sim.tasks.base.VERDICT_FAILURES`). ``bench --report-only
+--failures`` counts the classes per task and method, beside the placement errors measured against the
+simulator's truth (:meth:`~dualmanip.sim.env.TaskEnv.score`)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+
+import numpy as np
+
+from dualmanip.bench.store import EpisodeRow
+from dualmanip.runtime.failures import METHOD_FAILURES, classify
+from dualmanip.sim.tasks.base import VERDICT_FAILURES
+
+CLASSES = (
+    *dict.fromkeys(c for _, c in METHOD_FAILURES),
+    *VERDICT_FAILURES,
+    "time limit",
+    "crashed",
+    "other",
+)
+SCORES = ("in_hand_error_mm", "release_error_mm", "arm_error_mm", "rest_offset_xy_mm")
+
+
+def row_class(row: EpisodeRow) -> str:
+    """A stored row's class: its own, or (rows stored before classes were) from how the method ended."""
+    return row.failure if row.failure or row.success else classify(False, row.method_status)
+
+
+def failure_table(rows: Sequence[EpisodeRow]) -> str:
+    """Markdown: per task and method, the failures by class and the median placement errors (mm)."""
+    cells: dict[tuple[str, str], list[EpisodeRow]] = {}
+    for r in rows:
+        cells.setdefault((r.task, r.method), []).append(r)
+    used = [c for c in CLASSES if any(row_class(r) == c for r in rows)]
+    head = ["task", "method", "ok"] + used + [s.removesuffix("_mm").replace("_", " ") for s in SCORES]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join([":--", ":--"] + [":-:"] * (len(head) - 2)) + "|"]
+    for (task, method), rs in sorted(cells.items()):
+        n = Counter(row_class(r) for r in rs)
+        scores = [[r.scoring[s] for r in rs if s in r.scoring] for s in SCORES]
+        med = [f"{np.median(v):.0f}" if v else "—" for v in scores]
+        ok = f"{sum(r.success for r in rs)}/{len(rs)}"
+        lines.append("| " + " | ".join([task, method, ok] + [str(n[c] or "") for c in used] + med) + " |")
+    return "\n".join(lines)
