@@ -65,6 +65,15 @@ def test_how_a_method_ended_comes_before_the_verdict(status, verdict, expected):
     assert classify(True, status, verdict) == ""
 
 
+def test_a_grasp_lost_and_never_released_is_a_lost_grasp_wherever_the_object_landed():
+    dropped = {"grasped_s": 20.0, "lost_s": 30.0, "released_s": None}
+    assert classify(False, "episode time limit", "on the rim", dropped) == "grasp lost"
+    placed_later = {"grasped_s": 20.0, "lost_s": 30.0, "released_s": 45.0}
+    assert classify(False, "finished", "on the rim", placed_later) == "on the rim"
+    never = {"grasped_s": None, "lost_s": None, "released_s": None}
+    assert classify(False, "episode time limit", "placement off", never) == "time limit"
+
+
 def test_every_class_is_listed_once():
     assert len(set(CLASSES)) == len(CLASSES)
     assert {c for _, c in METHOD_FAILURES} | set(VERDICT_FAILURES) <= set(CLASSES)

@@ -403,6 +403,7 @@ class InteractionMethod:
                         self.event(obs.time_s, "placed")
                     return
                 lost = placed.failure
+                self.ctx.timeline.mark("lost", obs.time_s)
                 self.event(obs.time_s, lost or "object lost")
             attempts += 1
             self.pursuing = None

@@ -133,5 +133,5 @@ def run_episode(
         latency=latency.describe(),
         timeline=timeline.to_dict(),
         scoring=cell.scoring(),
-        failure=classify(verdict.success, status, getattr(verdict, "failure", "")),
+        failure=classify(verdict.success, status, getattr(verdict, "failure", ""), timeline.to_dict()),
     )

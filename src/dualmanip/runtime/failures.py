@@ -5,6 +5,8 @@ tilted, not released, still moving)."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 # A method's end (its failure reason, in order of precedence) → the class.
 METHOD_FAILURES = (
     ("planner failed", "planner failed"),
@@ -21,8 +23,11 @@ METHOD_FAILURES = (
 )
 
 
-def classify(success: bool, method_status: str, verdict_failure: str = "") -> str:
-    """One failed episode's class ("" for a success)."""
+def classify(
+    success: bool, method_status: str, verdict_failure: str = "", timeline: Mapping[str, float | None] | None = None
+) -> str:
+    """One failed episode's class ("" for a success). ``timeline``: the episode's milestones, when known
+    (an object lost from the hand and never released is a lost grasp, whatever it then landed on)."""
     if success:
         return ""
     if method_status == "crashed":
@@ -30,6 +35,11 @@ def classify(success: bool, method_status: str, verdict_failure: str = "") -> st
     for needle, cls in METHOD_FAILURES:
         if needle in method_status:
             return cls
-    if verdict_failure:
+    released = timeline is None or timeline.get("released_s") is not None
+    if timeline is not None and timeline.get("lost_s") is not None and not released:
+        return "grasp lost"
+    if verdict_failure and released:
         return verdict_failure
-    return "time limit" if method_status == "episode time limit" else "other"
+    if method_status == "episode time limit":
+        return "time limit"
+    return verdict_failure or "other"

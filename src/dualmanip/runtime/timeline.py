@@ -31,6 +31,7 @@ class Timeline:
     # the gripper began to open at the placement's release pose; its pose payload is (2, 4, 4): the planned
     # T_world_tcp of the release and T_world_object, the object frame the in-hand estimate fitted
     released_s: float | None = None
+    lost_s: float | None = None  # the object was first found gone from the hand during the carry
     _listeners: list[Listener] = field(default_factory=list, repr=False, compare=False)
 
     def subscribe(self, listener: Listener) -> None:
