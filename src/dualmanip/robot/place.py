@@ -33,8 +33,13 @@ class PlaceConfig:
     clearance_m: float = 0.12  # transport to this height above the release pose first
     transport_tol_m: float = 0.01
     transport_tol_rad: float = np.deg2rad(3.0)
-    release_tol_m: float = 0.004
-    release_tol_rad: float = np.deg2rad(2.0)
+    # The descent ends when the commanded TCP is within these of the release pose and the measured TCP
+    # within settle_tol_m of it (or settle_timeout_s after the command got there): an insertion's
+    # clearance is a millimetre or two, so the release may not be a servo step short of it.
+    release_tol_m: float = 0.001
+    release_tol_rad: float = np.deg2rad(0.5)
+    settle_tol_m: float = 0.0015
+    settle_timeout_s: float = 1.0
     descend_speed_m_s: float = 0.06
     release_s: float = 0.6
     retreat_m: float = 0.12
@@ -52,6 +57,7 @@ class PlacePrimitive:
         self.T_world_release: FloatArray | None = None
         self._q_cmd: FloatArray | None = None
         self._t_phase = 0.0
+        self._t_commanded: float | None = None  # when the descent's command first reached the release pose
         self._T_retreat: FloatArray | None = None
 
     @property
@@ -60,6 +66,7 @@ class PlacePrimitive:
 
     def reset(self, T_world_release: FloatArray, proprio: Proprioception, q_cmd: FloatArray | None = None) -> None:
         self.phase, self.failure_reason = PlacePhase.TRANSPORT, ""
+        self._t_commanded = None
         self.T_world_release = np.asarray(T_world_release, float).copy()
         self._q_cmd = (proprio.q_rad if q_cmd is None else q_cmd).copy()
         self._t_phase = proprio.time_s
@@ -89,7 +96,10 @@ class PlacePrimitive:
         elif self.phase is PlacePhase.DESCEND:
             self._q_cmd, pe, re = self.descend.step(self._q_cmd, self.T_world_release, dt_s)
             if pe < c.release_tol_m and re < c.release_tol_rad:
-                self._enter(PlacePhase.RELEASE, now)
+                self._t_commanded = now if self._t_commanded is None else self._t_commanded
+                measured = float(np.linalg.norm(proprio.T_world_tcp[:3, 3] - self.T_world_release[:3, 3]))
+                if measured < c.settle_tol_m or now - self._t_commanded > c.settle_timeout_s:
+                    self._enter(PlacePhase.RELEASE, now)
         elif self.phase is PlacePhase.RELEASE:
             width = c.open_width_m
             if elapsed > c.release_s:
