@@ -597,3 +597,21 @@ def test_grasps_on_a_thin_top_edge_keep_the_pads_on_the_region():
         assert fingertip(c.T_world_grasp) > 0.041 - 0.006
     ext = extent_grasps(board, region)
     assert ext and all(fingertip(c.T_world_grasp) > 0.041 - 0.004 for c in ext)
+
+
+def test_a_low_block_seen_from_above_is_grasped_down_beside_it():
+    # A 30 mm block on the table, seen from above: its top and the upper part of its long sides. Its grasp
+    # region is its middle. The pads must reach down its sides (to just above the table), not stop at the
+    # top face they can see (they would close on 2 mm of it and slip).
+    from dualmanip.methods.semantic_job import extent_grasps
+
+    r = np.random.default_rng(0)
+    top = np.column_stack([r.uniform(0.50, 0.59, 1500), r.uniform(0.078, 0.122, 1500), np.full(1500, 0.030)])
+    side = np.column_stack([r.uniform(0.50, 0.59, 600), np.repeat([0.078, 0.122], 300), r.uniform(0.022, 0.030, 600)])
+    block = np.vstack([top, side]) + r.normal(0, 0.0005, (2100, 3))
+    region = np.abs(block[:, 0] - 0.545) < 0.02
+    fingertip = lambda T: (T[:3, 3] + ROBOTIQ_2F140.pad_length_m / 2 * T[:3, 2])[2]  # noqa: E731
+    ext = extent_grasps(block, region)
+    assert ext and all(fingertip(c.T_world_grasp) < 0.012 for c in ext)
+    for c in AntipodalSampler().sample(block, region, rng=np.random.default_rng(1), n_candidates=8):
+        assert fingertip(c.T_world_grasp) < 0.016  # tilted ones rise to keep their corners off the table

@@ -67,6 +67,16 @@ def check_region(object_points: FloatArray, region_mask: np.ndarray) -> tuple[Fl
 
 
 # -- embedded: antipodal sampling --------------------------------------------------------------------------
+def rests_low(object_points_m: FloatArray, table_z_m: float | None, pad_length_m: float) -> bool:
+    """The object lies on the table no taller than a pad is long (a block, a lying snake, a flat fan):
+    what is not seen of it (a block seen from above shows only its top) reaches down to the table, so the
+    pads may go down beside it. A taller object's region (a RAM module's top edge in its stand) is grasped
+    no deeper than the region's own low end."""
+    if table_z_m is None or not len(object_points_m):
+        return False
+    return bool(np.percentile(object_points_m[:, 2], 95) - table_z_m < pad_length_m)
+
+
 @dataclass(frozen=True)
 class AntipodalConfig:
     friction_coefficient: float = 0.5
@@ -143,6 +153,7 @@ class AntipodalSampler:
         if ii.size == 0:
             return []
         region_pts = pts[mask]  # once: the centroid, the scale and every pose's depth limit use it
+        whole = rests_low(pts, c.table_z_m, g.pad_length_m)
         centroid = region_pts.mean(axis=0)
         scale = max(float(np.sqrt(((region_pts - centroid) ** 2).sum(axis=1).mean())), 0.01)
         w = np.asarray(c.weights, float)
@@ -163,7 +174,7 @@ class AntipodalSampler:
             p1, p2 = P[ii[k]], P[jj[k]]
             for tilt in (0.0, *tilts[k]):
                 opening = min(g.stroke_m, float(width[ii[k], jj[k]]) + 2 * c.pre_close_clearance_m)
-                T = self._pose(pts, p1, p2, float(tilt), opening, region_pts)
+                T = self._pose(pts, p1, p2, float(tilt), opening, region_pts, whole=whole)
                 if T is None or self._hits_object(T, pts, opening):
                     continue
                 verticality = max(0.0, -float(T[2, 2]))
@@ -181,6 +192,8 @@ class AntipodalSampler:
         tilt_rad: float,
         opening_m: float,
         region_pts: FloatArray | None = None,
+        *,
+        whole: bool = False,  # the region rests low (rests_low): bounded by the table, not its own low end
     ) -> FloatArray | None:
         c, g = self.config, self.spec
         y = (p2 - p1) / np.linalg.norm(p2 - p1)
@@ -204,11 +217,14 @@ class AntipodalSampler:
         half_width = float(np.linalg.norm(p2 - p1)) / 2
         window = (np.abs(local[:, 0]) <= g.pad_width_m / 2) & (np.abs(local[:, 1]) <= half_width + 0.01)
         far = float(local[window, 2].max()) if window.any() else 0.0
+        if whole and c.table_z_m is not None and z[2] < -0.2:
+            # A low object's far side reaches down to the table, seen or not (see rests_low).
+            far = max(far, (float(mid[2]) - c.table_z_m) / -float(z[2]))
         limit = hz - c.pad_edge_margin_m
         if limit <= 0:
             return None
         deepest = far - hz - c.fingertip_clearance_m
-        if region_pts is not None and len(region_pts):
+        if region_pts is not None and len(region_pts) and not whole:
             # ... and no deeper than the grounded region reaches: the pads close on the region, not on what
             # lies beyond it (a RAM module's top edge, not its whole face)
             loc_r = to_tcp(T, region_pts)

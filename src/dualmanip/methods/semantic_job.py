@@ -16,7 +16,7 @@ import numpy as np
 
 from dualmanip.errors import DualManipError
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityVerdict
-from dualmanip.interaction.grasp_sampler import AntipodalSampler, GraspCandidate, GraspSampler
+from dualmanip.interaction.grasp_sampler import AntipodalSampler, GraspCandidate, GraspSampler, rests_low
 from dualmanip.methods.perception import ObjectView, object_view
 from dualmanip.scene import Catalogue
 from dualmanip.semantic.grounding import Grounding, ground
@@ -132,13 +132,15 @@ def extent_grasps(
     depth_slack_m: float = 0.002,
 ) -> list[GraspCandidate]:
     """Top-down grasps at the region's centre, closing across its principal horizontal axis (and at a few
-    offsets along it), contacts at the region's extreme points across that axis. The pads reach no deeper
-    than the region's low end there (its 10th height percentile: depth noise scatters a few points lower;
-    + ``depth_slack_m``): they close on the region (a RAM module's top
-    edge), not on what lies below it."""
+    offsets along it), contacts at the region's extreme points across that axis. A region high above the
+    table is grasped no deeper than its low end there (its 10th height percentile: depth noise scatters a
+    few points lower; + ``depth_slack_m``): the pads close on the region (a RAM module's top edge), not on
+    what lies below it. A low one (:func:`~dualmanip.interaction.grasp_sampler.rests_low`: a block seen
+    from above shows its top alone) is grasped down beside it, to ``min_tcp_z_m``."""
     from dualmanip.robot.spec import ROBOTIQ_2F140
 
     R = points_m[in_region]
+    low = rests_low(points_m, 0.0, ROBOTIQ_2F140.pad_length_m)  # min_tcp_z_m is above a table at z = 0
     c = R.mean(axis=0)
     xy = R[:, :2] - c[:2]
     evals, evecs = np.linalg.eigh(xy.T @ xy / max(len(xy), 1))
@@ -163,7 +165,8 @@ def extent_grasps(
         T = np.eye(4)
         T[:3, :3] = np.stack([np.cross(y, z), y, z], axis=1)
         mid = (lo + hi) / 2
-        tcp_z = max(float(np.percentile(S[:, 2], 10)) + half_pad - depth_slack_m, min_tcp_z_m)  # robust to depth noise
+        part_low_z = float(np.percentile(S[:, 2], 10)) + half_pad - depth_slack_m  # a part: no deeper than its low end
+        tcp_z = min_tcp_z_m if low else max(part_low_z, min_tcp_z_m)  # a low object: down beside it
         T[:3, 3] = [mid[0], mid[1], tcp_z]
         out.append(GraspCandidate(T, np.stack([lo, hi]), min(width + 2 * clearance_m, 0.14), 0.5 - 0.1 * k))
     return out
