@@ -69,13 +69,17 @@ class PointCloud:
 
 @dataclass(frozen=True)
 class Proprioception:
-    """What the robot knows about itself: joint state, commanded gripper state and the measured width."""
+    """What the robot knows about itself: joint state, commanded gripper state and the measured width.
+
+    ``wrench_tcp``: the wrist's raw force (N) and torque (N m, about the flange) reading, in the TCP's axes,
+    untared (it includes the gripper's and the load's weight); None where the robot has no such reading."""
 
     time_s: float
     q_rad: FloatArray
     dq_rad_s: FloatArray
     T_world_tcp: FloatArray
     gripper_width_m: float
+    wrench_tcp: FloatArray | None = None
 
 
 @dataclass(frozen=True)

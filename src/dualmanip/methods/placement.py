@@ -15,6 +15,7 @@ import numpy as np
 
 from dualmanip.errors import DualManipError
 from dualmanip.methods.holding import HoldMonitor, ObjectLost, watched
+from dualmanip.robot.compliance import ComplianceConfig
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
 from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
@@ -264,7 +265,9 @@ def _carry_steps(
     while obs.time_s < t_ready:
         obs = yield hold
     assert obs.proprio is not None
-    place = PlacePrimitive(kin, PlaceConfig(clearance_m=release.clearance_m))
+    # A precision stage (an insertion, a shallow seat) ends in a compliant insertion on the wrist's wrench.
+    compliance = ComplianceConfig() if wants_inspection(stage, passive, entry.kind) else None
+    place = PlacePrimitive(kin, PlaceConfig(clearance_m=release.clearance_m, compliance=compliance))
     place.reset(release.T_world_tcp, obs.proprio, q_cmd=q_cmd)
     while not place.finished and place.phase is not PlacePhase.RELEASE:
         assert obs.proprio is not None

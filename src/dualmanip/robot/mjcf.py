@@ -24,10 +24,18 @@ FINGER_ACTUATORS = ("finger_left_a", "finger_right_a")
 FINGER_PAD_GEOMS = ("pad_left", "pad_right")
 TCP_SITE = "tcp"
 WRIST_CAMERA = "wrist"
+# The wrist's force/torque reading: a site at the flange with the TCP's axes, and its two sensors.
+FT_SITE = "wrist_ft"
+FT_SENSORS = ("wrist_force", "wrist_torque")
 
 # Position-servo gains per joint (N m / rad) and damping; stiff enough to track within ~1 mrad under
 # gravity compensation, soft enough to stay stable at a 2 ms step with the implicit integrator.
 _KP = (4000, 4000, 2500, 2500, 1200, 800, 400)
+# Each finger's position servo, and how far past closed a closing command aims: like the 2F-140's
+# force-controlled close, the squeeze is then the grip force whatever the object's width (aiming at
+# 0 would squeeze a 4 mm part with kp x 2 mm = 6 N a finger, and a pressed insertion would slip it).
+FINGER_KP = 3000.0
+CLOSE_OVERDRIVE_M = ROBOTIQ_2F140.grip_force_n / FINGER_KP
 _KV = (120, 120, 80, 80, 40, 25, 12)
 # Collision capsule radius per link (m).
 _LINK_RADIUS = (0.075, 0.072, 0.068, 0.068, 0.062, 0.06, 0.048)
@@ -95,6 +103,7 @@ def gripper_xml(g: GripperSpec = ROBOTIQ_2F140, *, wrist_camera_fovy_deg: float 
       <geom name="gripper_housing" type="box" class="robot_collision" pos="0 0 {hz + 0.007:.6g}"
             size="{_f(hx, hy, hz - 0.007)}" rgba="0.25 0.25 0.28 1"/>
       <site name="{TCP_SITE}" pos="0 0 {g.tcp_offset_m:.6g}" size="0.006" rgba="1 0.2 0.2 0.6" group="3"/>
+      <site name="{FT_SITE}" pos="0 0 0" size="0.004" group="4"/>
       <camera name="{WRIST_CAMERA}" pos="{_f(*cam_pos)}" xyaxes="{xyaxes_attr(cam_R)}" fovy="{wrist_camera_fovy_deg}"/>
       {"".join(fingers)}
     </body>"""
@@ -154,10 +163,20 @@ def robot_actuators_xml(s: IiwaSpec = IIWA14, g: GripperSpec = ROBOTIQ_2F140) ->
         # A stiff position servo whose force saturates at the grip force: when the pads meet an object the
         # servo error grows and the squeeze is the (limited) grip force, as on the 2F-140.
         lines.append(
-            f'    <position name="{a}" joint="{j}" kp="3000" kv="30" ctrlrange="0 {g.max_half_opening_m:.6g}"'
+            f'    <position name="{a}" joint="{j}" kp="{FINGER_KP:g}" kv="30"'
+            f' ctrlrange="{-g.grip_force_n / FINGER_KP:.6g} {g.max_half_opening_m:.6g}"'
             f' forcerange="{-g.grip_force_n} {g.grip_force_n}"/>'
         )
     return "\n".join(lines)
+
+
+def robot_sensors_xml() -> str:
+    """Force and torque between the flange and the gripper, in the gripper's (the TCP's) axes: what a
+    wrist F/T sensor, or the iiwa's joint-torque estimate of the external wrench, reads."""
+    force, torque = FT_SENSORS
+    return f"""
+    <force name="{force}" site="{FT_SITE}"/>
+    <torque name="{torque}" site="{FT_SITE}"/>"""
 
 
 def robot_contact_excludes_xml() -> str:

@@ -3,6 +3,11 @@
 Like :class:`~dualmanip.robot.pick.PickPrimitive` it is a per-tick state machine driven with the latest
 release pose ``T_world_tcp`` (a method's constraint solver computes it from the object-in-hand pose and
 the task's constraints). ``descend_speed_m_s`` is slow so insertions can seat without jamming.
+
+With ``PlaceConfig.compliance`` set (precision stages: an insertion, a seat) and a robot that reads its
+wrist wrench, the last centimetres are a compliant insertion (:mod:`dualmanip.robot.compliance`): the
+part is pressed home under force control, searched along the slot when its edge meets the rim, and let go
+once the force says it is seated; a blocked insertion backs off and fails with its reason.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dualmanip.robot.compliance import ComplianceConfig, CompliantInsertion, InsertStatus, external_force_world
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.motion import CartesianServo, ServoLimits
@@ -22,6 +28,8 @@ from dualmanip.types import FloatArray, Proprioception
 class PlacePhase(enum.Enum):
     TRANSPORT = "transport"
     DESCEND = "descend"
+    INSERT = "insert"
+    BACK_OFF = "back off"
     RELEASE = "release"
     RETREAT = "retreat"
     DONE = "done"
@@ -44,7 +52,10 @@ class PlaceConfig:
     release_s: float = 0.6
     retreat_m: float = 0.12
     phase_timeout_s: float = 12.0
+    insert_timeout_s: float = 20.0  # a compliant insertion's search may take longer than a plain descent
     open_width_m: float = ROBOTIQ_2F140.stroke_m
+    compliance: ComplianceConfig | None = None  # None: the release pose is reached by position alone
+    back_off_m: float = 0.01  # a blocked insertion lifts the part this far before it fails
 
 
 class PlacePrimitive:
@@ -59,6 +70,9 @@ class PlacePrimitive:
         self._t_phase = 0.0
         self._t_commanded: float | None = None  # when the descent's command first reached the release pose
         self._T_retreat: FloatArray | None = None
+        self.insertion: CompliantInsertion | None = None
+        self._bias_world_n: FloatArray | None = None  # the wrist's force reading tared during the descent
+        self._tare_s = 0.0
 
     @property
     def finished(self) -> bool:
@@ -67,6 +81,7 @@ class PlacePrimitive:
     def reset(self, T_world_release: FloatArray, proprio: Proprioception, q_cmd: FloatArray | None = None) -> None:
         self.phase, self.failure_reason = PlacePhase.TRANSPORT, ""
         self._t_commanded = None
+        self.insertion, self._bias_world_n, self._tare_s = None, None, 0.0
         self.T_world_release = np.asarray(T_world_release, float).copy()
         self._q_cmd = (proprio.q_rad if q_cmd is None else q_cmd).copy()
         self._t_phase = proprio.time_s
@@ -85,8 +100,10 @@ class PlacePrimitive:
         c, now = self.config, proprio.time_s
         elapsed = now - self._t_phase
         width = 0.0
-        if self.phase in (PlacePhase.TRANSPORT, PlacePhase.DESCEND, PlacePhase.RETREAT) and elapsed > c.phase_timeout_s:
-            self._enter(PlacePhase.FAILED, now, f"{self.phase.value} did not converge in {c.phase_timeout_s:.0f} s")
+        timed = (PlacePhase.TRANSPORT, PlacePhase.DESCEND, PlacePhase.INSERT, PlacePhase.BACK_OFF, PlacePhase.RETREAT)
+        limit_s = c.insert_timeout_s if self.phase is PlacePhase.INSERT else c.phase_timeout_s
+        if self.phase in timed and elapsed > limit_s:
+            self._enter(PlacePhase.FAILED, now, f"{self.phase.value} did not converge in {limit_s:.0f} s")
         if self.phase is PlacePhase.TRANSPORT:
             above = self.T_world_release.copy()
             above[2, 3] += c.clearance_m
@@ -94,12 +111,29 @@ class PlacePrimitive:
             if pe < c.transport_tol_m and re < c.transport_tol_rad:
                 self._enter(PlacePhase.DESCEND, now)
         elif self.phase is PlacePhase.DESCEND:
+            if self._engage_compliance(proprio, dt_s):
+                return self.step(proprio, dt_s)
             self._q_cmd, pe, re = self.descend.step(self._q_cmd, self.T_world_release, dt_s)
             if pe < c.release_tol_m and re < c.release_tol_rad:
                 self._t_commanded = now if self._t_commanded is None else self._t_commanded
                 measured = float(np.linalg.norm(proprio.T_world_tcp[:3, 3] - self.T_world_release[:3, 3]))
                 if measured < c.settle_tol_m or now - self._t_commanded > c.settle_timeout_s:
                     self._enter(PlacePhase.RELEASE, now)
+        elif self.phase is PlacePhase.INSERT:
+            assert self.insertion is not None and proprio.wrench_tcp is not None
+            T_target = self.insertion.step(proprio.wrench_tcp, proprio.T_world_tcp, now, dt_s)
+            self._q_cmd, _, _ = self.descend.step(self._q_cmd, T_target, dt_s)
+            if self.insertion.status is InsertStatus.SEATED:
+                self._enter(PlacePhase.RELEASE, now)
+            elif self.insertion.status is InsertStatus.BLOCKED:
+                self._T_retreat = self.kin.fk(self._q_cmd)
+                self._T_retreat[2, 3] += c.back_off_m
+                self._enter(PlacePhase.BACK_OFF, now)
+        elif self.phase is PlacePhase.BACK_OFF:
+            assert self._T_retreat is not None and self.insertion is not None
+            self._q_cmd, pe, _ = self.descend.step(self._q_cmd, self._T_retreat, dt_s)
+            if pe < 0.001:
+                self._enter(PlacePhase.FAILED, now, self.insertion.reason)
         elif self.phase is PlacePhase.RELEASE:
             width = c.open_width_m
             if elapsed > c.release_s:
@@ -115,6 +149,33 @@ class PlacePrimitive:
         else:
             width = c.open_width_m
         return RobotCommand(self._q_cmd.copy(), width)
+
+    def _engage_compliance(self, proprio: Proprioception, dt_s: float) -> bool:
+        """During the descent: tare the wrist reading while the part hangs free; True once the descent has
+        turned into a compliant insertion (within ``engage_above_m`` of the planned seat, or at a first touch
+        above it)."""
+        comp = self.config.compliance
+        if comp is None or proprio.wrench_tcp is None:
+            return False
+        assert self.T_world_release is not None and self._q_cmd is not None
+        f = external_force_world(proprio.wrench_tcp, proprio.T_world_tcp)
+        above = proprio.T_world_tcp[2, 3] - self.T_world_release[2, 3]
+        bias, self._tare_s = self._bias_world_n, self._tare_s + dt_s
+        if bias is None:
+            self._bias_world_n = f
+            return False
+        tared = self._tare_s >= 2.0 * comp.tare_time_constant_s  # past the descent's start
+        touched = tared and float(np.linalg.norm(f - bias)) > 2.0 * comp.contact_force_n
+        if above > comp.engage_above_m + comp.tare_margin_m and not touched:
+            # Well clear of anything, and nothing felt: tare (an average over tare_time_constant_s).
+            self._bias_world_n = bias + min(1.0, dt_s / min(self._tare_s, comp.tare_time_constant_s)) * (f - bias)
+            return False
+        if above > comp.engage_above_m and not touched:
+            return False
+        T_cmd = self.kin.fk(self._q_cmd)
+        self.insertion = CompliantInsertion(comp, self.T_world_release, T_cmd, bias, proprio.time_s)
+        self._enter(PlacePhase.INSERT, proprio.time_s)
+        return True
 
     @property
     def q_cmd(self) -> FloatArray | None:

@@ -31,6 +31,8 @@ class SimRobotIO:
         self.q_lower = m.jnt_range[jid, 0].copy()
         self.q_upper = m.jnt_range[jid, 1].copy()
         self.tcp_site = sim.id("site", robot_mjcf.TCP_SITE)
+        sensors = [sim.id("sensor", n) for n in robot_mjcf.FT_SENSORS]
+        self.ft_adr = np.concatenate([m.sensor_adr[i] + np.arange(3) for i in sensors])
         self.last_command: RobotCommand | None = None
 
     def proprio(self) -> Proprioception:
@@ -42,6 +44,7 @@ class SimRobotIO:
             dq_rad_s=d.qvel[self.dq_adr].copy(),
             T_world_tcp=T,
             gripper_width_m=float(np.sum(d.qpos[self.finger_q_adr])),
+            wrench_tcp=d.sensordata[self.ft_adr].copy(),
         )
 
     def finger_speed_m_s(self) -> float:
@@ -58,7 +61,8 @@ class SimRobotIO:
             raise InvalidInputError(f"joint target outside the limits: {np.round(q, 3).tolist()}")
         width = float(np.clip(command.gripper_opening_m, 0.0, ROBOTIQ_2F140.stroke_m))
         self.sim.data.ctrl[self.arm_act] = q
-        self.sim.data.ctrl[self.finger_act] = width / 2.0
+        # A closing command (0) aims past closed, so the squeeze is the grip force (see robot.mjcf).
+        self.sim.data.ctrl[self.finger_act] = width / 2.0 if width > 1e-6 else -robot_mjcf.CLOSE_OVERDRIVE_M
         self.last_command = command
 
     def hold(self) -> RobotCommand:

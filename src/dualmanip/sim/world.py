@@ -117,7 +117,9 @@ def build_world_xml(
 {robot_mjcf.robot_actuators_xml()}
     {extras.actuators}
   </actuator>
-  <sensor>{extras.sensors}</sensor>
+  <sensor>{robot_mjcf.robot_sensors_xml()}
+    {extras.sensors}
+  </sensor>
 </mujoco>"""
 
 
