@@ -48,7 +48,7 @@ class ComplianceConfig:
     stall_s: float = 0.3  # pressed this long without progress above the window: search
     progress_m: float = 0.0015  # a drop this deep during the search: found
     search_along_m: tuple[float, ...] = (0.001, -0.001, 0.002, -0.002, 0.003, -0.003, 0.004, -0.004)
-    search_across_m: tuple[float, ...] = (0.001, -0.001)
+    search_across_m: tuple[float, ...] = (0.001, -0.001, 0.002, -0.002)
     search_speed_m_s: float = 0.02
     search_lift_m: float = 0.0015  # each probe lifts the part this far above where it stalled first
     unload_force_n: float = 1.0  # after the seat, ease off to below this before the gripper opens
