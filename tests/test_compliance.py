@@ -146,3 +146,17 @@ def test_a_blocked_slot_stops_the_insertion_below_the_force_limit_and_backs_off(
     assert peak <= ComplianceConfig().force_limit_n
     assert env.io.proprio().gripper_width_m < 0.01  # still holding it: nothing was let go on the rim
     assert not env.success().success
+
+
+def test_the_simulated_wrist_reads_the_gripper_weight_upwards_as_a_real_one_does():
+    env = TaskEnv("ram-insertion", "static", EnvConfig(render=False))
+    env.reset(0)
+    hold = env.io.hold()
+    for _ in range(50):
+        env.step(hold)
+    p = env.io.proprio()
+    assert p.wrench_tcp is not None and p.wrench_tcp.shape == (6,)
+    f_world = p.T_world_tcp[:3, :3] @ p.wrench_tcp[:3]
+    gripper_kg = 1.0 + 2 * 0.12  # housing and fingers (robot.mjcf)
+    assert f_world[2] == pytest.approx(9.81 * gripper_kg, rel=0.05)
+    assert np.linalg.norm(f_world[:2]) < 0.5
