@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dualmanip.bench.failures import CLASSES, failure_table
+from dualmanip.bench.failures import CLASSES, failure_table, refusal_table
 from dualmanip.bench.store import EpisodeRow
 from dualmanip.runtime.failures import METHOD_FAILURES, classify
 from dualmanip.runtime.timeline import Timeline
@@ -98,37 +98,53 @@ def test_the_release_errors_measure_the_plan_against_the_true_centre():
     assert s["rest_offset_xy_mm"] == pytest.approx(10.0, abs=0.05)  # nothing moved since
 
 
-def test_the_failure_table_counts_classes_and_errors():
-    def row(method, success, failure, err):
-        return EpisodeRow(
-            "ram-insertion",
-            "static",
-            method,
-            0,
-            success,
-            "",
-            "finished",
-            False,
-            1.0,
-            1.0,
-            0,
-            0,
-            0,
-            [],
-            [],
-            [],
-            [],
-            {},
-            {},
-            {},
-            "",
-            "x",
-            "",
-            scoring={"release_error_mm": err},
-            failure=failure,
-        )
+def _row(method, success, failure, err, task="ram-insertion", refusals=None):
+    return EpisodeRow(
+        task,
+        "static",
+        method,
+        0,
+        success,
+        "",
+        "finished",
+        False,
+        1.0,
+        1.0,
+        0,
+        0,
+        0,
+        [],
+        [],
+        [],
+        [],
+        {},
+        {},
+        {},
+        "",
+        "x",
+        "",
+        scoring={"release_error_mm": err},
+        failure=failure,
+        grasp_refusals=refusals or {},
+    )
 
-    text = failure_table([row("rekep", False, "seated short", 7.0), row("rekep", True, "", 3.0)])
+
+def test_the_refusal_table_gives_each_check_its_share_of_a_task_s_refusals():
+    rows = [
+        _row("rekep", False, "no grasp found", 0.0, "toy-positioning", {"table": 3, "reachability": 1}),
+        _row("dualmanip", True, "", 0.0, "toy-positioning", {"table": 4}),
+        _row("rekep", True, "", 0.0, "block-placement"),
+    ]
+    text = refusal_table(rows)
+    head, _, *body = text.splitlines()
+    assert head == "| task | refused | table | reachability |"
+    toy = next(x for x in body if "toy-positioning" in x)
+    assert "| 8 | 88 % |" in toy and "| 12 % |" in toy  # 7 of 8 by the table check, 1 by reachability
+    assert refusal_table([_row("rekep", True, "", 0.0)]) == ""  # a store from before refusals were recorded
+
+
+def test_the_failure_table_counts_classes_and_errors():
+    text = failure_table([_row("rekep", False, "seated short", 7.0), _row("rekep", True, "", 3.0)])
     line = next(x for x in text.splitlines() if "rekep" in x)
     assert "| 1/2 |" in line and "| 1 |" in line and "| 5 |" in line  # one seated short, median 5 mm
     assert "seated short" in text.splitlines()[0]

@@ -59,6 +59,7 @@ def run_spec(spec: EpisodeSpec, git_rev: str = "unknown") -> EpisodeRow:
             latency=r.latency,
             scoring=r.scoring,
             failure=r.failure,
+            grasp_refusals=r.grasp_refusals,
             config=to_dict(cfg),
             config_hash=digest(cfg),
         )

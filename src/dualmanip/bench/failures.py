@@ -2,7 +2,8 @@
 missed or lost, no release pose) or, when it placed the object, what the referee found wrong with the
 placement (the task's :data:`~dualmanip.sim.tasks.base.VERDICT_FAILURES`). ``bench --report-only
 --failures`` counts the classes per task and method, beside the placement errors measured against the
-simulator's truth (:meth:`~dualmanip.sim.env.TaskEnv.score`)."""
+simulator's truth (:meth:`~dualmanip.sim.env.TaskEnv.score`). :func:`refusal_table` says which feasibility
+check refused the initial-grasp candidates, as a share of all refusals per task."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from dualmanip.bench.store import EpisodeRow
+from dualmanip.interaction.feasibility import CHECKS
 from dualmanip.runtime.failures import METHOD_FAILURES, classify
 from dualmanip.sim.tasks.base import VERDICT_FAILURES
 
@@ -44,4 +46,23 @@ def failure_table(rows: Sequence[EpisodeRow]) -> str:
         med = [f"{np.median(v):.0f}" if v else "—" for v in scores]
         ok = f"{sum(r.success for r in rs)}/{len(rs)}"
         lines.append("| " + " | ".join([task, method, ok] + [str(n[c] or "") for c in used] + med) + " |")
+    return "\n".join(lines)
+
+
+def refusal_table(rows: Sequence[EpisodeRow]) -> str:
+    """Markdown: per task, the initial-grasp candidates refused (all methods, all episodes), and the share
+    each feasibility check refused as the first to fail; "" when no row recorded any (older stores)."""
+    per_task: dict[str, Counter[str]] = {}
+    for r in rows:
+        per_task.setdefault(r.task, Counter()).update(r.grasp_refusals)
+    if not any(per_task.values()):
+        return ""
+    used = [c for c in CHECKS if any(n[c] for n in per_task.values())]
+    used += sorted({c for n in per_task.values() for c in n} - set(CHECKS))
+    head = ["task", "refused"] + [c.replace("_", " ") for c in used]
+    lines = ["| " + " | ".join(head) + " |", "|:--|" + "|".join([":-:"] * (len(head) - 1)) + "|"]
+    for task, n in sorted(per_task.items()):
+        total = sum(n.values())
+        shares = [f"{100 * n[c] / total:.0f} %" if n[c] else "" for c in used] if total else [""] * len(used)
+        lines.append("| " + " | ".join([task, str(total)] + shares) + " |")
     return "\n".join(lines)

@@ -19,9 +19,10 @@ from pathlib import Path
 
 from dualmanip.errors import ConfigError, DualManipError
 
-SCHEMA = "dualmanip-bench/4"
-# older rows read with what they lack empty: schema 2 no config, 3 no scoring or failure class
-READABLE = ("dualmanip-bench/2", "dualmanip-bench/3", SCHEMA)
+SCHEMA = "dualmanip-bench/5"
+# older rows read with what they lack empty: schema 2 no config, 3 no scoring or failure class, 4 no
+# grasp refusals
+READABLE = ("dualmanip-bench/2", "dualmanip-bench/3", "dualmanip-bench/4", SCHEMA)
 
 
 class StoreError(DualManipError):
@@ -52,6 +53,7 @@ _COLUMNS = (
     ("config_hash", "TEXT NOT NULL"),  # its digest
     ("scoring", "TEXT NOT NULL"),  # JSON object: placement errors against the simulator's truth (mm)
     ("failure", "TEXT NOT NULL"),  # why it failed, in one class ("" on success)
+    ("grasp_refusals", "TEXT NOT NULL"),  # JSON object: initial-grasp candidates refused, by the check that refused
     ("git_rev", "TEXT NOT NULL"),
     ("finished_at", "TEXT NOT NULL"),
 )
@@ -64,6 +66,7 @@ _JSON = {
     "latency",
     "config",
     "scoring",
+    "grasp_refusals",
 }
 
 
@@ -94,6 +97,7 @@ class EpisodeRow:
     finished_at: str
     scoring: dict[str, float] = field(default_factory=dict)
     failure: str = ""
+    grasp_refusals: dict[str, int] = field(default_factory=dict)
 
     @property
     def key(self) -> tuple[str, str, str, int]:
@@ -216,6 +220,7 @@ def read_store(path: Path) -> tuple[dict[str, object], list[EpisodeRow]]:
             "config_hash": "",
             "scoring": "{}",
             "failure": "",
+            "grasp_refusals": "{}",
             **dict(zip(names, r, strict=True)),
         }
         rows.append(_row_of(d))

@@ -29,7 +29,7 @@ DEFAULT_DIR = Path("outputs/bench")
 def report(rows: list[EpisodeRow], out: Path) -> list[Path]:
     """Write Tables I–III (Markdown + CSV, and all three in tables.md), the failures by class with the
     placement errors (failures.md, also in tables.md) and the plots; return the paths."""
-    from dualmanip.bench.failures import failure_table
+    from dualmanip.bench.failures import failure_table, refusal_table
     from dualmanip.bench.grid import tasks_by_category
     from dualmanip.bench.plots import latency_plot, success_plot
     from dualmanip.bench.tables import table_i, table_ii, table_iii
@@ -52,6 +52,11 @@ def report(rows: list[EpisodeRow], out: Path) -> list[Path]:
         "estimate's centre at the release, the release's centre, the arm's TCP, where it came to rest "
         "across)**\n\n" + failure_table(rows) + "\n"
     )
+    if refusals := refusal_table(rows):
+        failures += (
+            "\n**Initial-grasp candidates refused, and the share each feasibility check refused first (every "
+            "method, every episode)**\n\n" + refusals + "\n"
+        )
     (out / "failures.md").write_text(failures)
     files.append(out / "failures.md")
     combined = out / "tables.md"

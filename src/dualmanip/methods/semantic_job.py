@@ -30,6 +30,14 @@ class SemanticFailure(DualManipError):
     """The semantic path could not produce a plan or a feasible initial grasp; the reason says why."""
 
 
+class NoFeasibleGrasp(SemanticFailure):
+    """Every candidate in the grounded region was refused; ``refusals`` names the check that refused each."""
+
+    def __init__(self, message: str, refusals: tuple[str, ...]) -> None:
+        super().__init__(message)
+        self.refusals = refusals
+
+
 @dataclass(frozen=True)
 class Snapshot:
     time_s: float
@@ -48,7 +56,7 @@ class SemanticResult:
     grasp: GraspCandidate
     verdict: FeasibilityVerdict
     candidates_tried: int
-    rejections: tuple[str, ...]
+    rejections: tuple[str, ...]  # the check that refused each candidate tried before the chosen one
 
 
 def failed_job(exc: BaseException) -> Callable[[], SemanticResult]:
@@ -107,6 +115,7 @@ def initial_grasp(
         # fall back to top-down grasps across the region's long axis, sized by its visible extent.
         cands = extent_grasps(v.points_m, v.in_region)
     reasons: list[str] = []
+    refused_by: list[str] = []
     for i, c in enumerate(sorted(cands, key=lambda c: -c.score)):
         verdict = checker.check(
             c.T_world_grasp,
@@ -117,10 +126,11 @@ def initial_grasp(
             q_seed=q_seed,
         )
         if verdict.feasible:
-            return c, verdict, i + 1, tuple(reasons)
+            return c, verdict, i + 1, tuple(refused_by)
         reasons.append(verdict.reasons[0] if verdict.reasons else "infeasible")
+        refused_by.append(next((k for k, ok in verdict.checks.items() if not ok), "infeasible"))
     common = max(set(reasons), key=reasons.count) if reasons else "no candidates in the region"
-    raise SemanticFailure(f"no feasible grasp among {len(cands)} candidates (most common: {common})")
+    raise NoFeasibleGrasp(f"no feasible grasp among {len(cands)} candidates (most common: {common})", tuple(refused_by))
 
 
 def extent_grasps(

@@ -51,6 +51,7 @@ class EpisodeResult:
     timeline: dict[str, float | None] = field(default_factory=dict)  # Timeline.to_dict(): the milestones
     scoring: dict[str, float] = field(default_factory=dict)  # Cell.scoring(): errors against truth (report only)
     failure: str = ""  # why it failed, in one class (runtime.failures.classify); "" on success
+    grasp_refusals: dict[str, int] = field(default_factory=dict)  # MethodStats.grasp_refusals
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -133,5 +134,6 @@ def run_episode(
         latency=latency.describe(),
         timeline=timeline.to_dict(),
         scoring=cell.scoring(),
+        grasp_refusals=dict(st.grasp_refusals),
         failure=classify(verdict.success, status, getattr(verdict, "failure", ""), timeline.to_dict()),
     )

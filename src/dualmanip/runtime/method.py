@@ -85,6 +85,8 @@ class MethodStats:
     adaptation_latency_s: list[float] = field(default_factory=list)
     rejected_grasps: int = 0
     notes: list[str] = field(default_factory=list)
+    # initial-grasp candidates the feasibility check refused, by the first check that refused each
+    grasp_refusals: dict[str, int] = field(default_factory=dict)
 
 
 class Method(Protocol):
