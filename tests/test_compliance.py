@@ -1,4 +1,4 @@
-"""The compliant insertion: on a spring-floor model (the law alone) and in the RAM slot (the whole primitive)."""
+"""The compliant insertion: on a spring-floor model (the law alone) and in the simulator (the whole primitive)."""
 
 from __future__ import annotations
 
@@ -76,11 +76,11 @@ def test_law_goes_no_deeper_than_the_overtravel_without_a_floor():
     assert T_tcp[2, 3] >= -law.config.overtravel_m - 1e-9
 
 
-# -- in the simulator: the RAM slot ---------------------------------------------------------------------
+# -- in the simulator: the assembly tasks' slots and seat --------------------------------------------------
 
 
-def _picked_ram(seed: int = 0):
-    env = TaskEnv("ram-insertion", "static", EnvConfig(render=False))
+def _picked(task_name: str, seed: int = 0):
+    env = TaskEnv(task_name, "static", EnvConfig(render=False))
     env.reset(seed)
     assert env.sim is not None
     task, state, io = env.task, env.task_state(), env.io
@@ -96,7 +96,8 @@ def _picked_ram(seed: int = 0):
         env.step(pick.step(io.proprio(), io.finger_speed_m_s(), env.sim.rates.control_dt_s))
     assert pick.phase is PickPhase.DONE
     T_tcp = io.proprio().T_world_tcp
-    T_release = task.oracle_place(state, T_tcp, invert_T(T_tcp) @ state.T_world("ram"))
+    root = task.catalogue().get(task.active_object).root_body
+    T_release = task.oracle_place(state, T_tcp, invert_T(T_tcp) @ state.T_world(root))
     return env, kin, pick, T_release
 
 
@@ -115,20 +116,31 @@ def _place(env, kin, pick, T_release, config: PlaceConfig):
     return place, peak
 
 
-def _along_slot(T_release: np.ndarray, offset_m: float) -> np.ndarray:
+def _offset(T_release: np.ndarray, along_m: float = 0.0, across_m: float = 0.0) -> np.ndarray:
+    """The release pose moved in the TCP's axes: x along the pinched edge (along a slot), y across it."""
     T = T_release.copy()
-    T[:3, 3] += offset_m * T_release[:3, 0]  # the TCP's x: along the module's edge, so along the slot
+    T[:3, 3] += along_m * T_release[:3, 0] + across_m * T_release[:3, 1]
     return T
 
 
-def test_a_module_2mm_along_the_slot_is_seated_by_the_compliant_insertion_alone():
-    env, kin, pick, T_release = _picked_ram()
-    plain, _ = _place(env, kin, pick, _along_slot(T_release, -0.002), PlaceConfig())
-    assert plain.phase is PlacePhase.DONE
-    assert not env.success().success  # placed by position alone, it lands on the slot's end
+# Offsets just past each fixture's lead-in (2 mm, the slots' clearance and chamfers absorb by themselves):
+# the card 3 mm along its slot (1.5 mm clearance + 1 mm chamfer a side), the fan 2.5 mm across its seat
+# (2 mm clearance a side: its edge lands on a 12 mm corner post, the fan's systematic 5.8-degree tilt).
+OFF_THE_SLOT = [("gpu-insertion", 0, 0.003, 0.0), ("gpu-insertion", 1, 0.003, 0.0), ("fan-placement", 0, 0.0, 0.0025)]
 
-    env, kin, pick, T_release = _picked_ram()
-    compliant, peak = _place(env, kin, pick, _along_slot(T_release, -0.002), PlaceConfig(compliance=ComplianceConfig()))
+
+@pytest.mark.parametrize(("task_name", "seed", "along_m", "across_m"), OFF_THE_SLOT)
+def test_a_part_released_past_the_lead_in_is_seated_by_the_compliant_insertion_alone(
+    task_name, seed, along_m, across_m
+):
+    env, kin, pick, T_release = _picked(task_name, seed)
+    plain, _ = _place(env, kin, pick, _offset(T_release, along_m, across_m), PlaceConfig())
+    assert plain.phase is PlacePhase.DONE
+    assert not env.success().success  # placed by position alone, it lands on the rim or a post
+
+    env, kin, pick, T_release = _picked(task_name, seed)
+    config = PlaceConfig(compliance=ComplianceConfig())
+    compliant, peak = _place(env, kin, pick, _offset(T_release, along_m, across_m), config)
     assert compliant.phase is PlacePhase.DONE and compliant.insertion is not None
     assert compliant.insertion.status is InsertStatus.SEATED
     result = env.success()
@@ -137,7 +149,7 @@ def test_a_module_2mm_along_the_slot_is_seated_by_the_compliant_insertion_alone(
 
 
 def test_a_blocked_slot_stops_the_insertion_below_the_force_limit_and_backs_off():
-    env, kin, pick, T_release = _picked_ram()
+    env, kin, pick, T_release = _picked("ram-insertion")
     sim = env.sim
     base = sim.id("geom", "pc_dimm_base")
     sim.model.geom_pos[base, 2] += 0.008  # something fills the slot: its floor level with the rails

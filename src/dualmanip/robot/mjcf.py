@@ -31,11 +31,7 @@ FT_SENSORS = ("wrist_force", "wrist_torque")
 # Position-servo gains per joint (N m / rad) and damping; stiff enough to track within ~1 mrad under
 # gravity compensation, soft enough to stay stable at a 2 ms step with the implicit integrator.
 _KP = (4000, 4000, 2500, 2500, 1200, 800, 400)
-# Each finger's position servo, and how far past closed a closing command aims: like the 2F-140's
-# force-controlled close, the squeeze is then the grip force whatever the object's width (aiming at
-# 0 would squeeze a 4 mm part with kp x 2 mm = 6 N a finger, and a pressed insertion would slip it).
-FINGER_KP = 3000.0
-CLOSE_OVERDRIVE_M = ROBOTIQ_2F140.grip_force_n / FINGER_KP
+FINGER_KP = 3000.0  # each finger's position servo (N/m); its force saturates at the grip force
 _KV = (120, 120, 80, 80, 40, 25, 12)
 # Collision capsule radius per link (m).
 _LINK_RADIUS = (0.075, 0.072, 0.068, 0.068, 0.062, 0.06, 0.048)
@@ -163,8 +159,7 @@ def robot_actuators_xml(s: IiwaSpec = IIWA14, g: GripperSpec = ROBOTIQ_2F140) ->
         # A stiff position servo whose force saturates at the grip force: when the pads meet an object the
         # servo error grows and the squeeze is the (limited) grip force, as on the 2F-140.
         lines.append(
-            f'    <position name="{a}" joint="{j}" kp="{FINGER_KP:g}" kv="30"'
-            f' ctrlrange="{-g.grip_force_n / FINGER_KP:.6g} {g.max_half_opening_m:.6g}"'
+            f'    <position name="{a}" joint="{j}" kp="{FINGER_KP:g}" kv="30" ctrlrange="0 {g.max_half_opening_m:.6g}"'
             f' forcerange="{-g.grip_force_n} {g.grip_force_n}"/>'
         )
     return "\n".join(lines)

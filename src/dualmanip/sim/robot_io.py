@@ -61,8 +61,7 @@ class SimRobotIO:
             raise InvalidInputError(f"joint target outside the limits: {np.round(q, 3).tolist()}")
         width = float(np.clip(command.gripper_opening_m, 0.0, ROBOTIQ_2F140.stroke_m))
         self.sim.data.ctrl[self.arm_act] = q
-        # A closing command (0) aims past closed, so the squeeze is the grip force (see robot.mjcf).
-        self.sim.data.ctrl[self.finger_act] = width / 2.0 if width > 1e-6 else -robot_mjcf.CLOSE_OVERDRIVE_M
+        self.sim.data.ctrl[self.finger_act] = width / 2.0
         self.last_command = command
 
     def hold(self) -> RobotCommand:
