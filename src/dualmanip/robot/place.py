@@ -73,6 +73,7 @@ class PlacePrimitive:
         self.insertion: CompliantInsertion | None = None
         self._bias_world_n: FloatArray | None = None  # the wrist's force reading tared during the descent
         self._tare_s = 0.0
+        self._touched = False  # something was felt during the descent: the tare stays as it was
 
     @property
     def finished(self) -> bool:
@@ -81,7 +82,7 @@ class PlacePrimitive:
     def reset(self, T_world_release: FloatArray, proprio: Proprioception, q_cmd: FloatArray | None = None) -> None:
         self.phase, self.failure_reason = PlacePhase.TRANSPORT, ""
         self._t_commanded = None
-        self.insertion, self._bias_world_n, self._tare_s = None, None, 0.0
+        self.insertion, self._bias_world_n, self._tare_s, self._touched = None, None, 0.0, False
         self.T_world_release = np.asarray(T_world_release, float).copy()
         self._q_cmd = (proprio.q_rad if q_cmd is None else q_cmd).copy()
         self._t_phase = proprio.time_s
@@ -152,8 +153,9 @@ class PlacePrimitive:
 
     def _engage_compliance(self, proprio: Proprioception, dt_s: float) -> bool:
         """During the descent: tare the wrist reading while the part hangs free; True once the descent has
-        turned into a compliant insertion (within ``engage_above_m`` of the planned seat, or at a first touch
-        above it)."""
+        turned into a compliant insertion (within ``engage_above_m`` of the planned seat). A touch higher up
+        stops the tare (it would take the contact for the load) and is pushed through by position, as
+        without compliance."""
         comp = self.config.compliance
         if comp is None or proprio.wrench_tcp is None:
             return False
@@ -165,12 +167,12 @@ class PlacePrimitive:
             self._bias_world_n = f
             return False
         tared = self._tare_s >= 2.0 * comp.tare_time_constant_s  # past the descent's start
-        touched = tared and float(np.linalg.norm(f - bias)) > 2.0 * comp.contact_force_n
-        if above > comp.engage_above_m + comp.tare_margin_m and not touched:
+        self._touched = self._touched or (tared and float(np.linalg.norm(f - bias)) > 2.0 * comp.contact_force_n)
+        if above > comp.engage_above_m + comp.tare_margin_m and not self._touched:
             # Well clear of anything, and nothing felt: tare (an average over tare_time_constant_s).
             self._bias_world_n = bias + min(1.0, dt_s / min(self._tare_s, comp.tare_time_constant_s)) * (f - bias)
             return False
-        if above > comp.engage_above_m and not touched:
+        if above > comp.engage_above_m:  # above the slot a touch (a bracket in its window) is pushed through
             return False
         T_cmd = self.kin.fk(self._q_cmd)
         self.insertion = CompliantInsertion(comp, self.T_world_release, T_cmd, bias, proprio.time_s)
