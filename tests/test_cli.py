@@ -52,6 +52,8 @@ def test_doctor_json_prints_figures_and_writes_contact_sheet(tmp_path):
         (["demo", "--segmenter", "sam3"], "set DUALMANIP_SAM3_PATH"),
         (["run", "-t", "block-placement", "--grasps", "anygrasp"], "DUALMANIP_ANYGRASP_DIR is not set"),
         (["run", "-t", "block-placement", "--grasps", "dexnet"], "Expected one of ('antipodal', 'anygrasp')"),
+        (["insertion-check", "--offset", "3,0"], "give along,across,deeper in mm"),
+        (["insertion-check", "-t", "gpu-insertoin"], "unknown task 'gpu-insertoin'"),
     ],
 )
 def test_bad_input_gives_one_line_and_nonzero_exit(args, message, tmp_path):

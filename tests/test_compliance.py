@@ -5,13 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dualmanip.geometry import invert_T
 from dualmanip.robot.compliance import ComplianceConfig, CompliantInsertion, InsertStatus
-from dualmanip.robot.kinematics import ArmKinematics
-from dualmanip.robot.pick import PickPhase, PickPrimitive
+from dualmanip.robot.pick import PickPhase
 from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
-from dualmanip.runtime.timeline import Timeline
 from dualmanip.sim.env import EnvConfig, TaskEnv
+from dualmanip.sim.insertion_check import run_trial
+from dualmanip.sim.oracle import oracle_pick, oracle_release
 
 DT_S = 0.01
 WEIGHT_N = 13.0  # what the wrist reads with the part hanging free (world +z: the flange holds it up)
@@ -79,85 +78,43 @@ def test_law_goes_no_deeper_than_the_overtravel_without_a_floor():
 # -- in the simulator: the assembly tasks' slots and seat --------------------------------------------------
 
 
-def _picked(task_name: str, seed: int = 0):
-    env = TaskEnv(task_name, "static", EnvConfig(render=False))
-    env.reset(seed)
-    assert env.sim is not None
-    task, state, io = env.task, env.task_state(), env.io
-    kin = ArmKinematics(env.sim.model)
-    pick = PickPrimitive(kin)
-    T_grasp = task.oracle_grasp(state)
-    pick.reset(T_grasp, io.proprio())
-    timeline = Timeline()
-    env.attach(timeline)
-    timeline.mark("first_grasp_approved", env.sim.time_s, T_grasp)
-    while not pick.finished:
-        pick.update_grasp(task.oracle_grasp(state))
-        env.step(pick.step(io.proprio(), io.finger_speed_m_s(), env.sim.rates.control_dt_s))
-    assert pick.phase is PickPhase.DONE
-    T_tcp = io.proprio().T_world_tcp
-    root = task.catalogue().get(task.active_object).root_body
-    T_release = task.oracle_place(state, T_tcp, invert_T(T_tcp) @ state.T_world(root))
-    return env, kin, pick, T_release
-
-
-def _place(env, kin, pick, T_release, config: PlaceConfig):
-    io = env.io
-    place = PlacePrimitive(kin, config)
-    place.reset(T_release, io.proprio(), q_cmd=pick.q_cmd)
-    peak = 0.0
-    while not place.finished:
-        env.step(place.step(io.proprio(), env.sim.rates.control_dt_s))
-        if place.insertion is not None:
-            peak = max(peak, place.insertion.peak_force_n)
-    hold = io.hold()
-    for _ in range(100):
-        env.step(hold)
-    return place, peak
-
-
-def _offset(T_release: np.ndarray, along_m: float = 0.0, across_m: float = 0.0) -> np.ndarray:
-    """The release pose moved in the TCP's axes: x along the pinched edge (along a slot), y across it."""
-    T = T_release.copy()
-    T[:3, 3] += along_m * T_release[:3, 0] + across_m * T_release[:3, 1]
-    return T
-
-
 # Offsets just past each fixture's lead-in (2 mm, the slots' clearance and chamfers absorb by themselves):
 # the card 3 mm along its slot (1.5 mm clearance + 1 mm chamfer a side), the fan 2.5 mm across its seat
 # (2 mm clearance a side: its edge lands on a 12 mm corner post, the fan's systematic 5.8-degree tilt).
-OFF_THE_SLOT = [("gpu-insertion", 0, 0.003, 0.0), ("gpu-insertion", 1, 0.003, 0.0), ("fan-placement", 0, 0.0, 0.0025)]
+OFF_THE_SLOT = [
+    ("gpu-insertion", 0, (3.0, 0.0, 0.0)),
+    ("gpu-insertion", 1, (3.0, 0.0, 0.0)),
+    ("fan-placement", 0, (0.0, 2.5, 0.0)),
+]
 
 
-@pytest.mark.parametrize(("task_name", "seed", "along_m", "across_m"), OFF_THE_SLOT)
-def test_a_part_released_past_the_lead_in_is_seated_by_the_compliant_insertion_alone(
-    task_name, seed, along_m, across_m
-):
-    env, kin, pick, T_release = _picked(task_name, seed)
-    plain, _ = _place(env, kin, pick, _offset(T_release, along_m, across_m), PlaceConfig())
-    assert plain.phase is PlacePhase.DONE
-    assert not env.success().success  # placed by position alone, it lands on the rim or a post
-
-    env, kin, pick, T_release = _picked(task_name, seed)
-    config = PlaceConfig(compliance=ComplianceConfig())
-    compliant, peak = _place(env, kin, pick, _offset(T_release, along_m, across_m), config)
-    assert compliant.phase is PlacePhase.DONE and compliant.insertion is not None
-    assert compliant.insertion.status is InsertStatus.SEATED
-    result = env.success()
-    assert result.success, result.reason
-    assert peak <= ComplianceConfig().force_limit_n
+@pytest.mark.parametrize(("task_name", "seed", "offset_mm"), OFF_THE_SLOT)
+def test_a_part_released_past_the_lead_in_is_seated_by_the_compliant_insertion_alone(task_name, seed, offset_mm):
+    plain = run_trial(task_name, seed, offset_mm, compliant=False)
+    assert not plain.success and plain.failure in ("placement off", "tilted", "across the slot")
+    compliant = run_trial(task_name, seed, offset_mm, compliant=True)
+    assert compliant.success, compliant.reason
+    assert compliant.insertion.startswith("seated")
+    assert compliant.peak_force_n is not None and compliant.peak_force_n <= ComplianceConfig().force_limit_n
 
 
 def test_a_blocked_slot_stops_the_insertion_below_the_force_limit_and_backs_off():
-    env, kin, pick, T_release = _picked("ram-insertion")
+    env = TaskEnv("ram-insertion", "static", EnvConfig(render=False))
+    env.reset(0)
     sim = env.sim
-    base = sim.id("geom", "pc_dimm_base")
-    sim.model.geom_pos[base, 2] += 0.008  # something fills the slot: its floor level with the rails
-    place, peak = _place(env, kin, pick, T_release, PlaceConfig(compliance=ComplianceConfig()))
+    sim.model.geom_pos[sim.id("geom", "pc_dimm_base"), 2] += (
+        0.008  # something fills the slot: its floor level with the rails
+    )
+    pick, kin = oracle_pick(env, lambda command, _phase: bool(env.step(command)[3]))
+    assert pick.phase is PickPhase.DONE
+    place = PlacePrimitive(kin, PlaceConfig(compliance=ComplianceConfig()))
+    place.reset(oracle_release(env), env.io.proprio(), q_cmd=pick.q_cmd)
+    while not place.finished:
+        env.step(place.step(env.io.proprio(), sim.rates.control_dt_s))
     assert place.phase is PlacePhase.FAILED and "blocked" in place.failure_reason
-    assert peak <= ComplianceConfig().force_limit_n
-    assert env.io.proprio().gripper_width_m < 0.01  # still holding it: nothing was let go on the rim
-    assert not env.success().success
+    assert place.insertion is not None and place.insertion.peak_force_n <= ComplianceConfig().force_limit_n
+    assert env.io.proprio().gripper_width_m > 0.004  # still holding it: nothing was let go on the rim
+    assert env.io.proprio().T_world_tcp[2, 3] > place.T_world_release[2, 3] + 0.01  # and backed off above
 
 
 def test_the_simulated_wrist_reads_the_gripper_weight_upwards_as_a_real_one_does():

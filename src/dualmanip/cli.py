@@ -201,12 +201,13 @@ def view(
 
 
 def _register_commands() -> None:
-    from dualmanip.commands import bag, bench, geometric, runtime, semantic
+    from dualmanip.commands import bag, bench, checks, geometric, runtime, semantic
 
     bag.register(app)
     bench.register(app)
     bench.register_compare(app)
     bench.register_change_report(app)
+    checks.register(app)
     geometric.register(app)
     runtime.register(app)
     runtime.register_config(app)
