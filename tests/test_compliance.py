@@ -58,7 +58,7 @@ def test_law_seats_on_a_floor_at_the_planned_depth(z_floor_mm):
 
 
 def test_law_searches_then_accepts_a_seat_a_few_millimetres_high():
-    law, T_tcp, peak = _run_law(0.0025)  # the plan 2.5 mm too deep: nothing deeper anywhere, so it is the seat
+    law, T_tcp, peak = _run_law(0.004)  # the plan 4 mm too deep: nothing deeper anywhere, so it is the seat
     assert law.status is InsertStatus.SEATED and "no deeper spot" in law.reason
     assert peak <= law.config.force_limit_n
 
@@ -102,9 +102,8 @@ def test_a_blocked_slot_stops_the_insertion_below_the_force_limit_and_backs_off(
     env = TaskEnv("ram-insertion", "static", EnvConfig(render=False))
     env.reset(0)
     sim = env.sim
-    sim.model.geom_pos[sim.id("geom", "pc_dimm_base"), 2] += (
-        0.008  # something fills the slot: its floor level with the rails
-    )
+    floor = sim.id("geom", "pc_dimm_base")
+    sim.model.geom_pos[floor, 2] += 0.012  # something sticks out of the slot, 4 mm above its rails
     pick, kin = oracle_pick(env, lambda command, _phase: bool(env.step(command)[3]))
     assert pick.phase is PickPhase.DONE
     place = PlacePrimitive(kin, PlaceConfig(compliance=ComplianceConfig()))

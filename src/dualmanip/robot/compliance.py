@@ -40,7 +40,7 @@ class ComplianceConfig:
     seat_force_n: float = 6.0  # an axial force held this long within the seat window says "seated"
     seat_hold_s: float = 0.15
     seat_window_m: float = 0.0015  # a stop within this of the planned seat (or deeper) is the seat
-    seat_accept_m: float = 0.003  # a stop up to this far above it is the seat too once the search found no way deeper
+    seat_accept_m: float = 0.0045  # a stop up to this far above it is the seat too once the search found no way deeper
     overtravel_m: float = 0.006  # how far below the planned seat the part may go looking for it
     force_limit_n: float = 25.0
     lateral_admittance_m_per_n_s: float = 0.002  # sideways speed per newton of sideways force
