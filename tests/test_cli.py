@@ -53,6 +53,7 @@ def test_doctor_json_prints_figures_and_writes_contact_sheet(tmp_path):
         (["run", "-t", "block-placement", "--grasps", "anygrasp"], "DUALMANIP_ANYGRASP_DIR is not set"),
         (["run", "-t", "block-placement", "--grasps", "dexnet"], "Expected one of ('antipodal', 'anygrasp')"),
         (["insertion-check", "--offset", "3,0"], "give along,across,deeper in mm"),
+        (["compare", "a.sqlite", "--method", "dualmanip"], "--method and --against go together"),
         (["insertion-check", "-t", "gpu-insertoin"], "unknown task 'gpu-insertoin'"),
     ],
 )

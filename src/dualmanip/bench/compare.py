@@ -6,14 +6,15 @@ in one and a failure in the other) and the exact two-sided sign-test p-value on 
 test): with paired seeds the concordant pairs say nothing about which is better. Under ``--latency
 modelled`` two runs of one revision give identical rows; :func:`row_differences` lists the fields in
 which paired rows differ, wall-clock fields aside, which is how a refactor is checked to have kept
-behaviour.
+behaviour. :func:`one_method` pairs two methods instead (``compare STORE --method A --against B``): the
+same scenes, one method against another.
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from math import comb
 
 from dualmanip.bench.store import EpisodeRow
@@ -68,6 +69,11 @@ def compare_cells(rows_a: Iterable[EpisodeRow], rows_b: Iterable[EpisodeRow]) ->
             )
         )
     return out
+
+
+def one_method(rows: Iterable[EpisodeRow], method: str, label: str) -> list[EpisodeRow]:
+    """The rows of ``method``, relabelled ``label`` so that another method's rows pair with them by scene."""
+    return [replace(r, method=label) for r in rows if r.method == method]
 
 
 def row_differences(

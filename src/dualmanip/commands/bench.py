@@ -192,21 +192,40 @@ def register_compare(app: typer.Typer) -> None:
     @app.command()
     def compare(
         store_a: Path = typer.Argument(..., help="First result store (.sqlite)."),
-        store_b: Path = typer.Argument(..., help="Second result store."),
+        store_b: Path | None = typer.Argument(None, help="Second result store (default: the first)."),
+        method: str | None = typer.Option(None, "--method", help="Pair this method's rows (of the first store) …"),
+        against: str | None = typer.Option(None, "--against", help="… with this method's (of the second store)."),
         exact: bool = typer.Option(
             False, "--exact", help="Also list paired rows that differ in any field (wall-clock fields aside)."
         ),
         ignore: list[str] = typer.Option([], "--ignore", help="With --exact: also ignore this field (repeatable)."),
         json_out: bool = typer.Option(False, "--json"),
     ) -> None:
-        """Two stores seed by seed: per cell the successes, discordant pairs and the sign-test p-value."""
+        """Two stores seed by seed (or two methods of one store, scene by scene): per cell the successes, the
+        discordant pairs and the sign-test p-value."""
         import json
         from dataclasses import asdict
 
-        from dualmanip.bench.compare import WALL_FIELDS, compare_cells, render, row_differences
+        from dualmanip.bench.compare import WALL_FIELDS, compare_cells, one_method, render, row_differences
         from dualmanip.bench.store import read_store
+        from dualmanip.errors import ConfigError
 
+        if (method is None) != (against is None):
+            raise ConfigError("--method and --against go together: the two methods to pair scene by scene")
+        if store_b is None and method is None:
+            raise ConfigError("give two stores, or one store with --method A --against B")
+        store_b = store_b or store_a
         (cfg_a, rows_a), (cfg_b, rows_b) = read_store(store_a), read_store(store_b)
+        labels = store_labels(store_a, store_b)
+        if method is not None and against is not None:
+            pair = f"{method}/{against}"
+            rows_a, rows_b, labels = (
+                one_method(rows_a, method, pair),
+                one_method(rows_b, against, pair),
+                (method, against),
+            )
+            if not rows_a or not rows_b:
+                raise ConfigError(f"no rows of {method if not rows_a else against!r} to pair")
         cells = compare_cells(rows_a, rows_b)
         diffs = row_differences(rows_a, rows_b, ignore=(*WALL_FIELDS, *ignore)) if exact else {}
         if json_out:
@@ -219,7 +238,7 @@ def register_compare(app: typer.Typer) -> None:
                 out["differing_rows"] = [{"key": list(k), "fields": v} for k, v in diffs.items()]
             print(json.dumps(out, indent=2))
         else:
-            console.print(render(cells, *store_labels(store_a, store_b)), highlight=False, soft_wrap=True)
+            console.print(render(cells, *labels), highlight=False, soft_wrap=True)
             if exact:
                 n = sum(c.pairs for c in cells)
                 print(f"{n - len(diffs)} of {n} paired rows identical (ignoring {', '.join((*WALL_FIELDS, *ignore))})")
