@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from test_bench import _row
 
 from dualmanip.bench.compare import compare_cells, one_method, sign_test_p
+from test_bench import _row
 
 
 def test_sign_test_is_exact_and_two_sided():
