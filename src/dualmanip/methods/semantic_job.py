@@ -129,7 +129,8 @@ def initial_grasp(
             return c, verdict, i + 1, tuple(refused_by)
         reasons.append(verdict.reasons[0] if verdict.reasons else "infeasible")
         refused_by.append(next((k for k, ok in verdict.checks.items() if not ok), "infeasible"))
-    common = max(set(reasons), key=reasons.count) if reasons else "no candidates in the region"
+    # the most frequent reason, ties to the first met (a set's order would change with the process's hash seed)
+    common = max(reasons, key=reasons.count) if reasons else "no candidates in the region"
     raise NoFeasibleGrasp(f"no feasible grasp among {len(cands)} candidates (most common: {common})", tuple(refused_by))
 
 
