@@ -43,13 +43,13 @@ from dualmanip.methods.perception import ObjectView, object_view, scene_cloud, t
 from dualmanip.methods.placement import Placement, PlaceResult, look_steps, place_steps
 from dualmanip.methods.rules import InteractionConfig
 from dualmanip.methods.semantic_job import (
-    NoFeasibleGrasp,
     SemanticFailure,
     SemanticResult,
     Snapshot,
     failed_job,
     initial_grasp,
     make_plan,
+    refusals,
     snapshot,
 )
 from dualmanip.methods.tracking_jobs import BLIND, TrackingJobs, frame_time
@@ -307,7 +307,8 @@ class InteractionMethod:
             done = self.worker.poll(obs.time_s)
             if done:
                 r = done[-1]
-                self._count_refusals(r.error, r.value)
+                for check in refusals(r.error, r.value):  # which checks refused its candidates, for the report
+                    self._stats.grasp_refusals[check] = self._stats.grasp_refusals.get(check, 0) + 1
                 if r.error is not None:
                     self.event(obs.time_s, f"semantic path failed: {r.error}")
                     return None, obs
@@ -315,17 +316,6 @@ class InteractionMethod:
                 self.ctx.timeline.mark("plan_ready", obs.time_s)
                 return r.value, obs
             obs = yield hold
-
-    def _count_refusals(self, error: BaseException | None, value: SemanticResult | None) -> None:
-        """Which checks refused the initial-grasp candidates of a semantic result (for the report)."""
-        if isinstance(error, NoFeasibleGrasp):
-            refused = error.refusals
-        elif value is not None:
-            refused = value.rejections
-        else:
-            return
-        for check in refused:
-            self._stats.grasp_refusals[check] = self._stats.grasp_refusals.get(check, 0) + 1
 
     def _finger_speed(self, obs: Observation) -> float:
         w = obs.proprio.gripper_width_m if obs.proprio else 0.0

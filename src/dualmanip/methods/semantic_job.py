@@ -59,6 +59,13 @@ class SemanticResult:
     rejections: tuple[str, ...]  # the check that refused each candidate tried before the chosen one
 
 
+def refusals(error: BaseException | None, result: SemanticResult | None) -> tuple[str, ...]:
+    """The check that refused each initial-grasp candidate a semantic job tried (whether or not it found one)."""
+    if isinstance(error, NoFeasibleGrasp):
+        return error.refusals
+    return result.rejections if result is not None else ()
+
+
 def failed_job(exc: BaseException) -> Callable[[], SemanticResult]:
     """A semantic job that fails with ``exc`` when run: a failure found while snapshotting (a passive object
     out of view) reaches the method the way any semantic failure does, after the call's latency."""
