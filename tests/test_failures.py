@@ -79,7 +79,9 @@ def test_every_class_is_listed_once():
     assert {c for _, c in METHOD_FAILURES} | set(VERDICT_FAILURES) <= set(CLASSES)
 
 
-def test_the_release_errors_measure_the_plan_against_the_true_centre():
+@pytest.mark.parametrize("milestone", ["released", "insertion_blocked"])
+def test_the_release_errors_measure_the_plan_against_the_true_centre(milestone):
+    """At the first release, or where a compliant insertion was stopped, and only the first of them."""
     env = TaskEnv("block-placement", "static", EnvConfig(render=False))
     try:
         env.reset(0)
@@ -88,7 +90,10 @@ def test_the_release_errors_measure_the_plan_against_the_true_centre():
         T_tcp = env.io.proprio().T_world_tcp
         T_obj = np.eye(4)
         T_obj[:3, 3] = env._object_centre() + np.array([0.0, 0.010, 0.0])  # the plan 10 mm off the centre
-        timeline.mark("released", 1.0, np.stack([T_tcp, T_obj]))
+        timeline.mark(milestone, 1.0, np.stack([T_tcp, T_obj]))
+        later = T_obj.copy()
+        later[:3, 3] += 0.05
+        timeline.mark("released", 2.0, np.stack([T_tcp, later]))  # a later placement does not count
         s = env.score()
     finally:
         env.close()

@@ -50,6 +50,7 @@ def test_a_timeline_marks_each_milestone_once_and_tells_its_listeners():
         "change_ended_s",
         "grasped_s",
         "released_s",
+        "insertion_blocked_s",
         "lost_s",
     }
     with pytest.raises(KeyError):

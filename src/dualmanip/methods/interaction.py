@@ -439,6 +439,7 @@ class InteractionMethod:
             self.constraints,
             self.event,
             on_release=lambda t, T_tcp, T_obj: self.ctx.timeline.mark("released", t, np.stack([T_tcp, T_obj])),
+            on_blocked=lambda t, T_tcp, T_obj: self.ctx.timeline.mark("insertion_blocked", t, np.stack([T_tcp, T_obj])),
         )
         monitor = HoldMonitor(self.ctx.segmenter, self.object_prompt)
         return (yield from place_steps(obs, how, pick.q_cmd, monitor=monitor))

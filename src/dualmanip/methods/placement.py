@@ -203,6 +203,8 @@ class Placement:
     note: Callable[[float, str], None] | None = None  # told (time, text) of a fallback
     # told (time, planned T_world_tcp, planned T_world_object) when the gripper starts to open at the release
     on_release: Callable[[float, FloatArray, FloatArray], None] | None = None
+    # told the same when a compliant insertion finds its way blocked (before it backs off)
+    on_blocked: Callable[[float, FloatArray, FloatArray], None] | None = None
 
 
 def place_steps(
@@ -272,6 +274,8 @@ def _carry_steps(
     while not place.finished and place.phase is not PlacePhase.RELEASE:
         assert obs.proprio is not None
         obs = yield place.step(obs.proprio, dt_s)
+        if place.phase is PlacePhase.BACK_OFF and how.on_blocked is not None:
+            how.on_blocked(obs.time_s, release.T_world_tcp, release.solve.T_world_object)
     if place.phase is PlacePhase.RELEASE and how.on_release is not None:
         how.on_release(obs.time_s, release.T_world_tcp, release.solve.T_world_object)
     return None, place, obs

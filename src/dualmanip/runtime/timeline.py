@@ -31,12 +31,14 @@ class Timeline:
     # the gripper began to open at the placement's release pose; its pose payload is (2, 4, 4): the planned
     # T_world_tcp of the release and T_world_object, the object frame the in-hand estimate fitted
     released_s: float | None = None
+    # a compliant insertion found its way blocked (payload as ``released``'s: the plan it was pressing to)
+    insertion_blocked_s: float | None = None
     lost_s: float | None = None  # the object was first found gone from the hand during the carry
     _listeners: list[Listener] = field(default_factory=list, repr=False, compare=False)
 
     def subscribe(self, listener: Listener) -> None:
         """``listener(name, time_s, pose | None)`` on every milestone marked for the first time (``pose``:
-        the grasp's ``T_world_tcp`` (4, 4), or ``released``'s (2, 4, 4) plan)."""
+        the grasp's ``T_world_tcp`` (4, 4), or ``released``'s and ``insertion_blocked``'s (2, 4, 4) plan)."""
         self._listeners.append(listener)
 
     def mark(self, name: str, time_s: float, pose: FloatArray | None = None) -> None:

@@ -129,8 +129,9 @@ class TaskEnv:
         self.timeline = timeline
 
         def heard(name: str, time_s: float, pose: FloatArray | None) -> None:
-            if name == "released" and pose is not None:
-                self._score_release(pose)
+            if name in ("released", "insertion_blocked") and pose is not None:
+                if not self.scoring:  # the first placement's errors: where it let go, or was stopped
+                    self._score_release(pose)
                 return
             self.perturber.on_milestone(name, time_s, pose, self.io.proprio().T_world_tcp[:3, 3])
 
