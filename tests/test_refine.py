@@ -142,8 +142,8 @@ def test_a_flat_patch_gives_the_minimum_norm_step():
 @pytest.mark.parametrize("max_step", [None, 1.0])
 def test_a_nearly_flat_patch_is_lifted_not_thrown_away(max_step):
     """A plane whose normals tilt by 1e-5 constrains its in-plane motion barely at all: the fit must leave those
-    directions alone and only lift the plane onto the observation (noise 1 cm, 5 cm off). Before session 15 the
-    barely constrained directions took steps of tens of template units (a toy dev episode's pose went 212 m
+    directions alone and only lift the plane onto the observation (noise 1 cm, 5 cm off). Before this was fixed
+    the barely constrained directions took steps of tens of template units (a toy dev episode's pose went 212 m
     away)."""
     rng = np.random.default_rng(0)
     n = 400
