@@ -63,6 +63,6 @@ def refusal_table(rows: Sequence[EpisodeRow]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|:--|" + "|".join([":-:"] * (len(head) - 1)) + "|"]
     for task, n in sorted(per_task.items()):
         total = sum(n.values())
-        shares = [f"{100 * n[c] / total:.0f} %" if n[c] else "" for c in used] if total else [""] * len(used)
+        shares = [f"{100 * n[c] / total:.0f} %" if n[c] else "" for c in used]
         lines.append("| " + " | ".join([task, str(total)] + shares) + " |")
     return "\n".join(lines)

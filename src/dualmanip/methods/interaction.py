@@ -438,8 +438,7 @@ class InteractionMethod:
             self.model,
             self.constraints,
             self.event,
-            on_release=lambda t, T_tcp, T_obj: self.ctx.timeline.mark("released", t, np.stack([T_tcp, T_obj])),
-            on_blocked=lambda t, T_tcp, T_obj: self.ctx.timeline.mark("insertion_blocked", t, np.stack([T_tcp, T_obj])),
+            milestone=lambda name, t, T_tcp, T_obj: self.ctx.timeline.mark(name, t, np.stack([T_tcp, T_obj])),
         )
         monitor = HoldMonitor(self.ctx.segmenter, self.object_prompt)
         return (yield from place_steps(obs, how, pick.q_cmd, monitor=monitor))

@@ -201,10 +201,10 @@ class Placement:
     latency: LatencyModel
     constraints: ConstraintGenerator | None = None  # None: the embedded generator
     note: Callable[[float, str], None] | None = None  # told (time, text) of a fallback
-    # told (time, planned T_world_tcp, planned T_world_object) when the gripper starts to open at the release
-    on_release: Callable[[float, FloatArray, FloatArray], None] | None = None
-    # told the same when a compliant insertion finds its way blocked (before it backs off)
-    on_blocked: Callable[[float, FloatArray, FloatArray], None] | None = None
+    # told (milestone, time, planned T_world_tcp, planned T_world_object) once each: "released" when the
+    # gripper starts to open at the release, "insertion_blocked" when a compliant insertion finds its way
+    # blocked (before it backs off)
+    milestone: Callable[[str, float, FloatArray, FloatArray], None] | None = None
 
 
 def place_steps(
@@ -271,11 +271,11 @@ def _carry_steps(
     compliance = ComplianceConfig() if wants_inspection(stage, passive, entry.kind) else None
     place = PlacePrimitive(kin, PlaceConfig(clearance_m=release.clearance_m, compliance=compliance))
     place.reset(release.T_world_tcp, obs.proprio, q_cmd=q_cmd)
+    reached = {PlacePhase.BACK_OFF: "insertion_blocked", PlacePhase.RELEASE: "released"}
     while not place.finished and place.phase is not PlacePhase.RELEASE:
         assert obs.proprio is not None
+        before = place.phase
         obs = yield place.step(obs.proprio, dt_s)
-        if place.phase is PlacePhase.BACK_OFF and how.on_blocked is not None:
-            how.on_blocked(obs.time_s, release.T_world_tcp, release.solve.T_world_object)
-    if place.phase is PlacePhase.RELEASE and how.on_release is not None:
-        how.on_release(obs.time_s, release.T_world_tcp, release.solve.T_world_object)
+        if place.phase is not before and place.phase in reached and how.milestone is not None:
+            how.milestone(reached[place.phase], obs.time_s, release.T_world_tcp, release.solve.T_world_object)
     return None, place, obs

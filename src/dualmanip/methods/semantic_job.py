@@ -9,6 +9,7 @@ and its measured time, the planner's call included, with a real one.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -137,7 +138,7 @@ def initial_grasp(
         reasons.append(verdict.reasons[0] if verdict.reasons else "infeasible")
         refused_by.append(next((k for k, ok in verdict.checks.items() if not ok), "infeasible"))
     # the most frequent reason, ties to the first met (a set's order would change with the process's hash seed)
-    common = max(reasons, key=reasons.count) if reasons else "no candidates in the region"
+    common = Counter(reasons).most_common(1)[0][0] if reasons else "no candidates in the region"
     raise NoFeasibleGrasp(f"no feasible grasp among {len(cands)} candidates (most common: {common})", tuple(refused_by))
 
 

@@ -31,7 +31,6 @@ FT_SENSORS = ("wrist_force", "wrist_torque")
 # Position-servo gains per joint (N m / rad) and damping; stiff enough to track within ~1 mrad under
 # gravity compensation, soft enough to stay stable at a 2 ms step with the implicit integrator.
 _KP = (4000, 4000, 2500, 2500, 1200, 800, 400)
-FINGER_KP = 3000.0  # each finger's position servo (N/m); its force saturates at the grip force
 _KV = (120, 120, 80, 80, 40, 25, 12)
 # Collision capsule radius per link (m).
 _LINK_RADIUS = (0.075, 0.072, 0.068, 0.068, 0.062, 0.06, 0.048)
@@ -159,7 +158,7 @@ def robot_actuators_xml(s: IiwaSpec = IIWA14, g: GripperSpec = ROBOTIQ_2F140) ->
         # A stiff position servo whose force saturates at the grip force: when the pads meet an object the
         # servo error grows and the squeeze is the (limited) grip force, as on the 2F-140.
         lines.append(
-            f'    <position name="{a}" joint="{j}" kp="{FINGER_KP:g}" kv="30" ctrlrange="0 {g.max_half_opening_m:.6g}"'
+            f'    <position name="{a}" joint="{j}" kp="3000" kv="30" ctrlrange="0 {g.max_half_opening_m:.6g}"'
             f' forcerange="{-g.grip_force_n} {g.grip_force_n}"/>'
         )
     return "\n".join(lines)

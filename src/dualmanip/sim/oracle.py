@@ -53,11 +53,12 @@ def run_oracle(
     if pick.phase is not PickPhase.DONE:
         return result(False, f"oracle pick failed: {pick.failure_reason or 'episode time limit'}")
     truncated = False
+    root = task.catalogue().get(task.active_object).root_body
     place = PlacePrimitive(kin)
-    place.reset(oracle_release(env), io.proprio(), q_cmd=pick.q_cmd)
+    place.reset(oracle_release(env, root), io.proprio(), q_cmd=pick.q_cmd)
     while not place.finished and not truncated:
         if place.phase.value in ("transport", "descend"):
-            place.update_release(oracle_release(env))
+            place.update_release(oracle_release(env, root))
         truncated = step(place.step(io.proprio(), dt), f"place: {place.phase.value}")
     if place.phase is not PlacePhase.DONE:
         return result(False, f"oracle place failed: {place.failure_reason or 'episode time limit'}")
@@ -90,10 +91,11 @@ def oracle_pick(env: TaskEnv, step: Callable[[object, str], bool]) -> tuple[Pick
     return pick, kin
 
 
-def oracle_release(env: TaskEnv) -> FloatArray:
-    """The oracle's release pose for the object held now (its true pose in the hand)."""
+def oracle_release(env: TaskEnv, root_body: str | None = None) -> FloatArray:
+    """The oracle's release pose for the object held now (its true pose in the hand); ``root_body``: the
+    active object's root body, when the caller already knows it (a per-tick caller)."""
     task, state = env.task, env.task_state()
-    root = task.catalogue().get(task.active_object).root_body
+    root = root_body or task.catalogue().get(task.active_object).root_body
     T_world_tcp = env.io.proprio().T_world_tcp
     return task.oracle_place(state, T_world_tcp, invert_T(T_world_tcp) @ state.T_world(root))
 
