@@ -1,7 +1,10 @@
 import os
+import tempfile
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# The suite never reads or writes a user's own objects and checkpoints: a private user directory.
+os.environ["DUALMANIP_HOME"] = tempfile.mkdtemp(prefix="dualmanip-test-home-")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

@@ -55,6 +55,10 @@ def test_doctor_json_prints_figures_and_writes_contact_sheet(tmp_path):
         (["insertion-check", "--offset", "3,0"], "give along,across,deeper in mm"),
         (["compare", "a.sqlite", "--method", "dualmanip"], "--method and --against go together"),
         (["insertion-check", "-t", "gpu-insertoin"], "unknown task 'gpu-insertoin'"),
+        (["object", "add", "--mesh", "/nonexistent/duck.obj", "--name", "duck"], "does not exist"),
+        (["object", "add", "--mesh", "x.obj", "--name", "duck", "--grasp-region", "1,2"], "cx,cy,cz,hx,hy,hz"),
+        (["object", "remove", "nothing_here"], "unknown user object 'nothing_here'"),
+        (["train", "--object", "duck"], "unknown object 'duck'"),
     ],
 )
 def test_bad_input_gives_one_line_and_nonzero_exit(args, message, tmp_path):

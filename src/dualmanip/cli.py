@@ -201,7 +201,7 @@ def view(
 
 
 def _register_commands() -> None:
-    from dualmanip.commands import bag, bench, checks, geometric, runtime, semantic
+    from dualmanip.commands import bag, bench, checks, geometric, objects, runtime, semantic
 
     bag.register(app)
     bench.register(app)
@@ -209,6 +209,7 @@ def _register_commands() -> None:
     bench.register_change_report(app)
     checks.register(app)
     geometric.register(app)
+    objects.register(app)
     runtime.register(app)
     runtime.register_config(app)
     semantic.register(app)

@@ -71,12 +71,12 @@ def _ordered_tasks() -> list[str]:
 
 def tasks_by_category() -> dict[str, list[str]]:
     """{"general": [...], "assembly": [...]}, in the paper's order."""
-    from dualmanip.sim.tasks.registry import TASKS
+    from dualmanip.sim.tasks.registry import get_task
 
     names = _ordered_tasks()
     out: dict[str, list[str]] = {"general": [], "assembly": []}
     for n in names:
-        out[TASKS[n].category].append(n)  # type: ignore[attr-defined]
+        out[get_task(n).category].append(n)
     return out
 
 
@@ -98,10 +98,12 @@ def paper_cells(
         if m not in METHODS:
             raise UnknownNameError("method", m, METHODS)
     cat = tasks_by_category()
+    # The paper's six unless tasks are named: a user object's or a plugin's tasks join when asked for.
+    chosen = set(tasks) if tasks else set(PAPER_ORDER)
     cells: list[tuple[str, str, str]] = []
-    for t in known_tasks:
+    for t in (t for t in known_tasks if t in chosen):
         cells += [(t, "static", m) for m in STATIC_METHODS]
-    for t in cat["general"]:
+    for t in (t for t in cat["general"] if t in chosen):
         for s in DYNAMIC_SETTINGS:
             cells += [(t, s, m) for m in DYNAMIC_METHODS]
         cells += [(t, "single-change", m) for m in LATENCY_ONLY]

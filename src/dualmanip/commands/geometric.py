@@ -54,22 +54,28 @@ def register(app: typer.Typer) -> None:
         steps: int = typer.Option(1500, min=1),
         frames: int = typer.Option(100, min=4, help="Rendered observations per camera (the paper: 100)."),
         seed: int = typer.Option(0),
-        out: Path | None = typer.Option(None, help="Checkpoint path (default: the shipped one for this object)."),
-        data_root: Path = typer.Option(Path("outputs/data"), help="Where the rendered dataset is cached."),
+        out: Path | None = typer.Option(
+            None, help="Checkpoint path (default: the user directory's; a shipped one is never overwritten)."
+        ),
+        data_root: Path | None = typer.Option(
+            None, help="Where the rendered dataset is cached (default: outputs/data; a user object's folder)."
+        ),
         normals: bool = typer.Option(
             False, "--normals", help="Oriented surface normals as input beside the coordinates (NetConfig.normals)."
         ),
     ) -> None:
         """Train (or resume) the correspondence network for one object; writes an atomic checkpoint."""
-        from dualmanip.geometric.checkpoint import default_path
         from dualmanip.geometric.network import NetConfig
         from dualmanip.geometric.training.dataset import DatasetConfig, object_of_task
         from dualmanip.geometric.training.train import TrainConfig
         from dualmanip.geometric.training.train import train as run_train
+        from dualmanip.objects import store
 
         task = _task_for_object(object)
         obj = object_of_task(task)
-        path = out or default_path(obj)
+        path = out or store.checkpoint_path(obj)
+        user = [o for o in store.list_objects() if o.display == obj]
+        data_root = data_root or store.data_root(user[0] if user else None)
         cfg = TrainConfig(
             steps=steps, seed=seed, dataset=DatasetConfig(frames=frames, seed=seed), net=NetConfig(normals=normals)
         )
@@ -97,6 +103,8 @@ def register(app: typer.Typer) -> None:
         console.print(
             f"wrote {path} (step {ck.step}; canonical error {ck.metrics.get('canon_err_mm', float('nan')):.1f} mm on the last batch)"
         )
+        if not user and out is None:
+            console.print(f"a built-in object runs on its shipped network; pass --checkpoint {path} to use this one")
 
     @app.command("corr-eval", context_settings=OVERRIDES)
     def corr_eval(

@@ -42,8 +42,15 @@ class Checkpoint:
     extra: dict[str, Any] | None = None
 
 
-def default_path(obj: str) -> Path:
+def shipped_path(obj: str) -> Path:
     return CHECKPOINT_DIR / f"{obj.replace(' ', '_')}.pt"
+
+
+def default_path(obj: str) -> Path:
+    """Where ``obj``'s network is read from: a user object's in the user directory, a built-in's shipped."""
+    from dualmanip.objects.store import checkpoint_path, is_user_object
+
+    return checkpoint_path(obj) if is_user_object(obj) else shipped_path(obj)
 
 
 def git_revision() -> str:

@@ -6,8 +6,8 @@ frame (which moves rigidly with that piece) and then into the object's rest conf
 capsules this is exact: every piece is rigid. The rest configuration is the object's compiled default
 (all joints at zero), expressed in the root body's frame.
 
-Also here: the rest-shape surface (per-geom analytic signed distance, and area-weighted sampling that
-drops points buried inside neighbouring geoms) — for templates, training labels and scoring. These are
+Also here: the rest-shape surface (per-geom analytic signed distance — approximate for mesh geoms — and
+area-weighted sampling that drops points buried inside neighbouring geoms) — for templates, training labels and scoring. These are
 simulator truth: the referee's and the trainer's, never a method's input.
 """
 
@@ -30,6 +30,40 @@ def _T_world_body(data: mujoco.MjData, b: int) -> FloatArray:
 
 def _T_world_geom(data: mujoco.MjData, g: int) -> FloatArray:
     return make_T(data.geom_xmat[g].reshape(3, 3).copy(), data.geom_xpos[g].copy())
+
+
+class _MeshSurface:
+    """A mesh geom's triangles in its own frame (MuJoCo's compiled vertices), for sampling and distances.
+
+    The signed distance is approximate: to the nearest of a dense surface sample (about 1 mm apart on a
+    10 cm object), signed by that sample's face normal. It decides only which samples lie buried inside
+    another geom; the template's normals are the faces' own.
+    """
+
+    def __init__(self, model: mujoco.MjModel, g: int) -> None:
+        import trimesh
+        from pykdtree.kdtree import KDTree
+
+        m = int(model.geom_dataid[g])
+        va, vn = model.mesh_vertadr[m], model.mesh_vertnum[m]
+        fa, fn = model.mesh_faceadr[m], model.mesh_facenum[m]
+        self.mesh = trimesh.Trimesh(
+            model.mesh_vert[va : va + vn].copy(), model.mesh_face[fa : fa + fn].copy(), process=False
+        )
+        pts, faces = trimesh.sample.sample_surface(self.mesh, 20_000, seed=0)
+        self._pts, self._normals = np.asarray(pts), np.asarray(self.mesh.face_normals[faces])
+        self._tree = KDTree(self._pts)
+
+    def sample(self, n: int, rng: np.random.Generator) -> tuple[FloatArray, float, FloatArray]:
+        import trimesh
+
+        pts, faces = trimesh.sample.sample_surface(self.mesh, n, seed=int(rng.integers(2**31)))
+        return np.asarray(pts), float(self.mesh.area), np.asarray(self.mesh.face_normals[faces])
+
+    def sdf(self, p: FloatArray) -> FloatArray:
+        d, i = self._tree.query(np.ascontiguousarray(p, float), k=1)
+        sign = np.sign(((p - self._pts[i]) * self._normals[i]).sum(axis=1))
+        return np.asarray(np.where(sign == 0, 1.0, sign) * d)
 
 
 def _sample_geom_surface(gtype: int, size: FloatArray, n: int, rng: np.random.Generator) -> tuple[FloatArray, float]:
@@ -81,6 +115,23 @@ class MaterialMap:
         self.T_root_geom_rest = {int(g): T_root_world @ _T_world_geom(rest, g) for g in self.geom_ids}
         self._lut = np.full(model.ngeom, False)
         self._lut[self.geom_ids] = True
+        # The surface the cameras see: geom groups 0-2 (a mesh object's contact hulls are group 3).
+        self.surface_geoms = np.array([g for g in self.geom_ids if model.geom_group[g] <= 2], int)
+        self._meshes = {
+            int(g): _MeshSurface(model, int(g)) for g in self.surface_geoms if model.geom_type[g] == _G.mjGEOM_MESH
+        }
+
+    def _geom_sdf(self, g: int, local: FloatArray) -> FloatArray:
+        if g in self._meshes:
+            return self._meshes[g].sdf(local)
+        return geom_sdf(int(self.model.geom_type[g]), self.model.geom_size[g], local)
+
+    def _sample_geom(self, g: int, n: int, rng: np.random.Generator) -> tuple[FloatArray, float, FloatArray]:
+        """Samples on geom ``g`` (its frame), its area, and the samples' normals (NaN: take the SDF's)."""
+        if g in self._meshes:
+            return self._meshes[g].sample(n, rng)
+        p, a = _sample_geom_surface(int(self.model.geom_type[g]), self.model.geom_size[g], n, rng)
+        return p, a, np.full_like(p, np.nan)
 
     def is_object(self, geom_ids: np.ndarray) -> np.ndarray:
         """Boolean mask of pixels/points that belong to this object (geom id -1 = background)."""
@@ -141,9 +192,9 @@ class MaterialMap:
     def rest_sdf(self, points_rest: FloatArray) -> FloatArray:
         """Signed distance (m) of rest-frame points to the rest shape (union of the object's geoms)."""
         d = np.full(len(points_rest), np.inf)
-        for g, T in self.T_root_geom_rest.items():
-            local = transform_points(invert_T(T), points_rest)
-            d = np.minimum(d, geom_sdf(int(self.model.geom_type[g]), self.model.geom_size[g], local))
+        for g in self.surface_geoms:
+            local = transform_points(invert_T(self.T_root_geom_rest[int(g)]), points_rest)
+            d = np.minimum(d, self._geom_sdf(int(g), local))
         return d
 
     def sample_rest_surface(
@@ -151,39 +202,47 @@ class MaterialMap:
     ) -> tuple[FloatArray, np.ndarray]:
         """``n`` points on the rest-shape's outer surface (area-weighted; points buried inside other geoms
         dropped), with the geom each lies on. Farthest-point thinning is the template builder's job."""
-        pts_all, geoms_all = [], []
+        pts, geoms, _ = self._sample_rest(n, rng, oversample)
+        return pts, geoms
+
+    def _sample_rest(
+        self, n: int, rng: np.random.Generator, oversample: int
+    ) -> tuple[FloatArray, np.ndarray, FloatArray]:
+        pts_all, geoms_all, normals_all = [], [], []
         areas = {}
         samples = {}
-        for g in self.geom_ids:
-            if self.model.geom_contype[g] == 0 and self.model.geom_conaffinity[g] == 0 and self.model.geom_group[g] > 2:
-                continue  # decorative / invisible helper geoms
-            p, a = _sample_geom_surface(int(self.model.geom_type[g]), self.model.geom_size[g], 64, rng)
+        for g in self.surface_geoms:
+            _, a, _ = self._sample_geom(int(g), 64, rng)
             areas[int(g)] = a
         total = sum(areas.values())
         for g, a in areas.items():
             k = max(8, int(np.ceil(oversample * n * a / total)))
-            p, _ = _sample_geom_surface(int(self.model.geom_type[g]), self.model.geom_size[g], k, rng)
-            samples[g] = transform_points(self.T_root_geom_rest[g], p)
-        for g, p in samples.items():
+            p, _, nrm = self._sample_geom(g, k, rng)
+            R = self.T_root_geom_rest[g][:3, :3]
+            samples[g] = (transform_points(self.T_root_geom_rest[g], p), nrm @ R.T)
+        for g, (p, nrm) in samples.items():
             others = [h for h in samples if h != g]
             buried = np.zeros(len(p), bool)
             for h in others:
                 local = transform_points(invert_T(self.T_root_geom_rest[h]), p)
-                buried |= geom_sdf(int(self.model.geom_type[h]), self.model.geom_size[h], local) < -5e-4
+                buried |= self._geom_sdf(h, local) < -5e-4
             pts_all.append(p[~buried])
+            normals_all.append(nrm[~buried])
             geoms_all.append(np.full((~buried).sum(), g))
-        pts, geoms = np.concatenate(pts_all), np.concatenate(geoms_all)
+        pts, geoms, normals = np.concatenate(pts_all), np.concatenate(geoms_all), np.concatenate(normals_all)
         idx = rng.choice(len(pts), size=min(n, len(pts)), replace=False)
-        return pts[idx], geoms[idx]
+        return pts[idx], geoms[idx], normals[idx]
 
 
 def template_from_material(material: MaterialMap, n: int = 1024, *, seed: int = 0) -> Template:
     """The object's template from its own geometry at rest: ``n`` farthest-point surface samples with their
     outward normals (the SDF's gradient) and geoms."""
     rng = np.random.default_rng(seed)
-    pts, geoms = material.sample_rest_surface(20 * n, rng)
-    eps = 1e-4
-    d0 = material.rest_sdf(pts)
-    grad = np.stack([(material.rest_sdf(pts + eps * e) - d0) / eps for e in np.eye(3)], axis=1)
-    normals = grad / np.maximum(np.linalg.norm(grad, axis=1, keepdims=True), 1e-12)
+    pts, geoms, normals = material._sample_rest(20 * n, rng, 8)
+    todo = np.isnan(normals[:, 0])  # primitives: the SDF's gradient; meshes carry their faces' normals
+    if todo.any():
+        eps, q = 1e-4, pts[todo]
+        d0 = material.rest_sdf(q)
+        grad = np.stack([(material.rest_sdf(q + eps * e) - d0) / eps for e in np.eye(3)], axis=1)
+        normals[todo] = grad / np.maximum(np.linalg.norm(grad, axis=1, keepdims=True), 1e-12)
     return finish_template(material.obj.name, pts, normals, geoms, n)

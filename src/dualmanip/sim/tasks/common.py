@@ -6,11 +6,25 @@ import numpy as np
 
 from dualmanip.errors import DualManipError
 from dualmanip.geometry import make_T, yaw_matrix
+from dualmanip.scene import ObjectEntry, Region
 from dualmanip.types import FloatArray
 
 # Where objects may be laid out: in front of the robot, well inside reach and the fixed camera's view.
 REACH_X_M = (0.38, 0.78)
 REACH_Y_M = (-0.38, 0.38)
+
+
+# The flared bowl's catalogue entry (the snake's task and every user object's bowl task).
+BOWL_ENTRY = ObjectEntry(
+    name="bowl",
+    aliases=("dish", "basin", "container"),
+    bodies=("bowl",),
+    root_body="bowl",
+    kind="fixture",
+    manipulable=False,
+    regions=(Region("opening", "the open top of the bowl", ("bowl",)),),
+    description="a wide white bowl with flared walls",
+)
 
 
 class LayoutError(DualManipError):

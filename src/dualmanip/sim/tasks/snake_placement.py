@@ -32,6 +32,7 @@ from dualmanip.scene import Catalogue, ObjectEntry, Region
 from dualmanip.sim.perturbation import PerturbationPlan, perturber_xml
 from dualmanip.sim.tasks.base import Layout, Setting, SuccessResult, Task, TaskState
 from dualmanip.sim.tasks.common import (
+    BOWL_ENTRY,
     REACH_X_M,
     REACH_Y_M,
     LayoutError,
@@ -186,16 +187,7 @@ class SnakePlacement(Task):
                     description="a soft, floppy plush toy snake with green and yellow bands and stripes along its back",
                     axisymmetric_bodies=SEGS[1:],  # the head carries its eyes
                 ),
-                ObjectEntry(
-                    name="bowl",
-                    aliases=("dish", "basin", "container"),
-                    bodies=("bowl",),
-                    root_body="bowl",
-                    kind="fixture",
-                    manipulable=False,
-                    regions=(Region("opening", "the open top of the bowl", ("bowl",)),),
-                    description="a wide white bowl with flared walls",
-                ),
+                BOWL_ENTRY,
             )
         )
 
