@@ -430,11 +430,13 @@ def test_corr_eval_scores_a_picked_observed_point_denoised_and_any_other_predict
 def test_corr_eval_reports_the_share_of_frames_passed_on_and_their_wrong_contacts():
     from dualmanip.geometric.evaluation.evaluate import _routed
 
-    r = _routed([True, False, True], [0.001, 0.03, 0.002, 0.025])  # two passed frames' contacts
+    # frames 1 and 3 passed on (their four contacts given), frame 2 refused; frames 2 and 3 had a contact > 2 cm
+    r = _routed([True, False, True], [0.001, 0.004, 0.002, 0.025], [0.004, 0.05, 0.025])
     assert r["passed_pct"] == 66.7
-    assert r["passed_over_2cm_pct"] == 50.0
+    assert r["passed_over_2cm_pct"] == 25.0
     assert r["passed"]["n_contacts"] == 4
-    assert _routed([False], [])["passed_over_2cm_pct"] == 0.0  # nothing passed: nothing wrong passed
+    assert r["wrong_frames"] == 2 and r["wrong_refused_pct"] == 50.0  # the check caught one of the two
+    assert _routed([False], [], [0.001])["passed_over_2cm_pct"] == 0.0  # nothing passed: nothing wrong passed
 
 
 @settings(max_examples=50, deadline=None)

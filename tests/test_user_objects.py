@@ -172,3 +172,65 @@ def test_a_tiny_training_run_writes_a_resumable_checkpoint_for_the_duck(home, tm
     loaded = load_checkpoint(default_path("duck"), expect_object="duck")
     assert loaded.template.points_m.shape == (1024, 3)
     assert os.path.isdir(data)
+
+
+def test_a_task_plugin_is_found_through_the_entry_point_and_solved(home, monkeypatch):
+    """docs/examples/duck_in_bucket.py, declared as a ``dualmanip.tasks`` entry point, is a task like any."""
+    import importlib.metadata as md
+    import sys
+
+    from dualmanip.sim.oracle import run_oracle
+    from dualmanip.sim.tasks import registry
+
+    examples = Path(__file__).resolve().parent.parent / "docs" / "examples"
+    monkeypatch.syspath_prepend(str(examples))
+    ep = md.EntryPoint(name="duck_in_bucket", value="duck_in_bucket", group="dualmanip.tasks")
+    monkeypatch.setattr(md, "entry_points", lambda group=None: [ep] if group == "dualmanip.tasks" else [])
+    monkeypatch.setattr(registry, "_PLUGINS_LOADED", False)
+    monkeypatch.delitem(registry.TASKS, "duck-in-bucket", raising=False)
+    monkeypatch.delitem(sys.modules, "duck_in_bucket", raising=False)
+    assert "duck-in-bucket" in all_task_names()
+    result = run_oracle(TaskEnv("duck-in-bucket", "static", EnvConfig(render=False)), 0)
+    assert result.success, result.reason
+    monkeypatch.delitem(registry.TASKS, "duck-in-bucket")
+
+
+def test_a_plugin_that_fails_to_import_is_one_clear_error(monkeypatch):
+    import importlib.metadata as md
+
+    from dualmanip.sim.tasks import registry
+
+    ep = md.EntryPoint(name="broken", value="no_such_module_here", group="dualmanip.tasks")
+    monkeypatch.setattr(md, "entry_points", lambda group=None: [ep])
+    monkeypatch.setattr(registry, "_PLUGINS_LOADED", False)
+    with pytest.raises(ConfigError, match="task plugin 'broken'"):
+        all_task_names()
+
+
+def test_a_category_network_trains_on_two_instances_and_loads_for_a_third_with_its_own_template(home, tmp_path):
+    from dualmanip.geometric.checkpoint import CheckpointError, load_checkpoint
+    from dualmanip.geometric.training.dataset import DatasetConfig
+    from dualmanip.geometric.training.train import TrainConfig, train
+
+    add_object(LEGO, "brick", PrepareOptions(scale=0.1, collision="hull"))
+    add_object(
+        DATA / "random_urdfs" / "003" / "003.obj", "shape3", PrepareOptions(scale=0.015, up="stable", collision="hull")
+    )
+    cfg = TrainConfig(steps=2, save_every=2, batch_pairs=1, dataset=DatasetConfig(frames=8, frames_per_layout=4))
+    tasks = ["place-duck-in-bowl", "place-brick-in-bowl"]
+    roots = [store.data_root(store.load_object(n)) for n in ("duck", "brick")]
+    path = tmp_path / "category_toys.pt"
+    ck = train(tasks, path, cfg, data_root=roots, category="toys")
+    assert ck.extra == {"category": "toys", "tasks": tasks, "instances": ["duck", "brick"]}
+    unseen = load_checkpoint(path, expect_object="shape3")  # not trained on: its own mesh gives the template
+    assert unseen.object == "shape3"
+    rest = trimesh.load(store.load_object("shape3").folder / "visual.obj", force="mesh")
+    assert np.all(unseen.template.points_m >= rest.bounds[0] - 1e-6) and np.all(
+        unseen.template.points_m <= rest.bounds[1] + 1e-6
+    )
+    with pytest.raises(CheckpointError, match="needs its own mesh"):
+        load_checkpoint(path, expect_object="block fish")  # a built-in object has no mesh file to sample
+    with pytest.raises(ValueError, match="category"):
+        train(tasks, tmp_path / "x.pt", cfg, data_root=roots)
+    store.remove_object("brick")
+    store.remove_object("shape3")

@@ -48,9 +48,13 @@ def _task_for_object(name: str) -> str:
 def register(app: typer.Typer) -> None:
     @app.command()
     def train(
-        object: str = typer.Option(
-            ..., "--object", "-o", help="Object (e.g. block_fish) or its task (block-placement)."
+        object: str | None = typer.Option(
+            None, "--object", "-o", help="Object (e.g. block_fish) or its task (block-placement)."
         ),
+        category: str | None = typer.Option(
+            None, "--category", help="Train one network for the objects of --objects, saved as this category."
+        ),
+        objects: str | None = typer.Option(None, "--objects", help="With --category: the instances, comma list."),
         steps: int = typer.Option(1500, min=1),
         frames: int = typer.Option(100, min=4, help="Rendered observations per camera (the paper: 100)."),
         seed: int = typer.Option(0),
@@ -65,17 +69,22 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Train (or resume) the correspondence network for one object; writes an atomic checkpoint."""
+        from dualmanip.errors import ConfigError
         from dualmanip.geometric.network import NetConfig
         from dualmanip.geometric.training.dataset import DatasetConfig, object_of_task
         from dualmanip.geometric.training.train import TrainConfig
         from dualmanip.geometric.training.train import train as run_train
         from dualmanip.objects import store
 
-        task = _task_for_object(object)
-        obj = object_of_task(task)
-        path = out or store.checkpoint_path(obj)
-        user = [o for o in store.list_objects() if o.display == obj]
-        data_root = data_root or store.data_root(user[0] if user else None)
+        if (object is None) == (category is None) or (category is None) != (objects is None):
+            raise ConfigError("train needs --object NAME, or --category NAME with --objects A,B,…")
+        names = [object] if object is not None else [o.strip() for o in (objects or "").split(",") if o.strip()]
+        tasks = [_task_for_object(n) for n in names]
+        objs = [object_of_task(t) for t in tasks]
+        obj = category or objs[0]
+        path = out or store.checkpoint_path(f"category_{category}" if category else obj)
+        user = {o.display: o for o in store.list_objects()}
+        roots = [data_root or store.data_root(user.get(o)) for o in objs]
         cfg = TrainConfig(
             steps=steps, seed=seed, dataset=DatasetConfig(frames=frames, seed=seed), net=NetConfig(normals=normals)
         )
@@ -87,23 +96,24 @@ def register(app: typer.Typer) -> None:
             TextColumn("{task.fields[info]}"),
         )
         with Progress(*cols, console=console) as prog:
-            data_bar = prog.add_task("render data", total=frames, info="")
+            data_bar = prog.add_task("render data", total=frames * len(tasks), info="")
             bar = prog.add_task(f"train {obj}", total=steps, info="")
             ck = run_train(
-                task,
+                tasks[0] if category is None else tasks,
                 path,
                 cfg,
-                data_root=data_root,
+                data_root=roots[0] if category is None else roots,
+                category=category,
                 on_data=lambda i, n: prog.update(data_bar, completed=i),
                 on_step=lambda s, m: prog.update(
                     bar, completed=s, info=f"loss {m['loss']:.2f}  canon err {m['canon_err_mm']:.1f} mm"
                 ),
             )
-            prog.update(data_bar, completed=frames)
+            prog.update(data_bar, completed=frames * len(tasks))
         console.print(
             f"wrote {path} (step {ck.step}; canonical error {ck.metrics.get('canon_err_mm', float('nan')):.1f} mm on the last batch)"
         )
-        if not user and out is None:
+        if category is None and obj not in user and out is None:
             console.print(f"a built-in object runs on its shipped network; pass --checkpoint {path} to use this one")
 
     @app.command("corr-eval", context_settings=OVERRIDES)

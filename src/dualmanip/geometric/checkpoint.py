@@ -3,6 +3,8 @@
 A checkpoint holds the network config, weights, the template it was trained against, the loss weights,
 the training config, the step, metrics and the optimiser state (for resuming). :func:`load_checkpoint`
 refuses a corrupt, truncated or mismatched file with a :class:`CheckpointError` that says what is wrong.
+A category's network (trained on several instances, ``extra["category"]``) loads for any user object,
+against that object's own template, made from its mesh.
 """
 
 from __future__ import annotations
@@ -109,7 +111,9 @@ def load_checkpoint(path: Path, *, expect_object: str | None = None) -> Checkpoi
     missing = [k for k in _REQUIRED if k not in payload]
     if missing:
         raise CheckpointError(f"checkpoint {path} lacks {', '.join(missing)}")
-    if expect_object is not None and payload["object"] != expect_object:
+    extra = payload.get("extra") or {}
+    instance = expect_object is not None and payload["object"] != expect_object
+    if instance and "category" not in extra:
         raise CheckpointError(f"checkpoint {path} is for {payload['object']!r}, not {expect_object!r}")
     try:
         cfg = NetConfig(**payload["net_config"])
@@ -119,11 +123,14 @@ def load_checkpoint(path: Path, *, expect_object: str | None = None) -> Checkpoi
         raise CheckpointError(f"checkpoint {path} does not match this version's network: {exc}") from exc
     t = {k: v.numpy() for k, v in payload["template"].items()}
     template = Template.from_arrays(payload["object"], t)
+    if instance:  # a category's network on one of its instances: the instance's own template
+        assert expect_object is not None
+        template = instance_template(expect_object, path)
     if template.points_m.shape != (len(template.points_m), 3) or not np.all(np.isfinite(template.points_m)):
         raise CheckpointError(f"checkpoint {path} has a malformed template")
     net.eval()
     return Checkpoint(
-        payload["object"],
+        str(expect_object) if instance else payload["object"],
         net,
         template,
         int(payload["step"]),
@@ -131,5 +138,18 @@ def load_checkpoint(path: Path, *, expect_object: str | None = None) -> Checkpoi
         payload["loss_weights"],
         payload.get("metrics", {}),
         payload.get("optimizer"),
-        payload.get("extra"),
+        extra,
+    )
+
+
+def instance_template(obj: str, path: Path) -> Template:
+    """The template of a user object from its own mesh (its scan), for a category network (``path``)."""
+    from dualmanip.geometric.template import template_from_mesh
+    from dualmanip.objects.store import list_objects
+
+    for spec in list_objects():
+        if spec.display == obj:
+            return template_from_mesh(spec.folder / "visual.obj", name=obj)
+    raise CheckpointError(
+        f"{path} is a category network: {obj!r} needs its own mesh for a template (dualmanip object add)"
     )

@@ -149,6 +149,7 @@ def evaluate(
     # and the errors of those frames' contacts — a wrong contact passed on is one a robot would act on.
     passed: dict[str, list[bool]] = {k: [] for k in paths}
     passed_errors: dict[str, list[float]] = {k: [] for k in paths}
+    worst: dict[str, list[float]] = {k: [] for k in paths}  # each frame's worse contact error
 
     def score(name: str, pred: np.ndarray, frame: Frame, truth: np.ndarray, truth_u: np.ndarray) -> None:
         """``pred`` (2, 3) against the strict truth and the twist-free one (one scoring rule, `_scored`)."""
@@ -171,6 +172,7 @@ def evaluate(
                 pred = res.contacts_world_m if res.contacts_world_m is not None else np.full((2, 3), np.inf)
                 score(name, pred, frame, truth, truth_u)
                 passed[name].append(res.ok)
+                worst[name].append(max(errors[name][-2:]))
                 if res.ok:
                     passed_errors[name] += errors[name][-2:]
         if not baselines:
@@ -204,7 +206,7 @@ def evaluate(
         # network's observed-only read-out) has at least this much error.
         "visibility_floor": _stats(floor),
         "methods": {k: _stats(errors[k], times[k]) for k in errors if errors[k]},
-        "routed": {k: _routed(passed[k], passed_errors[k]) for k in paths if passed[k]},
+        "routed": {k: _routed(passed[k], passed_errors[k], worst[k]) for k in paths if passed[k]},
         **({"twist_free": _twist_free(floor_untwisted, untwisted)} if _has_axisymmetric_parts(task) else {}),
     }
 
@@ -225,14 +227,19 @@ def _stats(errors_m: list[float], times_s: list[float] | None = None) -> dict[st
     return out
 
 
-def _routed(passed: list[bool], errors_m: list[float]) -> dict[str, object]:
+def _routed(passed: list[bool], errors_m: list[float], worst_m: list[float]) -> dict[str, object]:
     """The share of target frames the tracker passed on, and the errors of their contacts: all of them, and the
-    share over 2 cm (a confident wrong grasp)."""
+    share over 2 cm (a confident wrong grasp); and of the frames with a contact over 2 cm off, the share the
+    check refused (``wrong_refused_pct``, with how many such frames there were)."""
     a = np.asarray(errors_m)
+    wrong = np.asarray(worst_m) > 0.02
+    ok = np.asarray(passed, bool)
     return {
         "passed_pct": round(100 * float(np.mean(passed)), 1),
         "passed": _stats(errors_m),
         "passed_over_2cm_pct": round(100 * float(np.mean(a > 0.02)), 1) if len(a) else 0.0,
+        "wrong_frames": int(wrong.sum()),
+        "wrong_refused_pct": round(100 * float(np.mean(~ok[wrong])), 1) if wrong.any() else None,
     }
 
 

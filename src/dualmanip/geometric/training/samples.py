@@ -57,6 +57,13 @@ class ViewSampler:
         self._frame_idx = [order[bounds[i] : bounds[i + 1]] for i in range(self.n_frames)]
         # Frames where the object is (nearly) hidden teach nothing and cannot be matched at run time either.
         self.usable = np.array([i for i in range(self.n_frames) if len(self._frame_idx[i]) >= 128])
+        if len(self.usable) < 2:
+            from dualmanip.errors import InvalidInputError
+
+            raise InvalidInputError(
+                f"{self.template.name}: only {len(self.usable)} of {self.n_frames} rendered frames see the object "
+                "with 128 points or more; render more frames (--frames), or is the object too small to see?"
+            )
         self._mask_cache: dict[int, np.ndarray] = {}
         from dualmanip.geometric.template import farthest_point_indices
 

@@ -8,7 +8,7 @@ command again resumes from it.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import cast
@@ -50,26 +50,45 @@ def canonical_error_mm(out_Z: torch.Tensor, Z_gt: torch.Tensor, scale_m: float) 
     return float((out_Z - Z_gt).norm(dim=-1).median()) * scale_m * 1e3
 
 
-def train(
-    task: str,
-    ckpt_path: Path,
-    cfg: TrainConfig = TrainConfig(),
-    *,
-    data_root: Path = Path("outputs/data"),
-    on_step: Callable[[int, dict[str, float]], None] | None = None,
-    on_data: Callable[[int, int], None] | None = None,
-) -> Checkpoint:
-    torch.set_num_threads(cfg.threads)
-    obj = ds.object_of_task(task)
-    dpath = dataset_path(obj, data_root)
+def _sampler(task: str, cfg: TrainConfig, data_root: Path, on_data: Callable[[int, int], None] | None) -> ViewSampler:
+    dpath = dataset_path(ds.object_of_task(task), data_root)
     arrays = (
         ds.load(dpath) if dpath.exists() else ds.save(ds.generate(task, cfg.dataset, on_data), dpath) and ds.load(dpath)
     )
     # save() returns its path (truthy), so either branch gives load()'s dict.
-    sampler = ViewSampler(cast(dict[str, np.ndarray], arrays), cfg.samples, normals=cfg.net.normals)
-    P_ref = sampler.P_ref.unsqueeze(0)
-    N_ref = sampler.N_ref.unsqueeze(0) if cfg.net.normals else None
-    edges = template_edges(sampler.P_ref)
+    return ViewSampler(cast(dict[str, np.ndarray], arrays), cfg.samples, normals=cfg.net.normals)
+
+
+def train(
+    task: str | Sequence[str],
+    ckpt_path: Path,
+    cfg: TrainConfig = TrainConfig(),
+    *,
+    data_root: Path | Sequence[Path] = Path("outputs/data"),
+    category: str | None = None,
+    on_step: Callable[[int, dict[str, float]], None] | None = None,
+    on_data: Callable[[int, int], None] | None = None,
+) -> Checkpoint:
+    """One object's network (``task``: its task), or with ``category`` one network for several instances
+    (``task``: a task of each, ``data_root``: one folder each); each step's pairs come from one instance,
+    drawn at random, against that instance's own template."""
+    torch.set_num_threads(cfg.threads)
+    tasks = [task] if isinstance(task, str) else list(task)
+    roots = [data_root] * len(tasks) if isinstance(data_root, Path) else list(data_root)
+    if category is None and len(tasks) != 1:
+        raise ValueError("several tasks train one network only as a category (pass category=NAME)")
+    obj = category or ds.object_of_task(tasks[0])
+    samplers = []
+    for i, (t, root) in enumerate(zip(tasks, roots, strict=True)):
+        # one progress count over every instance's frames
+        each = None if on_data is None else (lambda j, n, i=i: on_data(i * n + j, n * len(tasks)))
+        samplers.append(_sampler(t, cfg, root, each))
+    refs = [
+        (s.P_ref.unsqueeze(0), s.N_ref.unsqueeze(0) if cfg.net.normals else None, template_edges(s.P_ref))
+        for s in samplers
+    ]
+    sampler = samplers[0]
+    P_ref, N_ref, edges = refs[0]
     torch.manual_seed(cfg.seed)
     net = CorrespondenceNet(cfg.net)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -104,13 +123,19 @@ def train(
             "rng": rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
         }
+        extra: dict[str, object] = {"task": tasks[0]}
+        if category is not None:
+            extra = {"category": category, "tasks": tasks, "instances": [s.template.name for s in samplers]}
         ck = Checkpoint(
-            obj, net, sampler.template, step, cfg.to_dict(), cfg.weights.to_dict(), metrics, state, {"task": task}
+            obj, net, samplers[0].template, step, cfg.to_dict(), cfg.weights.to_dict(), metrics, state, extra
         )
         save_checkpoint(ck, ckpt_path)
         return ck
 
     while step < cfg.steps:
+        if len(samplers) > 1:  # a category: this step's instance (one object's run draws nothing here)
+            k = int(rng.integers(len(samplers)))
+            sampler, (P_ref, N_ref, edges) = samplers[k], refs[k]
         batch = [sampler.pair(rng) for _ in range(cfg.batch_pairs)]
         vs, vt = stack_views([b[0] for b in batch]), stack_views([b[1] for b in batch])
         pairs = torch.cat([b[2] for b in batch])

@@ -150,23 +150,27 @@ class _UserObjectTask(Task):
 
     # -- oracle ---------------------------------------------------------------------------------------
     def oracle_grasp(self, state: TaskState) -> FloatArray:
-        """Top-down at the grasp region's centre (or the object's middle), closing across its narrower side,
-        pads 3 mm above the table."""
-        ext = np.asarray(self.spec.extents_m)
-        centre = np.array([0.0, 0.0, ext[2] / 2])
-        if self.spec.grasp_region is not None:
-            centre = np.asarray(self.spec.grasp_region[0], float)
-        T_world_obj = state.T_world(self.body)
-        centre[2] = max(centre[2], 0.022 - T_world_obj[2, 3])
-        closing = np.array([1.0, 0.0, 0.0]) if ext[0] < ext[1] else np.array([0.0, 1.0, 0.0])
-        T = level_grasp(T_world_obj @ down_grasp_in_body(centre, closing))
-        return nearest_symmetric(T, state.T_world("gripper"))
+        return top_down_grasp(state, self.spec)
 
     def oracle_place(self, state: TaskState, T_world_tcp: FloatArray, T_tcp_object: FloatArray) -> FloatArray:
         c = state.pos(self.fixture)
         if self.fixture == "bowl":
             return drop_above(c + np.array([0.0, 0.0, BOWL_HEIGHT_M + 0.03]), T_world_tcp, T_tcp_object)
         return drop_above(c + np.array([0.0, 0.0, PLATE_THICK_M + 0.015]), T_world_tcp, T_tcp_object)
+
+
+def top_down_grasp(state: TaskState, spec: ObjectSpec) -> FloatArray:
+    """Privileged: top-down at the grasp region's centre (or the object's middle), closing across its
+    narrower side, the pads 3 mm above the table."""
+    ext = np.asarray(spec.extents_m)
+    centre = np.array([0.0, 0.0, ext[2] / 2])
+    if spec.grasp_region is not None:
+        centre = np.asarray(spec.grasp_region[0], float)
+    T_world_obj = state.T_world(body_name(spec))
+    centre[2] = max(centre[2], 0.022 - T_world_obj[2, 3])
+    closing = np.array([1.0, 0.0, 0.0]) if ext[0] < ext[1] else np.array([0.0, 1.0, 0.0])
+    T = level_grasp(T_world_obj @ down_grasp_in_body(centre, closing))
+    return nearest_symmetric(T, state.T_world("gripper"))
 
 
 def tasks_for(spec: ObjectSpec) -> list[type[Task]]:
