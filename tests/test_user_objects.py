@@ -234,3 +234,16 @@ def test_a_category_network_trains_on_two_instances_and_loads_for_a_third_with_i
         train(tasks, tmp_path / "x.pt", cfg, data_root=roots)
     store.remove_object("brick")
     store.remove_object("shape3")
+
+
+def test_coacd_splits_a_concave_mesh_into_convex_parts_that_cover_it(tmp_path, monkeypatch):
+    from dualmanip.objects.prepare import convex_parts, load_mesh, rest_mesh
+
+    opts = PrepareOptions(scale=0.015, up="stable")
+    mesh = rest_mesh(load_mesh(DATA / "random_urdfs" / "009" / "009.obj"), opts)
+    parts = convex_parts(mesh, opts)
+    assert len(parts) >= 1 and all(p.is_convex and p.is_watertight for p in parts)
+    lo = np.min([p.bounds[0] for p in parts], axis=0)
+    hi = np.max([p.bounds[1] for p in parts], axis=0)
+    np.testing.assert_allclose(lo, mesh.bounds[0], atol=3e-3)  # together they span the object, within 3 mm
+    np.testing.assert_allclose(hi, mesh.bounds[1], atol=3e-3)
