@@ -247,3 +247,13 @@ def test_coacd_splits_a_concave_mesh_into_convex_parts_that_cover_it(tmp_path, m
     hi = np.max([p.bounds[1] for p in parts], axis=0)
     np.testing.assert_allclose(lo, mesh.bounds[0], atol=3e-3)  # together they span the object, within 3 mm
     np.testing.assert_allclose(hi, mesh.bounds[1], atol=3e-3)
+
+
+def test_a_near_symmetric_bar_is_flagged_and_the_duck_is_not(tmp_path, monkeypatch):
+    """shape009 (a bar the category network matched end for end) matches itself turned half a turn."""
+    from dualmanip.objects.prepare import SELF_MATCH_WARN_M, load_mesh, rest_mesh, self_match_m
+
+    bar = rest_mesh(load_mesh(DATA / "random_urdfs" / "009" / "009.obj"), PrepareOptions(scale=0.015, up="stable"))
+    duck = rest_mesh(load_mesh(DUCK), FAST)
+    assert min(self_match_m(bar)) < SELF_MATCH_WARN_M
+    assert min(self_match_m(duck)) > SELF_MATCH_WARN_M

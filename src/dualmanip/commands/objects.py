@@ -65,6 +65,17 @@ def add(
         f"tasks: place-{spec.name}-in-bowl, place-{spec.name}-on-plate; "
         f"next: dualmanip train --object {spec.name}"
     )
+    from dualmanip.objects.prepare import SELF_MATCH_WARN_M
+
+    alike = [a for a, d in zip("xyz", spec.self_match_m, strict=True) if d < SELF_MATCH_WARN_M]
+    if alike:
+        console.print(
+            f"[yellow]note:[/] {spec.name} matches itself turned half a turn about its {', '.join(alike)} "
+            f"{'axis' if len(alike) == 1 else 'axes'} "
+            f"(within {1e3 * min(spec.self_match_m):.1f} mm): depth alone cannot tell its ends apart, and the "
+            "confidence check cannot refuse a match made end for end; give it its own network, or grasp it "
+            "where either end will do"
+        )
 
 
 @object_app.command("list")

@@ -124,6 +124,28 @@ def convex_parts(m: trimesh.Trimesh, opts: PrepareOptions) -> list[trimesh.Trime
     return hulls or [m.convex_hull]
 
 
+SELF_MATCH_WARN_M = 0.002
+
+
+def self_match_m(m: trimesh.Trimesh) -> tuple[float, float, float]:
+    """How closely the object matches itself turned half a turn about each rest axis through its centre:
+    the median distance (m) from the turned surface to the surface. Below a few millimetres no depth-only
+    check can tell its ends apart (a correspondence matched end for end fits as well as the right one)."""
+    import trimesh
+    from pykdtree.kdtree import KDTree
+
+    pts = np.asarray(trimesh.sample.sample_surface(m, 4000, seed=0)[0])
+    q = pts - pts.mean(axis=0)
+    tree = KDTree(np.ascontiguousarray(q))
+    out = []
+    for ax in range(3):
+        flip = -np.ones(3)
+        flip[ax] = 1.0
+        d, _ = tree.query(np.ascontiguousarray(q * flip), k=1)
+        out.append(float(np.median(d)))
+    return (out[0], out[1], out[2])
+
+
 def inertia_of(hulls: list[trimesh.Trimesh], mass_kg: float) -> tuple[float, ...]:
     """Centre of mass (3) and the inertia at it (ixx iyy izz ixy ixz iyz) of the parts at one density."""
     import trimesh
@@ -200,6 +222,7 @@ def add_object(
         grasp_region=opts.grasp_region,
         description=opts.description or f"a {name.replace('_', ' ')}",
         inertia=inertia_of(hulls, opts.mass_kg),
+        self_match_m=self_match_m(m),
     )
     tmp = folder.with_name(f".{name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)

@@ -60,6 +60,8 @@ class ObjectSpec:
     description: str = ""
     aliases: tuple[str, ...] = field(default_factory=tuple)
     inertia: tuple[float, ...] = ()  # com (3) and full inertia (ixx iyy izz ixy ixz iyz) at the com, kg m^2
+    # Median distance (m) of the surface turned half a turn about the rest x, y, z axes to itself (prepare.py)
+    self_match_m: tuple[float, ...] = ()
 
     @property
     def folder(self) -> Path:
@@ -87,6 +89,7 @@ class ObjectSpec:
             d["rgba"] = tuple(d["rgba"])
             d["aliases"] = tuple(d.get("aliases", ()))
             d["inertia"] = tuple(d.get("inertia", ()))
+            d["self_match_m"] = tuple(d.get("self_match_m", ()))
             if d.get("grasp_region") is not None:
                 d["grasp_region"] = (tuple(d["grasp_region"][0]), tuple(d["grasp_region"][1]))
             return cls(**d)
