@@ -83,8 +83,7 @@ def register(app: typer.Typer) -> None:
         objs = [object_of_task(t) for t in tasks]
         obj = category or objs[0]
         path = out or store.checkpoint_path(f"category_{category}" if category else obj)
-        user = {o.display: o for o in store.list_objects()}
-        roots = [data_root or store.data_root(user.get(o)) for o in objs]
+        roots = [data_root or store.data_root(store.user_object(o)) for o in objs]
         cfg = TrainConfig(
             steps=steps, seed=seed, dataset=DatasetConfig(frames=frames, seed=seed), net=NetConfig(normals=normals)
         )
@@ -113,7 +112,7 @@ def register(app: typer.Typer) -> None:
         console.print(
             f"wrote {path} (step {ck.step}; canonical error {ck.metrics.get('canon_err_mm', float('nan')):.1f} mm on the last batch)"
         )
-        if category is None and obj not in user and out is None:
+        if category is None and not store.is_user_object(obj) and out is None:
             console.print(f"a built-in object runs on its shipped network; pass --checkpoint {path} to use this one")
 
     @app.command("corr-eval", context_settings=OVERRIDES)

@@ -145,11 +145,11 @@ def load_checkpoint(path: Path, *, expect_object: str | None = None) -> Checkpoi
 def instance_template(obj: str, path: Path) -> Template:
     """The template of a user object from its own mesh (its scan), for a category network (``path``)."""
     from dualmanip.geometric.template import template_from_mesh
-    from dualmanip.objects.store import list_objects
+    from dualmanip.objects.store import user_object
 
-    for spec in list_objects():
-        if spec.display == obj:
-            return template_from_mesh(spec.folder / "visual.obj", name=obj)
+    spec = user_object(obj)
+    if spec is not None:
+        return template_from_mesh(spec.folder / "visual.obj", name=obj)
     raise CheckpointError(
         f"{path} is a category network: {obj!r} needs its own mesh for a template (dualmanip object add)"
     )

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dualmanip.errors import ConfigError, InvalidInputError
+from dualmanip.errors import InvalidInputError
 from dualmanip.types import FloatArray
 
 
@@ -69,14 +69,9 @@ def template_from_mesh(path: Path, n: int = 1024, *, name: str | None = None, sc
     """From any mesh file trimesh reads (OBJ, PLY, STL, GLB …), in the file's units times ``scale``."""
     import trimesh
 
-    if not path.exists():
-        raise ConfigError(f"template mesh {path} does not exist")
-    try:
-        mesh = trimesh.load(path, force="mesh")
-    except Exception as exc:  # trimesh raises many types for corrupt files
-        raise ConfigError(f"could not read template mesh {path}: {exc}") from exc
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ConfigError(f"{path} holds no triangles to sample a template from")
+    from dualmanip.objects.prepare import load_mesh
+
+    mesh = load_mesh(path)  # a missing, corrupt or empty file is a ConfigError that says which
     mesh.apply_scale(scale)
     pts, faces = trimesh.sample.sample_surface(mesh, 20 * n, seed=0)
     normals = mesh.face_normals[faces]

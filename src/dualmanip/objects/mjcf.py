@@ -8,6 +8,7 @@ files travel in memory (:attr:`SceneExtras.files`), named after the object so tw
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 from dualmanip.objects.store import ObjectSpec
 from dualmanip.sim.tasks.common import pos_attr, quat_attr
@@ -27,21 +28,29 @@ def body_name(spec: ObjectSpec) -> str:
     return f"obj_{spec.name}"
 
 
+@lru_cache(maxsize=16)
+def _files(spec: ObjectSpec) -> tuple[tuple[str, bytes], ...]:
+    """The object's mesh and texture files under their MJCF names, read once per prepared mesh (a scene is
+    built at every reset; ``spec`` carries the mesh's digest, so a re-added object is read afresh)."""
+    names = [
+        "visual.obj",
+        *(["texture.png"] if spec.textured else []),
+        *(f"hull_{k:03d}.stl" for k in range(spec.hulls)),
+    ]
+    return tuple((f"{spec.name}_{f}", (spec.folder / f).read_bytes()) for f in names)
+
+
 def object_xml(spec: ObjectSpec, T_world: FloatArray) -> ObjectXml:
     n, b = spec.name, body_name(spec)
-    files: list[tuple[str, bytes]] = [(f"{n}_visual.obj", (spec.folder / "visual.obj").read_bytes())]
     assets = [f'<mesh name="{n}_visual" file="{n}_visual.obj" inertia="shell"/>']
     if spec.textured:
-        files.append((f"{n}_texture.png", (spec.folder / "texture.png").read_bytes()))
         assets.append(f'<texture name="{n}_tex" type="2d" file="{n}_texture.png"/>')
         assets.append(f'<material name="{n}_mat" texture="{n}_tex"/>')
     else:
         assets.append(f'<material name="{n}_mat" rgba="{" ".join(f"{c:.4g}" for c in spec.rgba)}"/>')
     hull_geoms = []
     for k in range(spec.hulls):
-        fname = f"{n}_hull_{k:03d}.stl"
-        files.append((fname, (spec.folder / f"hull_{k:03d}.stl").read_bytes()))
-        assets.append(f'<mesh name="{n}_hull{k}" file="{fname}"/>')
+        assets.append(f'<mesh name="{n}_hull{k}" file="{n}_hull_{k:03d}.stl"/>')
         hull_geoms.append(
             f'<geom name="{b}_hull{k}" type="mesh" mesh="{n}_hull{k}" group="{COLLISION_GROUP}" '
             f'friction="{spec.friction:g} 0.01 0.001" rgba="0.5 0.5 0.5 0"/>'
@@ -59,4 +68,4 @@ def object_xml(spec: ObjectSpec, T_world: FloatArray) -> ObjectXml:
             contype="0" conaffinity="0"/>
       {"".join(hull_geoms)}
     </body>"""
-    return ObjectXml("".join(assets), body, tuple(files))
+    return ObjectXml("".join(assets), body, _files(spec))

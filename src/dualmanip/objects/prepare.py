@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from dualmanip.errors import ConfigError
-from dualmanip.objects.store import ObjectSpec, check_name, objects_dir
+from dualmanip.objects.store import ObjectSpec, check_name, objects_dir, remove_object
 
 if TYPE_CHECKING:
     import trimesh
@@ -234,8 +234,6 @@ def add_object(
         h.export(tmp / f"hull_{k:03d}.stl")
     (tmp / "object.json").write_text(spec.to_json())
     if folder.exists():
-        from dualmanip.objects.store import remove_object
-
         remove_object(name)  # its old checkpoint and data describe the old mesh
     tmp.replace(folder)
     return spec

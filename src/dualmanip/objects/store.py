@@ -128,8 +128,13 @@ def load_object(name: str) -> ObjectSpec:
     return ObjectSpec.from_json(f.read_text(), f)
 
 
+def user_object(display_name: str) -> ObjectSpec | None:
+    """The stored object a catalogue name ("rubber duck") belongs to, if any."""
+    return next((o for o in list_objects() if o.display == display_name), None)
+
+
 def is_user_object(display_name: str) -> bool:
-    return any(o.display == display_name for o in list_objects())
+    return user_object(display_name) is not None
 
 
 def checkpoint_path(name: str) -> Path:

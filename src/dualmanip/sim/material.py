@@ -117,19 +117,26 @@ class MaterialMap:
         self._lut[self.geom_ids] = True
         # The surface the cameras see: geom groups 0-2 (a mesh object's contact hulls are group 3).
         self.surface_geoms = np.array([g for g in self.geom_ids if model.geom_group[g] <= 2], int)
-        self._meshes = {
-            int(g): _MeshSurface(model, int(g)) for g in self.surface_geoms if model.geom_type[g] == _G.mjGEOM_MESH
-        }
+        self._meshes: dict[int, _MeshSurface] = {}  # built on first use: most maps only carry points
+
+    def _mesh(self, g: int) -> _MeshSurface | None:
+        if self.model.geom_type[g] != _G.mjGEOM_MESH:
+            return None
+        if g not in self._meshes:
+            self._meshes[g] = _MeshSurface(self.model, g)
+        return self._meshes[g]
 
     def _geom_sdf(self, g: int, local: FloatArray) -> FloatArray:
-        if g in self._meshes:
-            return self._meshes[g].sdf(local)
+        mesh = self._mesh(g)
+        if mesh is not None:
+            return mesh.sdf(local)
         return geom_sdf(int(self.model.geom_type[g]), self.model.geom_size[g], local)
 
     def _sample_geom(self, g: int, n: int, rng: np.random.Generator) -> tuple[FloatArray, float, FloatArray]:
         """Samples on geom ``g`` (its frame), its area, and the samples' normals (NaN: take the SDF's)."""
-        if g in self._meshes:
-            return self._meshes[g].sample(n, rng)
+        mesh = self._mesh(g)
+        if mesh is not None:
+            return mesh.sample(n, rng)
         p, a = _sample_geom_surface(int(self.model.geom_type[g]), self.model.geom_size[g], n, rng)
         return p, a, np.full_like(p, np.nan)
 
