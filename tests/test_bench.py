@@ -6,15 +6,15 @@ import sqlite3
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from dualmanip.bench.executor import run_local, run_ray, run_spec
 from dualmanip.bench.grid import DYNAMIC_METHODS, STATIC_METHODS, EpisodeSpec, episodes, paper_cells
 from dualmanip.bench.store import EpisodeRow, ResultStore, StoreError
-from dualmanip.bench.tables import table_i, table_ii, table_iii
+from dualmanip.bench.tables import first_after_change, skipped_frames, table_i, table_ii, table_iii, wilson_interval
 from dualmanip.errors import ConfigError, UnknownNameError
 from dualmanip.methods.registry import METHODS
 
@@ -118,10 +118,47 @@ def test_tables_count_successes_and_pool_the_means():
     assert block[col["ReKep"]] == "1/3" and mean[col["DualManip (Ours)"]] == "83.3%"  # 5 of 6
     assert col["DualManip (Ours)"] in t1.bold[2] and "**3/3**" in t1.markdown()
     assert "1/1" in table_ii(rows, cats["general"]).csv()
+    assert t1.rows[4][0:2] == ["", "*95 % CI*"] and t1.rows[4][col["DualManip (Ours)"]] == "[44, 97]"
     t3 = table_iii(rows)
     j = t3.header.index("DualManip")
-    assert t3.rows[0][j] == "200.0 ms" and t3.rows[3][j] == "2" and t3.rows[0][t3.header.index("ReKep")] == "50.0 ms"
-    assert np.isfinite(float(t3.rows[0][j].split()[0]))
+    assert t3.rows[2][j] == "200.0 ms" and t3.rows[4][j] == "2" and t3.rows[2][t3.header.index("ReKep")] == "50.0 ms"
+    assert t3.rows[0][j] == "—" and t3.rows[1][j] == "0"  # these rows record no change, so no first update
+
+
+def test_wilson_interval_matches_the_closed_form_and_stays_in_bounds():
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    lo, hi = wilson_interval(5, 6)
+    assert abs(lo - 0.4365) < 1e-3 and abs(hi - 0.9699) < 1e-3  # 5/6 at 95 %
+    for n in (1, 7, 15, 45):
+        for k in range(n + 1):
+            lo, hi = wilson_interval(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0
+
+
+def test_table_iii_takes_the_first_update_after_the_change_and_counts_skipped_frames():
+    adapt = [  # frames at 10 Hz; the worker took 0.1, 0.2, 0.5 (busy through 0.3 and 0.4), then 0.6
+        {"frame_s": 0.1, "start_s": 0.1, "ready_s": 0.15, "latency_s": 0.05, "outcome": "approved"},
+        {"frame_s": 0.2, "start_s": 0.2, "ready_s": 0.45, "latency_s": 0.25, "outcome": "approved"},
+        {"frame_s": 0.5, "start_s": 0.5, "ready_s": 0.58, "latency_s": 0.08, "outcome": "approved"},
+        {"frame_s": 0.6, "start_s": 0.6, "ready_s": 0.62, "latency_s": 0.02, "outcome": "approved"},
+    ]
+    row = replace(
+        _row("block-placement", "single-change", "dualmanip", 0, True, [0.05, 0.25, 0.08, 0.02]),
+        adaptations=adapt,
+        timeline={"change_started_s": 0.3},
+        config={"env": {"rates": {"camera_hz": 10.0}}},
+    )
+    assert first_after_change(row) == 0.08
+    assert skipped_frames(row) == (2, 4)
+    t3 = table_iii([row])
+    j = t3.header.index("DualManip")
+    assert t3.rows[0][j] == "80.0 ms" and t3.rows[1][j] == "1" and t3.rows[5][j] == "33%"
+
+
+def test_a_log_gets_plain_progress_lines_with_an_eta():
+    from dualmanip.commands.bench import _progress_line
+
+    assert _progress_line(5, 20, 60.0) == "  5/20 episodes, 1.0 min, ETA 3.0 min"
 
 
 def _bench(out: Path, *extra: str) -> subprocess.Popen:

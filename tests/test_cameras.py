@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+import threading
+
 import mujoco
 import numpy as np
 import pytest
@@ -10,6 +13,7 @@ from dualmanip.errors import DualManipError, InvalidInputError, UnknownNameError
 from dualmanip.geometry import invert_T
 from dualmanip.pointcloud import backproject, fuse
 from dualmanip.sim.cameras import CameraRig, camera_pose, intrinsics_from_fovy
+from dualmanip.sim.deferred import DeferredFrame, carries_ids, without_segmentation
 from dualmanip.sim.depth_noise import StereoDepthNoise
 from dualmanip.sim.world import SceneExtras, build_world_xml, home_qpos_prefix
 from dualmanip.types import CameraFrame
@@ -275,3 +279,65 @@ def test_depth_read_from_the_segmentation_pass_equals_a_depth_pass(rig, scene, c
     assert (seg == seg_pass).all()
     assert (seg[..., 0] >= 0).any() and (depth > 0).all()
     np.testing.assert_array_equal(depth, depth_pass)
+
+
+def test_a_deferred_frame_draws_the_eager_frame_of_its_own_time_and_only_what_is_read(scene):
+    model, data = scene
+    moved = mujoco.MjData(model)
+    moved.qpos[:] = data.qpos
+    mujoco.mj_forward(model, moved)
+    noise = StereoDepthNoise()
+    with CameraRig(model, cameras=("fixed", "wrist")) as rig:
+        eager = rig.render(moved, "wrist", noise=noise, rng=np.random.default_rng(5))
+        deferred = rig.capture(moved, "wrist", copy.copy(moved), noise=noise, rng=np.random.default_rng(5))
+        moved.qpos[0] += 0.4  # the arm (and the wrist camera) move on before anyone reads the frame
+        mujoco.mj_forward(model, moved)
+        later = rig.render(moved, "wrist")
+        assert not np.array_equal(later.rgb, eager.rgb)
+        stripped = without_segmentation(deferred)
+        assert isinstance(stripped, DeferredFrame) and stripped.segmentation is None
+        assert carries_ids(deferred) and not carries_ids(stripped)
+        assert deferred.drawn == (False, False)  # stripping and asking drew nothing
+        np.testing.assert_array_equal(stripped.depth_m, eager.depth_m)  # the noise drawn at capture
+        assert deferred.drawn == (False, True)
+        np.testing.assert_array_equal(deferred.segmentation, eager.segmentation)
+        np.testing.assert_array_equal(deferred.rgb, eager.rgb)
+        assert deferred.drawn == (True, True)
+        copied = copy.copy(stripped)
+        assert "_capture" not in copied.__dict__ and copied.segmentation is None
+        np.testing.assert_array_equal(copied.rgb, eager.rgb)
+
+
+def test_noise_drawn_ahead_is_the_noise_drawn_in_place():
+    depth = np.full((24, 32), 0.8, np.float32)
+    depth[5:15, 8:20] = 0.5
+    noise = StereoDepthNoise()
+    a = noise.apply(depth, 40.0, np.random.default_rng(2))
+    draws = noise.draw(depth.shape, np.random.default_rng(2))
+    np.testing.assert_array_equal(noise.apply(depth, 40.0, draws=draws), a)
+    with pytest.raises(InvalidInputError, match="shape"):
+        noise.apply(depth[:10], 40.0, draws=draws)
+    with pytest.raises(InvalidInputError, match="rng"):
+        noise.apply(depth, 40.0)
+
+
+def test_a_deferred_frame_refuses_other_threads_and_closed_rigs(scene):
+    model, data = scene
+    rig = CameraRig(model, width_px=64, height_px=48, cameras=("fixed",))
+    frame = rig.capture(data, "fixed", copy.copy(data))
+    errors: list[BaseException] = []
+
+    def read() -> None:
+        try:
+            _ = frame.depth_m
+        except BaseException as exc:
+            errors.append(exc)
+
+    worker = threading.Thread(target=read)
+    worker.start()
+    worker.join()
+    assert len(errors) == 1 and isinstance(errors[0], DualManipError) and "thread" in str(errors[0])
+    closed = rig.capture(data, "fixed", copy.copy(data))
+    rig.close()
+    with pytest.raises(DualManipError, match="closed"):
+        _ = closed.rgb

@@ -12,6 +12,7 @@ from dualmanip.robot.pick import PickPrimitive
 from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.episode import run_episode
 from dualmanip.runtime.method import LatencyPolicy
+from dualmanip.sim.cell import SimCell
 from dualmanip.sim.env import EnvConfig, TaskEnv
 
 # Short and cheap: 2 s of simulated time, camera frames at 4 Hz, 0.5 s model calls (both profiles).
@@ -109,3 +110,19 @@ def test_a_plan_that_arrives_after_many_frames_runs_on(name):
     env = TaskEnv("block-placement", "static", EnvConfig(rates=Rates(camera_hz=10.0), max_episode_s=3.0))
     result = run_episode(env, get_method(name), 0, latency=slow, settle_s=0.0)
     assert not result.reason.startswith("crashed"), result.reason
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_deferred_frames_leave_every_method_s_episode_unchanged(name):
+    """Frames drawn only when read (the sequenced default) give the same episode, field by field, as
+    drawing every frame; on the snake, whose DualManip read-out fits colours."""
+    env_cfg = EnvConfig(rates=Rates(camera_hz=10.0), max_episode_s=2.0)
+    results = []
+    for defer in (False, True):
+        env = TaskEnv("snake-placement", "continuous", env_cfg)
+        cell = SimCell(env, defer_frames=defer)
+        r = run_episode(cell, get_method(name), 1, latency=FAST_LATENCY, settle_s=0.2).to_dict()
+        r.pop("wall_time_s")
+        results.append(r)
+        env.close()
+    assert results[0] == results[1]

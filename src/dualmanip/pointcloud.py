@@ -29,11 +29,14 @@ def _ray_grid(intrinsics: CameraIntrinsics) -> FloatArray:
     return grid
 
 
-def backproject(frame: CameraFrame, mask: NDArray[np.bool_] | None = None, *, stride: int = 1) -> PointCloud:
+def backproject(
+    frame: CameraFrame, mask: NDArray[np.bool_] | None = None, *, stride: int = 1, colour: bool = True
+) -> PointCloud:
     """World-frame points of the frame's valid depth pixels (depth > 0 and finite).
 
     ``mask``: optional (H, W) boolean selection. ``stride``: keep every ``stride``-th row and column.
-    Colours and (on the simulator's own frames) geom ids come from the same pixels.
+    Colours (``colour=False``: none, and a deferred colour pass is not drawn) and (on the simulator's own
+    frames) geom ids come from the same pixels.
     """
     require_finite("T_world_cam", frame.T_world_cam)
     if stride < 1:
@@ -53,7 +56,8 @@ def backproject(frame: CameraFrame, mask: NDArray[np.bool_] | None = None, *, st
         valid &= mask[sl]
     points_cam = _ray_grid(frame.intrinsics)[sl][valid] * z[valid, None].astype(np.float64)
     R, t = frame.T_world_cam[:3, :3], frame.T_world_cam[:3, 3]
-    colors = frame.rgb[sl][valid] if frame.rgb is not None else None
+    rgb = frame.rgb if colour else None
+    colors = rgb[sl][valid] if rgb is not None else None
     ids = frame.segmentation[sl][valid] if frame.segmentation is not None else None
     return PointCloud(points_cam @ R.T + t, colors, ids)
 

@@ -1,15 +1,19 @@
 """The paper's Tables I–III from the stored episodes, as Markdown and CSV in the paper's layout.
 
 Entries are successes/trials (``11/15``); *Mean* rows are the category's (or setting's) pooled success
-rate in percent; the best entry of each row is bold in Markdown. Table III is the mean adaptation latency
-under a single change (every adaptation of every stored single-change episode, pooled), with the median,
-p95 and the number of adaptations beside it. Cells with no stored episode read ``—``.
+rate in percent, with its 95 % Wilson score interval in the row below; the best entry of each row is bold
+in Markdown. Table III is the adaptation latency under a single change as the paper defines it (the mean
+over independent updates: in each single-change episode, the first adaptation made on a frame taken after
+the change began), and below it the in-loop distribution of every adaptation of those episodes (median,
+p95, count) and the share of camera frames the tracking worker skipped because it was still busy. Cells
+with no stored episode read ``—``.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import math
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -71,6 +75,25 @@ def _counts(rows: Sequence[EpisodeRow]) -> dict[tuple[str, str, str], tuple[int,
     return {k: (v[0], v[1]) for k, v in c.items()}
 
 
+def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (default 95 %); (0, 1) with no trials."""
+    if trials <= 0:
+        return 0.0, 1.0
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z / (1 + z * z / trials) * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials))
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)  # exact at the ends, not rounded inside
+    hi = 1.0 if successes == trials else min(1.0, centre + half)
+    return lo, hi
+
+
+def _interval_text(successes: int, trials: int) -> str:
+    if trials <= 0:
+        return "—"
+    lo, hi = wilson_interval(successes, trials)
+    return f"[{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
 def _success_block(
     counts: dict[tuple[str, str, str], tuple[int, int]],
     group: str,
@@ -95,6 +118,8 @@ def _success_block(
     best = max(rates)
     rows.append(["", "*Mean*"] + [f"{100 * r:.1f}%" if r >= 0 else "—" for r in rates])
     bold.append({2 + j for j, r in enumerate(rates) if r == best and r > 0})
+    rows.append(["", "*95 % CI*"] + [_interval_text(k, n) for k, n in totals.values()])
+    bold.append(set())
     return rows, bold
 
 
@@ -124,6 +149,7 @@ LATENCY_METHODS = ("rekep", "omnimanip", "clea", "clea-qwen", "dualmanip")
 
 
 def latencies(rows: Sequence[EpisodeRow], setting: str = "single-change") -> dict[str, np.ndarray]:
+    """Every adaptation latency (s) of every episode of ``setting``, pooled per method."""
     out: dict[str, list[float]] = defaultdict(list)
     for r in rows:
         if r.setting == setting:
@@ -131,31 +157,68 @@ def latencies(rows: Sequence[EpisodeRow], setting: str = "single-change") -> dic
     return {m: np.asarray(v, float) for m, v in out.items()}
 
 
+def first_after_change(row: EpisodeRow) -> float | None:
+    """The latency (s) of the episode's first adaptation on a frame taken once the change had begun: one
+    independent update per episode, the paper's Table III measure. None without a change or such an update."""
+    start = row.timeline.get("change_started_s")
+    if start is None:
+        return None
+    for a in row.adaptations:
+        frame_s, latency_s = a.get("frame_s"), a.get("latency_s")
+        if isinstance(frame_s, int | float) and isinstance(latency_s, int | float) and frame_s >= start - 1e-9:
+            return float(latency_s)
+    return None
+
+
+def skipped_frames(row: EpisodeRow) -> tuple[int, int]:
+    """(frames skipped, frames taken while tracking): of the camera frames from the worker's first job's
+    frame to its last one's, those no job took (the worker was still busy when they came, and a newer frame
+    replaced them)."""
+    frames = sorted({round(float(t), 6) for a in row.adaptations if isinstance(t := a.get("frame_s"), int | float)})
+    if len(frames) < 2:
+        return 0, len(frames)
+    env = row.config.get("env")
+    rates = env.get("rates") if isinstance(env, dict) else None
+    hz = float(rates.get("camera_hz", 10.0)) if isinstance(rates, dict) else 10.0
+    arrived = math.floor(frames[-1] * hz + 1e-6) - math.ceil(frames[0] * hz - 1e-6) + 1
+    return max(0, arrived - len(frames)), len(frames)
+
+
 def _fmt_s(x: float) -> str:
     return f"{x * 1e3:.1f} ms" if x < 1.0 else f"{x:.3f} s"
 
 
 def table_iii(rows: Sequence[EpisodeRow]) -> Table:
-    lat = latencies(rows)
+    single = [r for r in rows if r.setting == "single-change"]
+    lat = latencies(single)
     header = ["Method", *(LABEL[m].replace(" (Ours)", "") for m in LATENCY_METHODS)]
-    stats: list[list[str]] = [["Latency (mean)"], ["median"], ["p95"], ["adaptations"]]
+    stats: list[list[str]] = [
+        ["Latency (mean of first updates after the change)"],
+        ["updates (episodes)"],
+        ["in loop: median"],
+        ["in loop: p95"],
+        ["in loop: adaptations"],
+        ["frames skipped, worker busy"],
+    ]
+    means = []
     for m in LATENCY_METHODS:
+        mine = [r for r in single if r.method == m]
+        firsts = [x for x in (first_after_change(r) for r in mine) if x is not None]
+        means.append(float(np.mean(firsts)) if firsts else np.inf)
+        stats[0].append(_fmt_s(means[-1]) if firsts else "—")
+        stats[1].append(str(len(firsts)))
         v = lat.get(m, np.zeros(0))
-        if len(v):
-            stats[0].append(_fmt_s(float(v.mean())))
-            stats[1].append(_fmt_s(float(np.median(v))))
-            stats[2].append(_fmt_s(float(np.percentile(v, 95))))
-        else:
-            stats[0] += ["—"]
-            stats[1] += ["—"]
-            stats[2] += ["—"]
-        stats[3].append(str(len(v)))
-    means = [float(lat[m].mean()) if len(lat.get(m, ())) else np.inf for m in LATENCY_METHODS]
+        stats[2].append(_fmt_s(float(np.median(v))) if len(v) else "—")
+        stats[3].append(_fmt_s(float(np.percentile(v, 95))) if len(v) else "—")
+        stats[4].append(str(len(v)))
+        skipped = [skipped_frames(r) for r in mine]
+        n_skip, n_taken = sum(s for s, _ in skipped), sum(t for _, t in skipped)
+        stats[5].append(f"{100 * n_skip / (n_skip + n_taken):.0f}%" if n_skip + n_taken else "—")
     best = {1 + int(np.argmin(means))} if np.isfinite(min(means)) else set()
     return Table(
         "Table III — adaptation latency under a single change (this machine; CLEA: the declared model latency)",
         header,
         stats,
-        [best, set(), set(), set()],
+        [best, *(set() for _ in stats[1:])],
         left_columns=1,
     )

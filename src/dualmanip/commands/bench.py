@@ -161,7 +161,8 @@ def register(app: typer.Typer) -> None:
                 TimeRemainingColumn(),
                 TextColumn("{task.fields[last]}"),
             )
-            t0, n_ok = time.perf_counter(), 0
+            t0, n_ok, n_run = time.perf_counter(), 0, 0
+            every = max(1, len(pending) // 20)  # a log (no terminal) gets a line every 5 %
             try:
                 with Progress(*cols, console=console) as prog:
                     bar = prog.add_task("episodes", total=len(pending), last="")
@@ -170,6 +171,9 @@ def register(app: typer.Typer) -> None:
                         n_ok += row.success
                         mark = "crashed" if row.crashed else ("ok" if row.success else "fail")
                         prog.update(bar, advance=1, last=f"{row.method} {row.task} {row.setting} s{row.seed}: {mark}")
+                        n_run += 1
+                        if not console.is_terminal and (n_run % every == 0 or n_run == len(pending)):
+                            console.print(_progress_line(n_run, len(pending), time.perf_counter() - t0))
             except KeyboardInterrupt:
                 n_stored = len(db.keys() & wanted)
                 console.print(f"interrupted: {n_stored}/{len(specs)} episodes stored in {store}; rerun to resume")
@@ -178,6 +182,12 @@ def register(app: typer.Typer) -> None:
         rows = [r for r in db.rows() if r.key in wanted]
         db.close()
         _write_report(rows, out, quick)
+
+
+def _progress_line(done: int, total: int, elapsed_s: float) -> str:
+    """One plain progress line, for a log: episodes done, wall time so far, and the time left at this pace."""
+    left_s = elapsed_s / done * (total - done)
+    return f"  {done}/{total} episodes, {elapsed_s / 60:.1f} min, ETA {left_s / 60:.1f} min"
 
 
 def _write_report(rows: list[EpisodeRow], out: Path, quick: bool) -> None:

@@ -64,6 +64,11 @@ class Adapter:
     #: update counts). False: it records its own adaptations (CLEA's model calls; open loop has none).
     tracks_geometry: ClassVar[bool] = True
 
+    @property
+    def reads_colour(self) -> bool:
+        """Whether the object views this adapter is given need their points' colours."""
+        return False
+
     loop: InteractionMethod
 
     @property

@@ -51,6 +51,12 @@ class DualManipAdapter(Adapter):
             load_checkpoint(default_path(entry.name), expect_object=entry.name), self.config.tracker, kind=entry.kind
         )
 
+    @property
+    def reads_colour(self) -> bool:
+        """The "deform" read-out fits colours; before the plan names the object, any read-out may."""
+        path = getattr(self, "path", None)
+        return True if path is None else bool(path.engine.colour)
+
     def begin(self, result: SemanticResult, obs: Observation) -> None:
         snap = result.snapshot
         self.path.reset()

@@ -69,7 +69,7 @@ class HoldMonitor:
         frame_s = max((f.time_s for f in obs.frames.values()), default=-np.inf)
         if frame_s > self._last_frame_s:
             self._last_frame_s = frame_s
-            pts = object_view(obs.frames, self.segmenter, self.prompt, None).points_m
+            pts = object_view(obs.frames, self.segmenter, self.prompt, None, colour=False).points_m
             tcp = obs.proprio.T_world_tcp[:3, 3]
             away = len(pts) >= c.seen_points and float(np.min(np.linalg.norm(pts - tcp, axis=1))) > c.away_m
             self._away = self._away + 1 if away else 0

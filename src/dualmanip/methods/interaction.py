@@ -179,7 +179,10 @@ class InteractionMethod:
         segmented once per observation however often it is asked for, charged to the frame's work."""
         if self._view is None or self._view[0] is not obs:
             with self.meter.work(self.ctx.segmentation_kind):
-                self._view = (obs, object_view(obs.frames, self.ctx.segmenter, self.object_prompt, None))
+                view = object_view(
+                    obs.frames, self.ctx.segmenter, self.object_prompt, None, colour=self.adapter.reads_colour
+                )
+                self._view = (obs, view)
         return self._view[1]
 
     def scene(self, obs: Observation) -> FloatArray:
@@ -213,7 +216,14 @@ class InteractionMethod:
         assert obs.proprio is not None
         rng = np.random.default_rng(self.rng.integers(2**31))
         try:
-            snap = snapshot(obs, self.ctx.segmenter, self.grasp_stage, self.move_stage, self.scene(obs))
+            snap = snapshot(
+                obs,
+                self.ctx.segmenter,
+                self.grasp_stage,
+                self.move_stage,
+                self.scene(obs),
+                colour=self.adapter.reads_colour,
+            )
         except DualManipError as exc:  # a passive object out of view: the semantic path fails, routed as such
             return failed_job(exc)
         self.pending_snapshot = snap

@@ -29,7 +29,12 @@ class ObjectView:
 
 
 def object_view(
-    frames: Mapping[str, CameraFrame], segmenter: object, object_prompt: str, region_prompt: str | None
+    frames: Mapping[str, CameraFrame],
+    segmenter: object,
+    object_prompt: str,
+    region_prompt: str | None,
+    *,
+    colour: bool = True,
 ) -> ObjectView:
     clouds, flags, views = [], [], []
     t = 0.0
@@ -37,7 +42,7 @@ def object_view(
         m = segmenter.segment(f, object_prompt).mask  # type: ignore[attr-defined]
         r = segmenter.segment(f, region_prompt).mask if region_prompt else m  # type: ignore[attr-defined]
         valid = m & (f.depth_m > 0)
-        c = backproject(f, valid)
+        c = backproject(f, valid, colour=colour)
         clouds.append(c)
         flags.append(r[valid])
         views.append(np.broadcast_to(f.T_world_cam[:3, 3], c.points_world_m.shape))
@@ -62,7 +67,7 @@ def scene_cloud(
 ) -> FloatArray:
     """Everything the cameras see above the table top it stands on (``table_z_m``, estimated from depth:
     :func:`table_height`), the robot itself filtered out at its measured joints (``proprio``)."""
-    pts = fuse([backproject(f, f.depth_m > 0, stride=stride) for f in frames.values()]).points_world_m
+    pts = fuse([backproject(f, f.depth_m > 0, stride=stride, colour=False) for f in frames.values()]).points_world_m
     pts = pts[pts[:, 2] > table_z_m + 0.005]
     return pts if proprio is None else pts[~robot.on_robot(pts, proprio)]
 
@@ -71,7 +76,7 @@ def table_height(frames: Mapping[str, CameraFrame], *, bin_m: float = 0.002, win
     """The table top's height (m, world z) from depth: the most populated 2 mm slice of heights within
     ``window_m`` of the world origin's (the robot stands on it) — the table is the largest horizontal
     surface every camera sees. 0.0 when the frames show no depth."""
-    pts = fuse([backproject(f, f.depth_m > 0, stride=4) for f in frames.values()]).points_world_m
+    pts = fuse([backproject(f, f.depth_m > 0, stride=4, colour=False) for f in frames.values()]).points_world_m
     z = pts[np.abs(pts[:, 2]) < window_m, 2]
     if len(z) < 100:
         return 0.0

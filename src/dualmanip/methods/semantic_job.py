@@ -90,10 +90,22 @@ def make_plan(
 
 
 def snapshot(
-    obs: Observation, segmenter: Segmenter, grasp_stage: Stage, move_stage: Stage, scene_m: FloatArray
+    obs: Observation,
+    segmenter: Segmenter,
+    grasp_stage: Stage,
+    move_stage: Stage,
+    scene_m: FloatArray,
+    *,
+    colour: bool = True,
 ) -> Snapshot:
+    """The frame a plan is made on: the object's view (its points' colours when ``colour``), the passive
+    objects grounded, the scene."""
     view = object_view(
-        obs.frames, segmenter, prompt_for(grasp_stage.active, region=False), prompt_for(grasp_stage.active)
+        obs.frames,
+        segmenter,
+        prompt_for(grasp_stage.active, region=False),
+        prompt_for(grasp_stage.active),
+        colour=colour,
     )
     passive = tuple(
         ground(obs.frames, segmenter, prompt_for(ref), description=ref.description) for ref in move_stage.passive

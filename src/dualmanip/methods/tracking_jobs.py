@@ -47,7 +47,11 @@ class TrackingJobs:
             return self.loop.approve(self.loop.planned_proposal(obs), obs)
         with self.loop.meter.work(self.loop.ctx.segmentation_kind):
             latest = object_view(
-                obs.frames, self.loop.ctx.segmenter, self.loop.object_prompt, prompt_for(self.loop.grasp_stage.active)
+                obs.frames,
+                self.loop.ctx.segmenter,
+                self.loop.object_prompt,
+                prompt_for(self.loop.grasp_stage.active),
+                colour=False,
             )
         if len(latest.points_m) < 32:
             latest = result.snapshot.view

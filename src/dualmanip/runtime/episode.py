@@ -75,7 +75,9 @@ def run_episode(
     if not hasattr(cell, "verdict"):  # a TaskEnv: the simulator's cell
         from dualmanip.sim.cell import SimCell
 
-        cell = cast(Cell, SimCell(cast("TaskEnv", cell), backends=backends))
+        # Sequenced work runs in this thread, so a frame's images can wait until something reads them.
+        deferred = latency.model.sequenced
+        cell = cast(Cell, SimCell(cast("TaskEnv", cell), backends=backends, defer_frames=deferred))
     cell = cast(Cell, cell)
     wall0 = time.perf_counter()
     obs = cell.reset(seed)

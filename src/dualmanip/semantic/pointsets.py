@@ -117,7 +117,7 @@ def region_points(
     pts, wts, raw, cams = [], [], [], 0
     for f in seq:
         mask = segmenter.segment(f, prompt).mask
-        cloud = backproject(f, mask, stride=stride)
+        cloud = backproject(f, mask, stride=stride, colour=False)
         if len(cloud) < MIN_POINTS:
             continue
         p = cloud.points_world_m

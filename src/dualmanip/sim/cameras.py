@@ -24,7 +24,8 @@ from dualmanip.cell import CAMERAS
 from dualmanip.errors import DualManipError, InvalidInputError, UnknownNameError
 from dualmanip.geometry import make_T
 from dualmanip.pointcloud import backproject, fuse
-from dualmanip.sim.depth_noise import StereoDepthNoise
+from dualmanip.sim.deferred import Capture, DeferredFrame
+from dualmanip.sim.depth_noise import NoiseDraws, StereoDepthNoise
 from dualmanip.sim.gl import make_renderer
 from dualmanip.types import CameraFrame, CameraIntrinsics, FloatArray
 
@@ -152,32 +153,84 @@ class CameraRig:
         ``time_s`` defaults to ``data.time``. ``noise`` (needs ``rng``) corrupts depth only; the
         segmentation stays exact because it is the oracle's, not the sensor's.
         """
-        if camera not in self._ids:
-            raise UnknownNameError("camera", camera, self.cameras)
-        if noise is not None and rng is None:
-            raise InvalidInputError("depth noise needs an rng (np.random.default_rng(seed)) to be reproducible")
+        self._check(camera, noise, rng)
         renderer = self._open_renderer()
-        cam_id = self._ids[camera]
-        renderer.update_scene(data, camera=cam_id, scene_option=self._option)
+        renderer.update_scene(data, camera=self._ids[camera], scene_option=self._option)
         # One scene, two passes: colour, then ids with the depth buffer of that same pass.
         colour = renderer.render() if rgb else None
-        seg, depth_raw = segmentation_and_depth(renderer, self.model)
-
-        geom_ids = np.where(seg[..., 1] == self._geom_type, seg[..., 0], -1).astype(np.int32)
-        hit = (seg[..., 0] >= 0) & (depth_raw < _FAR_FRACTION * self._far_m)
-        depth = np.where(hit, depth_raw, 0.0).astype(np.float32)
-        intrinsics = self.intrinsics[camera]
-        if noise is not None:
-            depth = noise.apply(depth, intrinsics.fx, rng)  # type: ignore[arg-type]  # checked above
+        draws = noise.draw((renderer.height, renderer.width), rng) if noise is not None else None  # type: ignore[arg-type]
+        depth, geom_ids = self._depth_ids(renderer, camera, noise, draws)
         return CameraFrame(
             camera=camera,
             time_s=float(data.time if time_s is None else time_s),
             rgb=colour,
             depth_m=depth,
             segmentation=geom_ids,
-            intrinsics=intrinsics,
+            intrinsics=self.intrinsics[camera],
             T_world_cam=camera_pose(self.model, data, camera),
         )
+
+    def capture(
+        self,
+        data: mujoco.MjData,
+        camera: str,
+        state: mujoco.MjData,
+        *,
+        time_s: float | None = None,
+        noise: StereoDepthNoise | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> DeferredFrame:
+        """What :meth:`render` returns, as a :class:`~dualmanip.sim.deferred.DeferredFrame` that draws its
+        passes when first read, from ``state``: a copy of ``data`` now (``copy.copy(data)``; one copy
+        serves every camera of an instant). The noise's random draws are taken from ``rng`` now."""
+        self._check(camera, noise, rng)
+        self._open_renderer()
+        h, w = self.intrinsics[camera].height_px, self.intrinsics[camera].width_px
+        draws = noise.draw((h, w), rng) if noise is not None else None  # type: ignore[arg-type]
+        return DeferredFrame.of(
+            Capture(self, camera, state, noise, draws),
+            camera=camera,
+            time_s=float(data.time if time_s is None else time_s),
+            intrinsics=self.intrinsics[camera],
+            T_world_cam=camera_pose(self.model, data, camera),
+        )
+
+    def _check(self, camera: str, noise: StereoDepthNoise | None, rng: np.random.Generator | None) -> None:
+        if camera not in self._ids:
+            raise UnknownNameError("camera", camera, self.cameras)
+        if noise is not None and rng is None:
+            raise InvalidInputError("depth noise needs an rng (np.random.default_rng(seed)) to be reproducible")
+
+    def _depth_ids(
+        self, renderer: mujoco.Renderer, camera: str, noise: StereoDepthNoise | None, draws: NoiseDraws | None
+    ) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
+        """The ids pass of the renderer's current scene: metric depth (noised with ``draws``) and geom ids."""
+        seg, depth_raw = segmentation_and_depth(renderer, self.model)
+        geom_ids = np.where(seg[..., 1] == self._geom_type, seg[..., 0], -1).astype(np.int32)
+        hit = (seg[..., 0] >= 0) & (depth_raw < _FAR_FRACTION * self._far_m)
+        depth = np.where(hit, depth_raw, 0.0).astype(np.float32)
+        if noise is not None:
+            depth = noise.apply(depth, self.intrinsics[camera].fx, draws=draws)
+        return depth, geom_ids
+
+    def _draw_colour(self, state: mujoco.MjData, camera: str) -> NDArray[np.uint8]:
+        """A deferred frame's colour pass: ``camera`` at ``state``."""
+        renderer = self._deferred_renderer()
+        renderer.update_scene(state, camera=self._ids[camera], scene_option=self._option)
+        return renderer.render()
+
+    def _draw_depth_ids(
+        self, state: mujoco.MjData, camera: str, noise: StereoDepthNoise | None, draws: NoiseDraws | None
+    ) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
+        """A deferred frame's ids pass: ``camera`` at ``state``, noised with the draws taken at capture."""
+        renderer = self._deferred_renderer()
+        renderer.update_scene(state, camera=self._ids[camera], scene_option=self._option)
+        return self._depth_ids(renderer, camera, noise, draws)
+
+    def _deferred_renderer(self) -> mujoco.Renderer:
+        if self._renderer is None:
+            raise DualManipError("a deferred camera frame was read after its camera rig closed")
+        return self._renderer
 
     def render_all(
         self,
@@ -210,4 +263,10 @@ class CameraRig:
         self.close()
 
 
-__all__ = ["CameraRig", "backproject", "camera_pose", "fuse", "intrinsics_from_fovy"]
+__all__ = [
+    "CameraRig",
+    "backproject",
+    "camera_pose",
+    "fuse",
+    "intrinsics_from_fovy",
+]

@@ -14,6 +14,7 @@ from dualmanip.runtime.clock import Rates
 from dualmanip.runtime.timeline import Timeline
 from dualmanip.scene import Catalogue
 from dualmanip.semantic.segmentation import Segmenter
+from dualmanip.sim.deferred import carries_ids, without_segmentation
 from dualmanip.sim.env import TaskEnv
 from dualmanip.sim.oracle_segmenter import OracleSegmenter
 from dualmanip.sim.tasks.base import SuccessResult
@@ -28,10 +29,13 @@ class SimCell:
     segments its plan's first frame seconds later still can).
     """
 
-    def __init__(self, env: TaskEnv, *, backends: Backends = Backends()) -> None:
+    def __init__(self, env: TaskEnv, *, backends: Backends = Backends(), defer_frames: bool = False) -> None:
+        """``defer_frames``: draw a frame's images only when read (exact; the loop's thread only, so for
+        sequenced episodes: :mod:`dualmanip.sim.deferred`)."""
         self.env, self.backends = env, backends
-        # (camera, time) of a handed-on frame -> its id image, while the frame lives
-        self._ids: dict[tuple[str, float], NDArray[np.int32]] = {}
+        env.defer_frames = defer_frames
+        # (camera, time) of a handed-on frame -> the simulator's own frame (its id image), while the frame lives
+        self._ids: dict[tuple[str, float], CameraFrame] = {}
         self._last: dict[str, CameraFrame] = {}  # per camera: the last frame handed on
         self.name, self.setting = env.task.name, env.setting
         self.instruction = env.task.instruction
@@ -54,21 +58,22 @@ class SimCell:
     def _strip(self, obs: Observation) -> Observation:
         frames = {}
         for name, f in obs.frames.items():
-            if f.segmentation is None:
+            if not carries_ids(f):
                 frames[name] = f
                 continue
             last = self._last.get(name)
             if last is None or last.time_s != f.time_s:
-                last = dataclasses.replace(f, segmentation=None)
+                last = without_segmentation(f)
                 key = (name, f.time_s)
-                self._ids[key] = f.segmentation
+                self._ids[key] = f  # its id image is drawn (if deferred) only when the segmenter asks
                 weakref.finalize(last, self._ids.pop, key, None)  # forgotten with the frame
                 self._last[name] = last
             frames[name] = last
         return dataclasses.replace(obs, frames=frames)
 
     def _id_image(self, frame: CameraFrame) -> NDArray[np.int32] | None:
-        return self._ids.get((frame.camera, frame.time_s))
+        own = self._ids.get((frame.camera, frame.time_s))
+        return None if own is None else own.segmentation
 
     def hold(self) -> RobotCommand:
         return self.env.io.hold()

@@ -36,6 +36,20 @@ _OCCLUSION_TOL_PX = 1e-3
 
 
 @dataclass(frozen=True)
+class NoiseDraws:
+    """One image's random numbers: per pixel a standard normal (matching noise) and a uniform (holes),
+    each None when the model has no such term."""
+
+    normal: NDArray[np.float64] | None
+    uniform: NDArray[np.float64] | None
+
+    @property
+    def shape(self) -> tuple[int, ...] | None:
+        a = self.normal if self.normal is not None else self.uniform
+        return None if a is None else a.shape
+
+
+@dataclass(frozen=True)
 class StereoDepthNoise:
     """Stereo depth error model; see the module docstring. Lengths in metres, disparities in pixels."""
 
@@ -63,24 +77,45 @@ class StereoDepthNoise:
         z = np.asarray(depth_m, dtype=np.float64)
         return z * z * (self.disparity_sigma_px / (fx * self.baseline_m))
 
-    def apply(self, depth_m: NDArray[np.floating], fx: float, rng: np.random.Generator) -> NDArray[np.float32]:
+    def draw(self, shape: tuple[int, int], rng: np.random.Generator) -> NoiseDraws:
+        """The random numbers :meth:`apply` takes from ``rng`` for an image of ``shape``, in its order: they
+        depend on the shape only, so a frame can draw them when captured and apply them when read."""
+        normal = rng.standard_normal(shape) if self.disparity_sigma_px > 0 else None
+        uniform = rng.random(shape) if self.dropout_prob > 0 else None
+        return NoiseDraws(normal, uniform)
+
+    def apply(
+        self,
+        depth_m: NDArray[np.floating],
+        fx: float,
+        rng: np.random.Generator | None = None,
+        *,
+        draws: NoiseDraws | None = None,
+    ) -> NDArray[np.float32]:
         """Noisy copy of an (H, W) z-depth image in metres (0 = invalid); ``fx`` in pixels.
 
-        Deterministic given the state of ``rng``; the input is not modified.
+        Deterministic given the state of ``rng`` (or the ``draws`` :meth:`draw` took from it); the input
+        is not modified.
         """
         z = np.asarray(depth_m, dtype=np.float64)
         if z.ndim != 2:
             raise InvalidInputError(f"depth_m must be (H, W), got shape {z.shape}")
         if not np.isfinite(fx) or fx <= 0:
             raise InvalidInputError(f"fx must be a positive number of pixels, got {fx}")
+        if draws is None:
+            if rng is None:
+                raise InvalidInputError("StereoDepthNoise.apply needs an rng or the draws taken from one")
+            draws = self.draw((z.shape[0], z.shape[1]), rng)
+        elif draws.shape not in (None, z.shape):
+            raise InvalidInputError(f"noise draws of shape {draws.shape} for a depth image of shape {z.shape}")
         valid = np.isfinite(z) & (z > 0)
         z = np.where(valid, z, 0.0)
         if self.edge_dropout:
             valid &= ~self._occluded_in_right(z, fx) & ~self._at_depth_jump(z)
-        if self.disparity_sigma_px > 0:
-            z = z + rng.standard_normal(z.shape) * self.sigma_z_m(z, fx)
-        if self.dropout_prob > 0:
-            valid &= rng.random(z.shape) >= self.dropout_prob
+        if draws.normal is not None:
+            z = z + draws.normal * self.sigma_z_m(z, fx)
+        if draws.uniform is not None:
+            valid &= draws.uniform >= self.dropout_prob
         valid &= (z >= self.min_range_m) & (z <= self.max_range_m) & (z > 0)
         return np.where(valid, z, 0.0).astype(np.float32)
 
@@ -114,4 +149,4 @@ class StereoDepthNoise:
         return out
 
 
-__all__ = ["StereoDepthNoise"]
+__all__ = ["NoiseDraws", "StereoDepthNoise"]

@@ -8,6 +8,7 @@ through :meth:`TaskEnv.task_state`, methods never do.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -60,6 +61,9 @@ class TaskEnv:
         self.layout: Layout | None = None
         self.frames: dict[str, CameraFrame] = {}
         self._tick = 0
+        # Draw each frame's passes only when something reads them (sim.deferred): exact, and for the loop's
+        # own thread only, so for sequenced (modelled-latency) episodes.
+        self.defer_frames = False
         if config.render:
             configure_gl()
 
@@ -192,10 +196,16 @@ class TaskEnv:
 
     def _render(self) -> None:
         assert self.rig is not None and self.sim is not None
+        data, now = self.sim.data, self.sim.time_s
+        if self.defer_frames:
+            state = copy.copy(data)  # one copy serves every camera of this instant
+            for name in self.config.cameras:
+                self.frames[name] = self.rig.capture(
+                    data, name, state, time_s=now, noise=self._noise, rng=self._rng_noise
+                )
+            return
         for name in self.config.cameras:
-            self.frames[name] = self.rig.render(
-                self.sim.data, name, time_s=self.sim.time_s, noise=self._noise, rng=self._rng_noise
-            )
+            self.frames[name] = self.rig.render(data, name, time_s=now, noise=self._noise, rng=self._rng_noise)
 
     def observation(self) -> Observation:
         assert self.sim is not None
