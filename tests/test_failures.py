@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from dualmanip.bench.failures import CLASSES, failure_table, refusal_table
+from dualmanip.bench.paper import comparison_table, paper_successes, verdict
 from dualmanip.bench.store import EpisodeRow
 from dualmanip.runtime.failures import METHOD_FAILURES, classify
 from dualmanip.runtime.timeline import Timeline
@@ -153,3 +154,17 @@ def test_the_failure_table_counts_classes_and_errors():
     line = next(x for x in text.splitlines() if "rekep" in x)
     assert "| 1/2 |" in line and "| 1 |" in line and "| 5 |" in line  # one seated short, median 5 mm
     assert "seated short" in text.splitlines()[0]
+
+
+def test_the_paper_s_tables_are_all_there_and_cells_are_judged_by_the_interval():
+    paper = paper_successes()
+    assert len(paper) == 6 * 4 + 2 * 3 * 5  # Table I's cells and Table II's
+    assert paper[("ram-insertion", "static", "dualmanip")] == 4
+    assert paper[("block-placement", "continuous", "dualmanip")] == 9
+    assert verdict(12, 15, 12 / 15) == "agrees"
+    assert verdict(15, 15, 4 / 15) == "higher here" and verdict(0, 15, 12 / 15) == "lower here"
+    rows = [_row("dualmanip", s < 1, "" if s < 1 else "seated short", 2.0) for s in range(15)]
+    text = comparison_table(rows)
+    line = next(x for x in text.splitlines() if "| RAM Insertion | DualManip (Ours) |" in x)
+    assert "| 1/15 |" in line and "| 4/15 |" in line and "agrees" in line and "seated short 14" in line
+    assert "| static, assembly | DualManip (Ours) | 6.7 % |" in text

@@ -1,7 +1,7 @@
 """Why an episode failed, in one class: how the method ended (no grasp found, updates refused, the grasp
 missed or lost, no release pose) or, when it placed the object, what the referee found wrong with the
 placement (the task's :data:`~dualmanip.sim.tasks.base.VERDICT_FAILURES`). ``bench --report-only
---failures`` counts the classes per task and method, beside the placement errors measured against the
+--failures`` counts the classes per task, setting and method, beside the placement errors measured against the
 simulator's truth (:meth:`~dualmanip.sim.env.TaskEnv.score`). :func:`refusal_table` says which feasibility
 check refused the initial-grasp candidates, as a share of all refusals per task."""
 
@@ -33,19 +33,19 @@ def row_class(row: EpisodeRow) -> str:
 
 
 def failure_table(rows: Sequence[EpisodeRow]) -> str:
-    """Markdown: per task and method, the failures by class and the median placement errors (mm)."""
-    cells: dict[tuple[str, str], list[EpisodeRow]] = {}
+    """Markdown: per task, setting and method, the failures by class and the median placement errors (mm)."""
+    cells: dict[tuple[str, str, str], list[EpisodeRow]] = {}
     for r in rows:
-        cells.setdefault((r.task, r.method), []).append(r)
+        cells.setdefault((r.task, r.setting, r.method), []).append(r)
     used = [c for c in CLASSES if any(row_class(r) == c for r in rows)]
-    head = ["task", "method", "ok"] + used + [s.removesuffix("_mm").replace("_", " ") for s in SCORES]
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join([":--", ":--"] + [":-:"] * (len(head) - 2)) + "|"]
-    for (task, method), rs in sorted(cells.items()):
+    head = ["task", "setting", "method", "ok"] + used + [s.removesuffix("_mm").replace("_", " ") for s in SCORES]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join([":--"] * 3 + [":-:"] * (len(head) - 3)) + "|"]
+    for (task, setting, method), rs in sorted(cells.items()):
         n = Counter(row_class(r) for r in rs)
         scores = [[r.scoring[s] for r in rs if s in r.scoring] for s in SCORES]
         med = [f"{np.median(v):.0f}" if v else "—" for v in scores]
         ok = f"{sum(r.success for r in rs)}/{len(rs)}"
-        lines.append("| " + " | ".join([task, method, ok] + [str(n[c] or "") for c in used] + med) + " |")
+        lines.append("| " + " | ".join([task, setting, method, ok] + [str(n[c] or "") for c in used] + med) + " |")
     return "\n".join(lines)
 
 

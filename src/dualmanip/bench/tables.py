@@ -184,7 +184,8 @@ def skipped_frames(row: EpisodeRow) -> tuple[int, int]:
     return max(0, arrived - len(frames)), len(frames)
 
 
-def _fmt_s(x: float) -> str:
+def format_latency(x: float) -> str:
+    """Seconds as ``12.3 ms`` below a second, else ``6.376 s``."""
     return f"{x * 1e3:.1f} ms" if x < 1.0 else f"{x:.3f} s"
 
 
@@ -205,11 +206,11 @@ def table_iii(rows: Sequence[EpisodeRow]) -> Table:
         mine = [r for r in single if r.method == m]
         firsts = [x for x in (first_after_change(r) for r in mine) if x is not None]
         means.append(float(np.mean(firsts)) if firsts else np.inf)
-        stats[0].append(_fmt_s(means[-1]) if firsts else "—")
+        stats[0].append(format_latency(means[-1]) if firsts else "—")
         stats[1].append(str(len(firsts)))
         v = lat.get(m, np.zeros(0))
-        stats[2].append(_fmt_s(float(np.median(v))) if len(v) else "—")
-        stats[3].append(_fmt_s(float(np.percentile(v, 95))) if len(v) else "—")
+        stats[2].append(format_latency(float(np.median(v))) if len(v) else "—")
+        stats[3].append(format_latency(float(np.percentile(v, 95))) if len(v) else "—")
         stats[4].append(str(len(v)))
         skipped = [skipped_frames(r) for r in mine]
         n_skip, n_taken = sum(s for s, _ in skipped), sum(t for _, t in skipped)

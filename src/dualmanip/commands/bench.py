@@ -31,6 +31,7 @@ def report(rows: list[EpisodeRow], out: Path) -> list[Path]:
     placement errors (failures.md, also in tables.md) and the plots; return the paths."""
     from dualmanip.bench.failures import failure_table, refusal_table
     from dualmanip.bench.grid import tasks_by_category
+    from dualmanip.bench.paper import comparison_table
     from dualmanip.bench.plots import latency_plot, success_plot
     from dualmanip.bench.tables import table_i, table_ii, table_iii
 
@@ -59,6 +60,11 @@ def report(rows: list[EpisodeRow], out: Path) -> list[Path]:
         )
     (out / "failures.md").write_text(failures)
     files.append(out / "failures.md")
+    (out / "paper_comparison.md").write_text(
+        "**This store beside the paper (a cell agrees when the paper's rate lies in this run's 95 % Wilson "
+        "interval)**\n\n" + comparison_table(rows)
+    )
+    files.append(out / "paper_comparison.md")
     combined = out / "tables.md"
     combined.write_text(head + "\n".join(t.markdown() for t in tables.values()) + "\n" + failures)
     files.append(combined)
