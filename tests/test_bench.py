@@ -136,11 +136,11 @@ def test_wilson_interval_matches_the_closed_form_and_stays_in_bounds():
 
 
 def test_table_iii_takes_the_first_update_after_the_change_and_counts_skipped_frames():
-    adapt = [  # frames at 10 Hz; the worker took 0.1, 0.2, 0.5 (busy through 0.3 and 0.4), then 0.6
+    adapt = [  # frames at 10 Hz; the worker took 0.1, 0.2 (busy through 0.3 and 0.4), 0.5, then 1.2 (idle)
         {"frame_s": 0.1, "start_s": 0.1, "ready_s": 0.15, "latency_s": 0.05, "outcome": "approved"},
         {"frame_s": 0.2, "start_s": 0.2, "ready_s": 0.45, "latency_s": 0.25, "outcome": "approved"},
         {"frame_s": 0.5, "start_s": 0.5, "ready_s": 0.58, "latency_s": 0.08, "outcome": "approved"},
-        {"frame_s": 0.6, "start_s": 0.6, "ready_s": 0.62, "latency_s": 0.02, "outcome": "approved"},
+        {"frame_s": 1.2, "start_s": 1.2, "ready_s": 1.22, "latency_s": 0.02, "outcome": "approved"},
     ]
     row = replace(
         _row("block-placement", "single-change", "dualmanip", 0, True, [0.05, 0.25, 0.08, 0.02]),

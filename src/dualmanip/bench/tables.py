@@ -171,17 +171,20 @@ def first_after_change(row: EpisodeRow) -> float | None:
 
 
 def skipped_frames(row: EpisodeRow) -> tuple[int, int]:
-    """(frames skipped, frames taken while tracking): of the camera frames from the worker's first job's
-    frame to its last one's, those no job took (the worker was still busy when they came, and a newer frame
-    replaced them)."""
-    frames = sorted({round(float(t), 6) for a in row.adaptations if isinstance(t := a.get("frame_s"), int | float)})
-    if len(frames) < 2:
-        return 0, len(frames)
+    """(frames skipped, frames taken): the camera frames that arrived while one of the worker's jobs ran
+    (after its start, before its result) and that no later job took, and the frames the jobs took."""
+    taken = {round(float(t), 6) for a in row.adaptations if isinstance(t := a.get("frame_s"), int | float)}
     env = row.config.get("env")
     rates = env.get("rates") if isinstance(env, dict) else None
     hz = float(rates.get("camera_hz", 10.0)) if isinstance(rates, dict) else 10.0
-    arrived = math.floor(frames[-1] * hz + 1e-6) - math.ceil(frames[0] * hz - 1e-6) + 1
-    return max(0, arrived - len(frames)), len(frames)
+    skipped: set[float] = set()
+    for a in row.adaptations:
+        start, ready = a.get("start_s"), a.get("ready_s")
+        if not (isinstance(start, int | float) and isinstance(ready, int | float)):
+            continue
+        first, last = math.floor(start * hz + 1e-6) + 1, math.ceil(ready * hz - 1e-6) - 1
+        skipped |= {t for k in range(first, last + 1) if (t := round(k / hz, 6)) not in taken}
+    return len(skipped), len(taken)
 
 
 def format_latency(x: float) -> str:
