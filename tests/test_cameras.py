@@ -289,7 +289,7 @@ def test_a_deferred_frame_draws_the_eager_frame_of_its_own_time_and_only_what_is
     noise = StereoDepthNoise()
     with CameraRig(model, cameras=("fixed", "wrist")) as rig:
         eager = rig.render(moved, "wrist", noise=noise, rng=np.random.default_rng(5))
-        deferred = rig.capture(moved, "wrist", copy.copy(moved), noise=noise, rng=np.random.default_rng(5))
+        deferred = rig.capture(copy.copy(moved), "wrist", noise=noise, rng=np.random.default_rng(5))
         moved.qpos[0] += 0.4  # the arm (and the wrist camera) move on before anyone reads the frame
         mujoco.mj_forward(model, moved)
         later = rig.render(moved, "wrist")
@@ -324,7 +324,7 @@ def test_noise_drawn_ahead_is_the_noise_drawn_in_place():
 def test_a_deferred_frame_refuses_other_threads_and_closed_rigs(scene):
     model, data = scene
     rig = CameraRig(model, width_px=64, height_px=48, cameras=("fixed",))
-    frame = rig.capture(data, "fixed", copy.copy(data))
+    frame = rig.capture(copy.copy(data), "fixed")
     errors: list[BaseException] = []
 
     def read() -> None:
@@ -337,7 +337,7 @@ def test_a_deferred_frame_refuses_other_threads_and_closed_rigs(scene):
     worker.start()
     worker.join()
     assert len(errors) == 1 and isinstance(errors[0], DualManipError) and "thread" in str(errors[0])
-    closed = rig.capture(data, "fixed", copy.copy(data))
+    closed = rig.capture(copy.copy(data), "fixed")
     rig.close()
     with pytest.raises(DualManipError, match="closed"):
         _ = closed.rgb

@@ -12,6 +12,7 @@ from collections import Counter
 from collections.abc import Sequence
 
 from dualmanip.bench.failures import row_class
+from dualmanip.bench.grid import tasks_by_category
 from dualmanip.bench.store import EpisodeRow
 from dualmanip.bench.tables import LABEL, TASK_LABEL, first_after_change, format_latency, wilson_interval
 
@@ -67,6 +68,7 @@ def comparison_table(rows: Sequence[EpisodeRow]) -> str:
         "|:--|:--|:--|:-:|:-:|:-:|:--|:--|",
     ]
     pooled: dict[tuple[str, str], list[int]] = {}
+    assembly = set(tasks_by_category().get("assembly", []))
     for (task, setting, method), k_paper in paper_successes().items():
         rs = cells.get((task, setting, method), [])
         if not rs:
@@ -75,7 +77,7 @@ def comparison_table(rows: Sequence[EpisodeRow]) -> str:
         lo, hi = wilson_interval(k, n)
         classes = Counter(row_class(r) for r in rs if not r.success)
         why = ", ".join(f"{c} {m}" for c, m in classes.most_common())
-        cat = "assembly" if task in ("ram-insertion", "gpu-insertion", "fan-placement") else "general"
+        cat = "assembly" if task in assembly else "general"
         acc = pooled.setdefault((f"{setting}, {cat}" if setting == "static" else setting, method), [0, 0, 0, 0])
         acc[0], acc[1], acc[2], acc[3] = acc[0] + k, acc[1] + n, acc[2] + k_paper, acc[3] + PAPER_TRIALS
         lines.append(

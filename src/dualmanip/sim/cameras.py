@@ -153,12 +153,10 @@ class CameraRig:
         ``time_s`` defaults to ``data.time``. ``noise`` (needs ``rng``) corrupts depth only; the
         segmentation stays exact because it is the oracle's, not the sensor's.
         """
-        self._check(camera, noise, rng)
-        renderer = self._open_renderer()
-        renderer.update_scene(data, camera=self._ids[camera], scene_option=self._option)
+        draws = self._noise_draws(camera, noise, rng)
+        renderer = self._scene_at(data, camera)
         # One scene, two passes: colour, then ids with the depth buffer of that same pass.
         colour = renderer.render() if rgb else None
-        draws = noise.draw((renderer.height, renderer.width), rng) if noise is not None else None  # type: ignore[arg-type]
         depth, geom_ids = self._depth_ids(renderer, camera, noise, draws)
         return CameraFrame(
             camera=camera,
@@ -172,34 +170,45 @@ class CameraRig:
 
     def capture(
         self,
-        data: mujoco.MjData,
-        camera: str,
         state: mujoco.MjData,
+        camera: str,
         *,
         time_s: float | None = None,
         noise: StereoDepthNoise | None = None,
         rng: np.random.Generator | None = None,
     ) -> DeferredFrame:
         """What :meth:`render` returns, as a :class:`~dualmanip.sim.deferred.DeferredFrame` that draws its
-        passes when first read, from ``state``: a copy of ``data`` now (``copy.copy(data)``; one copy
-        serves every camera of an instant). The noise's random draws are taken from ``rng`` now."""
-        self._check(camera, noise, rng)
+        passes when first read, from ``state``: a copy of the simulator's data now (``copy.copy(data)``,
+        kept by the frame; one copy serves every camera of an instant). The noise's random draws are taken
+        from ``rng`` now."""
+        draws = self._noise_draws(camera, noise, rng)
         self._open_renderer()
-        h, w = self.intrinsics[camera].height_px, self.intrinsics[camera].width_px
-        draws = noise.draw((h, w), rng) if noise is not None else None  # type: ignore[arg-type]
         return DeferredFrame.of(
             Capture(self, camera, state, noise, draws),
             camera=camera,
-            time_s=float(data.time if time_s is None else time_s),
+            time_s=float(state.time if time_s is None else time_s),
             intrinsics=self.intrinsics[camera],
-            T_world_cam=camera_pose(self.model, data, camera),
+            T_world_cam=camera_pose(self.model, state, camera),
         )
 
-    def _check(self, camera: str, noise: StereoDepthNoise | None, rng: np.random.Generator | None) -> None:
+    def _noise_draws(
+        self, camera: str, noise: StereoDepthNoise | None, rng: np.random.Generator | None
+    ) -> NoiseDraws | None:
+        """Check the camera and the noise's rng; the noise's random numbers for one image of ``camera``."""
         if camera not in self._ids:
             raise UnknownNameError("camera", camera, self.cameras)
-        if noise is not None and rng is None:
+        if noise is None:
+            return None
+        if rng is None:
             raise InvalidInputError("depth noise needs an rng (np.random.default_rng(seed)) to be reproducible")
+        intr = self.intrinsics[camera]
+        return noise.draw((intr.height_px, intr.width_px), rng)
+
+    def _scene_at(self, data: mujoco.MjData, camera: str) -> mujoco.Renderer:
+        """The renderer with ``camera``'s scene at ``data`` loaded."""
+        renderer = self._open_renderer()
+        renderer.update_scene(data, camera=self._ids[camera], scene_option=self._option)
+        return renderer
 
     def _depth_ids(
         self, renderer: mujoco.Renderer, camera: str, noise: StereoDepthNoise | None, draws: NoiseDraws | None
@@ -215,22 +224,13 @@ class CameraRig:
 
     def _draw_colour(self, state: mujoco.MjData, camera: str) -> NDArray[np.uint8]:
         """A deferred frame's colour pass: ``camera`` at ``state``."""
-        renderer = self._deferred_renderer()
-        renderer.update_scene(state, camera=self._ids[camera], scene_option=self._option)
-        return renderer.render()
+        return self._scene_at(state, camera).render()
 
     def _draw_depth_ids(
         self, state: mujoco.MjData, camera: str, noise: StereoDepthNoise | None, draws: NoiseDraws | None
     ) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
         """A deferred frame's ids pass: ``camera`` at ``state``, noised with the draws taken at capture."""
-        renderer = self._deferred_renderer()
-        renderer.update_scene(state, camera=self._ids[camera], scene_option=self._option)
-        return self._depth_ids(renderer, camera, noise, draws)
-
-    def _deferred_renderer(self) -> mujoco.Renderer:
-        if self._renderer is None:
-            raise DualManipError("a deferred camera frame was read after its camera rig closed")
-        return self._renderer
+        return self._depth_ids(self._scene_at(state, camera), camera, noise, draws)
 
     def render_all(
         self,
@@ -263,10 +263,4 @@ class CameraRig:
         self.close()
 
 
-__all__ = [
-    "CameraRig",
-    "backproject",
-    "camera_pose",
-    "fuse",
-    "intrinsics_from_fovy",
-]
+__all__ = ["CameraRig", "backproject", "camera_pose", "fuse", "intrinsics_from_fovy"]

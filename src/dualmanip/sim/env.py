@@ -200,9 +200,7 @@ class TaskEnv:
         if self.defer_frames:
             state = copy.copy(data)  # one copy serves every camera of this instant
             for name in self.config.cameras:
-                self.frames[name] = self.rig.capture(
-                    data, name, state, time_s=now, noise=self._noise, rng=self._rng_noise
-                )
+                self.frames[name] = self.rig.capture(state, name, time_s=now, noise=self._noise, rng=self._rng_noise)
             return
         for name in self.config.cameras:
             self.frames[name] = self.rig.render(data, name, time_s=now, noise=self._noise, rng=self._rng_noise)
