@@ -107,6 +107,7 @@ def run_one(
 ) -> tuple[dict[str, object], list[Path]]:
     """One episode on the simulator; ``record``: a rerun recording and a video; ``bag``: write what the
     cell showed as a rosbag2 there (``dualmanip record``)."""
+    from dualmanip.config import RunConfig
     from dualmanip.geometry import transform_points
     from dualmanip.methods.registry import get_method
     from dualmanip.runtime.episode import run_episode

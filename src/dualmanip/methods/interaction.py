@@ -56,7 +56,9 @@ from dualmanip.methods.tracking_jobs import BLIND, TrackingJobs, frame_time
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.pick import PickPhase, PickPrimitive
+from dualmanip.robot.place import GENTLE_OPEN_SPEED_M_S
 from dualmanip.robot.self_filter import SelfFilter
+from dualmanip.robot.touch_down import TouchDownConfig
 from dualmanip.runtime.async_worker import AsyncWorker
 from dualmanip.runtime.latency import FEASIBILITY, Work, WorkMeter, feasibility_kind
 from dualmanip.runtime.method import MethodContext, MethodStats
@@ -449,6 +451,8 @@ class InteractionMethod:
             self.constraints,
             self.event,
             milestone=lambda name, t, T_tcp, T_obj: self.ctx.timeline.mark(name, t, np.stack([T_tcp, T_obj])),
+            touch_down=TouchDownConfig() if self.config.touch_down else None,
+            open_speed_m_s=GENTLE_OPEN_SPEED_M_S if self.config.gentle_release else None,
         )
         monitor = HoldMonitor(self.ctx.segmenter, self.object_prompt)
         return (yield from place_steps(obs, how, pick.q_cmd, monitor=monitor))

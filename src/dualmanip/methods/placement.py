@@ -19,6 +19,7 @@ from dualmanip.robot.compliance import ComplianceConfig
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics, IKConfig
 from dualmanip.robot.place import PlaceConfig, PlacePhase, PlacePrimitive
+from dualmanip.robot.touch_down import TouchDownConfig
 from dualmanip.runtime.latency import MODEL_CALL, LatencyModel, WorkMeter
 from dualmanip.scene import ObjectEntry
 from dualmanip.semantic.active_perception import (
@@ -205,6 +206,8 @@ class Placement:
     # gripper starts to open at the release, "insertion_blocked" when a compliant insertion finds its way
     # blocked (before it backs off)
     milestone: Callable[[str, float, FloatArray, FloatArray], None] | None = None
+    touch_down: TouchDownConfig | None = None  # a plain placement's lowering until touch (None: none)
+    open_speed_m_s: float | None = None  # the release's opening rate (None: at once)
 
 
 def place_steps(
@@ -269,7 +272,16 @@ def _carry_steps(
     assert obs.proprio is not None
     # A precision stage (an insertion, a shallow seat) ends in a compliant insertion on the wrist's wrench.
     compliance = ComplianceConfig() if wants_inspection(stage, passive, entry.kind) else None
-    place = PlacePrimitive(kin, PlaceConfig(clearance_m=release.clearance_m, compliance=compliance))
+    touch_down = how.touch_down if compliance is None else None
+    place = PlacePrimitive(
+        kin,
+        PlaceConfig(
+            clearance_m=release.clearance_m,
+            compliance=compliance,
+            touch_down=touch_down,
+            open_speed_m_s=how.open_speed_m_s,
+        ),
+    )
     place.reset(release.T_world_tcp, obs.proprio, q_cmd=q_cmd)
     reached = {PlacePhase.BACK_OFF: "insertion_blocked", PlacePhase.RELEASE: "released"}
     while not place.finished and place.phase is not PlacePhase.RELEASE:
@@ -277,5 +289,16 @@ def _carry_steps(
         before = place.phase
         obs = yield place.step(obs.proprio, dt_s)
         if place.phase is not before and place.phase in reached and how.milestone is not None:
-            how.milestone(reached[place.phase], obs.time_s, release.T_world_tcp, release.solve.T_world_object)
+            down = np.eye(4)
+            down[2, 3] = -place.lowered_m  # a touch-down let go this far below the plan
+            T_tcp, T_obj = down @ release.T_world_tcp, down @ release.solve.T_world_object
+            how.milestone(reached[place.phase], obs.time_s, T_tcp, T_obj)
+        touched = place.touch is not None and place.phase is PlacePhase.RELEASE and place.phase is not before
+        if touched and place.touch is not None and how.note is not None:
+            felt = place.touch.touched_force_n
+            how.note(
+                obs.time_s,
+                f"touched down {1e3 * place.lowered_m:.0f} mm below the planned release"
+                + (f" ({felt:.1f} N taken)" if felt is not None else " (nothing felt: let go at the limit)"),
+            )
     return None, place, obs

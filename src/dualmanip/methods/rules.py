@@ -48,6 +48,13 @@ class InteractionConfig:
     deadband_m: float = 0.012
     deadband_deg: float = 12.0
     feasibility: FeasibilityConfig = field(default_factory=_default_feasibility)
+    # True: a plain placement (not an insertion) is lowered from its planned release until the wrist feels
+    # the support take the object, then let go (robot/touch_down.py); False: let go at the planned pose.
+    touch_down: bool = False
+    # True: the release opens the fingers at a bounded speed (robot/place.py, GENTLE_OPEN_SPEED_M_S); False:
+    # the command jumps to open at once (a simulated finger then snaps open). Both off: the stored grid's
+    # behaviour (docs/experiments/2026-12-25-release.md: on, 142 against 139 of 192 paired dev episodes).
+    gentle_release: bool = False
 
 
 def within_deadband(T_a: FloatArray, T_b: FloatArray, dist_m: float, angle_rad: float) -> bool:

@@ -8,6 +8,12 @@ With ``PlaceConfig.compliance`` set (precision stages: an insertion, a seat) and
 wrist wrench, the last centimetres are a compliant insertion (:mod:`dualmanip.robot.compliance`): the
 part is pressed home under force control, searched along the slot when its edge meets the rim, and let go
 once the force says it is seated; a blocked insertion backs off and fails with its reason.
+
+With ``PlaceConfig.touch_down`` set (a plain placement) and a wrist reading, the object is lowered from the
+release pose until the support takes it (:mod:`dualmanip.robot.touch_down`) before the gripper opens.
+
+The release opens the fingers at a bounded speed (``PlaceConfig.open_speed_m_s``), from the width they
+held the object at: a gripper snapping open shoves whatever stands beside its fingers.
 """
 
 from __future__ import annotations
@@ -22,12 +28,16 @@ from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics
 from dualmanip.robot.motion import CartesianServo, ServoLimits
 from dualmanip.robot.spec import ROBOTIQ_2F140
+from dualmanip.robot.touch_down import TouchDown, TouchDownConfig
 from dualmanip.types import FloatArray, Proprioception
+
+GENTLE_OPEN_SPEED_M_S = 0.2  # a release's opening rate that leaves a toy standing (the 2F-140: up to 0.25)
 
 
 class PlacePhase(enum.Enum):
     TRANSPORT = "transport"
     DESCEND = "descend"
+    LOWER = "lower"
     INSERT = "insert"
     BACK_OFF = "back off"
     RELEASE = "release"
@@ -56,6 +66,11 @@ class PlaceConfig:
     open_width_m: float = ROBOTIQ_2F140.stroke_m
     compliance: ComplianceConfig | None = None  # None: the release pose is reached by position alone
     back_off_m: float = 0.01  # a blocked insertion lifts the part this far before it fails
+    touch_down: TouchDownConfig | None = None  # None: released at the planned pose
+    # The release opens the fingers at this rate (their width, m/s; e.g. GENTLE_OPEN_SPEED_M_S): a finger
+    # snapping open shoves what stands beside it (a toy's arm beside its torso) and can fling a light
+    # object. None: the command jumps to open at once.
+    open_speed_m_s: float | None = None
 
 
 class PlacePrimitive:
@@ -63,6 +78,11 @@ class PlacePrimitive:
         self.kin, self.config = kinematics, config
         self.transport = CartesianServo(kinematics)
         self.descend = CartesianServo(kinematics, ServoLimits(max_linear_speed_m_s=config.descend_speed_m_s))
+        td = config.touch_down
+        self.lower = CartesianServo(kinematics, ServoLimits(max_linear_speed_m_s=td.speed_m_s)) if td else None
+        self.touch: TouchDown | None = None
+        self.lowered_m = 0.0  # how far below the planned release the touch-down let go (commanded, m)
+        self._grip_width_m: float | None = None  # the fingers' width when the release began
         self.phase = PlacePhase.TRANSPORT
         self.failure_reason = ""
         self.T_world_release: FloatArray | None = None
@@ -83,6 +103,7 @@ class PlacePrimitive:
         self.phase, self.failure_reason = PlacePhase.TRANSPORT, ""
         self._t_commanded = None
         self.insertion, self._bias_world_n, self._tare_s, self._touched = None, None, 0.0, False
+        self.touch, self.lowered_m, self._grip_width_m = None, 0.0, None
         self.T_world_release = np.asarray(T_world_release, float).copy()
         self._q_cmd = (proprio.q_rad if q_cmd is None else q_cmd).copy()
         self._t_phase = proprio.time_s
@@ -101,7 +122,14 @@ class PlacePrimitive:
         c, now = self.config, proprio.time_s
         elapsed = now - self._t_phase
         width = 0.0
-        timed = (PlacePhase.TRANSPORT, PlacePhase.DESCEND, PlacePhase.INSERT, PlacePhase.BACK_OFF, PlacePhase.RETREAT)
+        timed = (
+            PlacePhase.TRANSPORT,
+            PlacePhase.DESCEND,
+            PlacePhase.LOWER,
+            PlacePhase.INSERT,
+            PlacePhase.BACK_OFF,
+            PlacePhase.RETREAT,
+        )
         limit_s = c.insert_timeout_s if self.phase is PlacePhase.INSERT else c.phase_timeout_s
         if self.phase in timed and elapsed > limit_s:
             self._enter(PlacePhase.FAILED, now, f"{self.phase.value} did not converge in {limit_s:.0f} s")
@@ -119,7 +147,20 @@ class PlacePrimitive:
                 self._t_commanded = now if self._t_commanded is None else self._t_commanded
                 measured = float(np.linalg.norm(proprio.T_world_tcp[:3, 3] - self.T_world_release[:3, 3]))
                 if measured < c.settle_tol_m or now - self._t_commanded > c.settle_timeout_s:
-                    self._enter(PlacePhase.RELEASE, now)
+                    if c.touch_down is not None and proprio.wrench_tcp is not None:
+                        self.touch = TouchDown(c.touch_down, self.T_world_release, now)
+                        self._enter(PlacePhase.LOWER, now)
+                    else:
+                        self._enter(PlacePhase.RELEASE, now)
+        elif self.phase is PlacePhase.LOWER:
+            assert self.touch is not None and self.lower is not None and proprio.wrench_tcp is not None
+            felt = self.touch.feel(proprio.wrench_tcp, proprio.T_world_tcp, now)
+            if not felt and not self.touch.taring(now):
+                self._q_cmd, pe, _ = self.lower.step(self._q_cmd, self.touch.target(), dt_s)
+                felt = pe < c.release_tol_m  # nothing felt down to the limit: let go there
+            if felt:  # let go where it was commanded when the touch was felt
+                self.lowered_m = float(self.T_world_release[2, 3] - self.kin.fk(self._q_cmd)[2, 3])
+                self._enter(PlacePhase.RELEASE, now)
         elif self.phase is PlacePhase.INSERT:
             assert self.insertion is not None and proprio.wrench_tcp is not None
             T_target = self.insertion.step(proprio.wrench_tcp, proprio.T_world_tcp, now, dt_s)
@@ -136,13 +177,13 @@ class PlacePrimitive:
             if pe < 0.001:
                 self._enter(PlacePhase.FAILED, now, self.insertion.reason)
         elif self.phase is PlacePhase.RELEASE:
-            width = c.open_width_m
+            width = self._release_width(proprio, elapsed)
             if elapsed > c.release_s:
                 self._T_retreat = self.kin.fk(self._q_cmd)
                 self._T_retreat[:3, 3] -= c.retreat_m * self._T_retreat[:3, 2]  # back out along the approach
                 self._enter(PlacePhase.RETREAT, now)
         elif self.phase is PlacePhase.RETREAT:
-            width = c.open_width_m
+            width = self._release_width(proprio, c.release_s + elapsed)
             assert self._T_retreat is not None
             self._q_cmd, pe, _ = self.transport.step(self._q_cmd, self._T_retreat, dt_s)
             if pe < 0.01:
@@ -150,6 +191,15 @@ class PlacePrimitive:
         else:
             width = c.open_width_m
         return RobotCommand(self._q_cmd.copy(), width)
+
+    def _release_width(self, proprio: Proprioception, since_s: float) -> float:
+        """The fingers' opening ``since_s`` into the release (see ``PlaceConfig.open_speed_m_s``)."""
+        c = self.config
+        if c.open_speed_m_s is None:
+            return c.open_width_m
+        if self._grip_width_m is None:
+            self._grip_width_m = proprio.gripper_width_m
+        return min(c.open_width_m, self._grip_width_m + c.open_speed_m_s * since_s)
 
     def _engage_compliance(self, proprio: Proprioception, dt_s: float) -> bool:
         """During the descent: tare the wrist reading while the part hangs free; True once the descent has

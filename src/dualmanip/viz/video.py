@@ -50,5 +50,5 @@ class VideoWriter:
         else:
             with imageio.get_writer(self.path, fps=self.fps, codec="libx264", quality=7, macro_block_size=2) as w:
                 for f in self.frames:
-                    w.append_data(f)  # type: ignore[attr-defined]  # imageio stub: __enter__ returns the base class
+                    w.append_data(f)  # type: ignore[attr-defined,unused-ignore]  # imageio stub: __enter__ returns the base class
         return self.path
