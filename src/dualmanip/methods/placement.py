@@ -293,8 +293,8 @@ def _carry_steps(
             down[2, 3] = -place.lowered_m  # a touch-down let go this far below the plan
             T_tcp, T_obj = down @ release.T_world_tcp, down @ release.solve.T_world_object
             how.milestone(reached[place.phase], obs.time_s, T_tcp, T_obj)
-        touched = place.touch is not None and place.phase is PlacePhase.RELEASE and place.phase is not before
-        if touched and place.touch is not None and how.note is not None:
+        released = place.phase is not before and place.phase is PlacePhase.RELEASE
+        if released and place.touch is not None and how.note is not None:  # say how far it went down
             felt = place.touch.touched_force_n
             how.note(
                 obs.time_s,
