@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
 from dualmanip.errors import InvalidInputError, PlanValidationError, VLMOutputError
 from dualmanip.geometry import make_T
 from dualmanip.scene import Catalogue, ObjectEntry, Region
-from dualmanip.semantic.anchors import ActiveObject, build_anchors
+from dualmanip.semantic.anchors import ActiveObject, build_anchors, shape_up
 from dualmanip.semantic.constraint_generation import (
     EmbeddedConstraintGenerator,
     VLMConstraintGenerator,
@@ -368,3 +369,30 @@ def test_the_placement_falls_back_to_the_embedded_relations_when_the_model_fails
     assert meter.kinds == (f"{MODEL_CALL}constraints",)
     assert [r.kind for r in got.relations] == ["above", "parallel", "parallel"]
     assert got.source == EmbeddedConstraintGenerator().generate(_stage(), _anchors()).source
+
+
+@settings(max_examples=40, deadline=None)
+@given(tilt_deg=st.floats(0.0, 45.0), heading=st.floats(-np.pi, np.pi))
+def test_a_tall_object_held_tilted_has_its_own_long_axis_for_up(tilt_deg, heading):
+    axis = np.array(
+        [
+            np.sin(np.deg2rad(tilt_deg)) * np.cos(heading),
+            np.sin(np.deg2rad(tilt_deg)) * np.sin(heading),
+            np.cos(np.deg2rad(tilt_deg)),
+        ]
+    )
+    R = Rotation.align_vectors([axis], [[0.0, 0.0, 1.0]])[0].as_matrix()
+    points = _box_points((0.02, 0.025, 0.11)) @ R.T  # a figurine 22 cm tall, hanging tilted
+    up = shape_up(points, np.ones(len(points)), np.array([0.0, 0.0, 1.0]))
+    assert up is not None and np.degrees(np.arccos(np.clip(up @ axis, -1, 1))) < 0.5
+    anchors = build_anchors(_active(points), own_up=True)
+    assert np.allclose(anchors["active.up"], up)
+    assert np.allclose(build_anchors(_active(points))["active.up"], [0.0, 0.0, 1.0])  # off: as it hangs
+
+
+def test_a_lying_or_squat_object_keeps_the_world_up():
+    up_now = np.array([0.0, 0.0, 1.0])
+    lying = _box_points((0.11, 0.02, 0.025))  # long, but its long axis is level
+    squat = _box_points((0.04, 0.04, 0.05))
+    assert shape_up(lying, np.ones(len(lying)), up_now) is None
+    assert shape_up(squat, np.ones(len(squat)), up_now) is None

@@ -453,6 +453,7 @@ class InteractionMethod:
             milestone=lambda name, t, T_tcp, T_obj: self.ctx.timeline.mark(name, t, np.stack([T_tcp, T_obj])),
             touch_down=TouchDownConfig() if self.config.touch_down else None,
             open_speed_m_s=GENTLE_OPEN_SPEED_M_S if self.config.gentle_release else None,
+            own_up=self.config.own_up,
         )
         monitor = HoldMonitor(self.ctx.segmenter, self.object_prompt)
         return (yield from place_steps(obs, how, pick.q_cmd, monitor=monitor))

@@ -121,11 +121,13 @@ def plan_release(
     constraints: ConstraintGenerator | None = None,
     meter: WorkMeter | None = None,
     note: Callable[[str], None] | None = None,
+    own_up: bool = False,
 ) -> ReleasePlan:
     """The release pose for ``stage`` from the object held now. ``views``: in-hand views already gathered
     (an inspection, see :func:`inspection_steps`); by default this observation's alone. ``constraints``:
     the generator that picks the relations (default: the embedded one); a real model's call is metered as
-    one (``meter``), and when it fails the embedded generator is used instead, ``note`` told why."""
+    one (``meter``), and when it fails the embedded generator is used instead, ``note`` told why.
+    ``own_up``: a tall held object is stood on its own long axis (see :func:`build_anchors`)."""
     from dualmanip.errors import DualManipError
 
     assert obs.proprio is not None
@@ -140,7 +142,7 @@ def plan_release(
         region_description=stage.active.description,
         deformable=entry.kind == "deformable",
     )
-    anchors = build_anchors(active, passive)
+    anchors = build_anchors(active, passive, own_up=own_up)
     constraint_set = _constraints(constraints, stage, anchors, meter or WorkMeter(), note)
     # Reachable from here: no random IK restarts (a folded-over posture the servo cannot follow).
     local = ArmKinematics(kin.model, IKConfig(max_restarts=0))
@@ -208,6 +210,7 @@ class Placement:
     milestone: Callable[[str, float, FloatArray, FloatArray], None] | None = None
     touch_down: TouchDownConfig | None = None  # a plain placement's lowering until touch (None: none)
     open_speed_m_s: float | None = None  # the release's opening rate (None: at once)
+    own_up: bool = False  # a tall held object stood on its long axis (semantic/anchors.py, shape_up)
 
 
 def place_steps(
@@ -263,6 +266,7 @@ def _carry_steps(
                 constraints=how.constraints,
                 meter=meter,
                 note=note,
+                own_up=how.own_up,
             )
     except Exception as exc:  # a typed grounding/solver failure ends the episode with its reason
         return f"no release pose: {exc}", None, obs

@@ -55,6 +55,9 @@ class InteractionConfig:
     # the command jumps to open at once (a simulated finger then snaps open). Both off: the stored grid's
     # behaviour (docs/experiments/2026-12-25-release.md: on, 142 against 139 of 192 paired dev episodes).
     gentle_release: bool = False
+    # True: a tall held object's "up" is its long axis (semantic/anchors.py, shape_up), so one the fingers
+    # turned as they closed is stood upright; False: its up is the world's up as it hangs.
+    own_up: bool = False
 
 
 def within_deadband(T_a: FloatArray, T_b: FloatArray, dist_m: float, angle_rad: float) -> bool:

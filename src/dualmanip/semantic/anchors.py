@@ -254,8 +254,29 @@ def _across(axis: FloatArray, up: FloatArray) -> FloatArray:
     return a / np.linalg.norm(a)
 
 
-def build_anchors(active: ActiveObject, passive: Sequence[Grounding] = ()) -> AnchorSet:
-    """Every anchor of a stage from the active object's observation and the grounded passive regions."""
+TALL_RATIO = 3.0  # a held object's largest principal spread over its middle one (std) above which it is tall
+TALL_WITHIN_DEG = 50.0  # ... and its long axis counts as its up when this close to the world's up
+
+
+def shape_up(points_object_m: FloatArray, weights: FloatArray, up_now: FloatArray) -> FloatArray | None:
+    """A tall object's own up (object frame): its long principal axis, signed towards ``up_now`` (the world's
+    up as it is held now), when the points are tall (:data:`TALL_RATIO`) and that axis is within
+    :data:`TALL_WITHIN_DEG` of ``up_now``; else None. A figurine the fingers turned as they closed hangs
+    tilted: its up is its body's axis, not the world's up as it hangs."""
+    p, w = np.asarray(points_object_m, float), np.asarray(weights, float)
+    if len(p) < 10:
+        return None
+    d = p - (w @ p) / w.sum()
+    lam, vecs = np.linalg.eigh((d * w[:, None]).T @ d / w.sum())  # ascending
+    if lam[2] < TALL_RATIO**2 * lam[1]:
+        return None
+    axis = vecs[:, 2] * np.sign(vecs[:, 2] @ up_now)
+    return axis if axis @ up_now >= np.cos(np.deg2rad(TALL_WITHIN_DEG)) else None
+
+
+def build_anchors(active: ActiveObject, passive: Sequence[Grounding] = (), *, own_up: bool = False) -> AnchorSet:
+    """Every anchor of a stage from the active object's observation and the grounded passive regions.
+    ``own_up``: a tall held object's up is its long axis (:func:`shape_up`), not the world's up as it hangs."""
     a: dict[str, Anchor] = {}
     T_ow = invert_T(active.T_world_object)
     R_ow = T_ow[:3, :3]
@@ -266,6 +287,8 @@ def build_anchors(active: ActiveObject, passive: Sequence[Grounding] = ()) -> An
     p, w = active.points_object_m, active.weights
     centre = np.zeros(3)
     up = R_ow @ UP
+    tall = shape_up(p, w, up) if own_up and active.held and not active.deformable else None
+    up = up if tall is None else tall
     height = p @ up  # along world up, in the object frame
     a["active.centre"] = _point("active.centre", "object", centre, "centre of the active object")
     low = float(weighted_percentile(height, w, 2.0))
