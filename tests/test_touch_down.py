@@ -38,8 +38,8 @@ def _lower(z_floor_m: float | None, swing_n: float = 0.0, config: TouchDownConfi
         if law.feel(np.array([0.0, 0.0, LOAD_N - taken + swing, 0, 0, 0]), T, t):
             return law, z
         if not law.taring(t):
-            z_cmd = max(z_cmd - config.speed_m_s * DT_S, law.target()[2, 3])
-            if z_cmd <= law.target()[2, 3]:
+            z_cmd = max(z_cmd - config.speed_m_s * DT_S, law.T_world_target[2, 3])
+            if z_cmd <= law.T_world_target[2, 3]:
                 return law, z
         t += DT_S
     raise AssertionError("the lowering neither touched nor reached its limit")

@@ -14,6 +14,7 @@ from typing import NamedTuple, TypeVar
 import numpy as np
 
 from dualmanip.errors import DualManipError
+from dualmanip.geometry import make_T
 from dualmanip.methods.holding import HoldMonitor, ObjectLost, watched
 from dualmanip.robot.compliance import ComplianceConfig
 from dualmanip.robot.io import RobotCommand
@@ -293,8 +294,7 @@ def _carry_steps(
         before = place.phase
         obs = yield place.step(obs.proprio, dt_s)
         if place.phase is not before and place.phase in reached and how.milestone is not None:
-            down = np.eye(4)
-            down[2, 3] = -place.lowered_m  # a touch-down let go this far below the plan
+            down = make_T(np.eye(3), np.array([0.0, 0.0, -place.lowered_m]))  # a touch-down went this far down
             T_tcp, T_obj = down @ release.T_world_tcp, down @ release.solve.T_world_object
             how.milestone(reached[place.phase], obs.time_s, T_tcp, T_obj)
         released = place.phase is not before and place.phase is PlacePhase.RELEASE

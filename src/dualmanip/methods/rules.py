@@ -52,8 +52,8 @@ class InteractionConfig:
     # the support take the object, then let go (robot/touch_down.py); False: let go at the planned pose.
     touch_down: bool = False
     # True: the release opens the fingers at a bounded speed (robot/place.py, GENTLE_OPEN_SPEED_M_S); False:
-    # the command jumps to open at once (a simulated finger then snaps open). Both off: the stored grid's
-    # behaviour (docs/experiments/2026-12-25-release.md: on, 142 against 139 of 192 paired dev episodes).
+    # the command jumps to open at once (a simulated finger then snaps open). All three flags off: the
+    # stored grid's behaviour (what turning them on did: docs/experiments/2026-12-25-release.md).
     gentle_release: bool = False
     # True: a tall held object's "up" is its long axis (semantic/anchors.py, shape_up), so one the fingers
     # turned as they closed is stood upright; False: its up is the world's up as it hangs.

@@ -156,7 +156,7 @@ class PlacePrimitive:
             assert self.touch is not None and self.lower is not None and proprio.wrench_tcp is not None
             felt = self.touch.feel(proprio.wrench_tcp, proprio.T_world_tcp, now)
             if not felt and not self.touch.taring(now):
-                self._q_cmd, pe, _ = self.lower.step(self._q_cmd, self.touch.target(), dt_s)
+                self._q_cmd, pe, _ = self.lower.step(self._q_cmd, self.touch.T_world_target, dt_s)
                 felt = pe < c.release_tol_m  # nothing felt down to the limit: let go there
             if felt:  # let go where it was commanded when the touch was felt
                 self.lowered_m = float(self.T_world_release[2, 3] - self.kin.fk(self._q_cmd)[2, 3])

@@ -33,34 +33,31 @@ class TouchDownConfig:
 
 
 class TouchDown:
-    """One lowering: feed it the wrist reading every tick (:meth:`feel`) and ask for the target pose."""
+    """One lowering: feed it the wrist reading every tick (:meth:`feel`); lower towards ``T_world_target``."""
 
     def __init__(self, config: TouchDownConfig, T_world_release: FloatArray, start_s: float) -> None:
         self.config = config
-        self.T_world_release = np.asarray(T_world_release, float).copy()
+        self.T_world_target = np.asarray(T_world_release, float).copy()  # straight below by max_below_m
+        self.T_world_target[2, 3] -= config.max_below_m
         self.start_s = start_s
-        self._sum_n, self._count, self._over = np.zeros(3), 0, 0
+        self._sum_z_n, self._count, self._over = 0.0, 0, 0
         self.touched_force_n: float | None = None  # the load the support took when it stopped (None: no touch)
 
     def taring(self, now_s: float) -> bool:
         return now_s - self.start_s < self.config.tare_s
 
-    def target(self) -> FloatArray:
-        """The pose to lower towards: straight below the planned release by ``max_below_m``."""
-        T = self.T_world_release.copy()
-        T[2, 3] -= self.config.max_below_m
-        return T
-
     def feel(self, wrench_tcp: FloatArray, T_world_tcp: FloatArray, now_s: float) -> bool:
         """True once the support has taken ``touch_force_n`` of the load for ``touch_ticks`` readings."""
-        f = external_force_world(wrench_tcp, T_world_tcp)  # what the flange holds the load with (+z: up)
-        if self.taring(now_s) or self._count == 0:  # (no reading in the tare window: this one is the tare)
-            if now_s - self.start_s >= self.config.settle_s or not self.taring(now_s):
-                self._sum_n, self._count = self._sum_n + f, self._count + 1
+        c = self.config
+        f_z = float(external_force_world(wrench_tcp, T_world_tcp)[2])  # the flange holds the load up (+z)
+        elapsed = now_s - self.start_s
+        if elapsed < c.tare_s or self._count == 0:  # taring (none in the window: the first reading after it)
+            if elapsed >= min(c.settle_s, c.tare_s):  # past the swing
+                self._sum_z_n, self._count = self._sum_z_n + f_z, self._count + 1
             return False
-        push = float(self._sum_n[2] / self._count - f[2])  # how much of the load the support now takes
-        self._over = self._over + 1 if push > self.config.touch_force_n else 0
-        if self._over >= self.config.touch_ticks:
+        push = self._sum_z_n / self._count - f_z  # how much of the load the support now takes
+        self._over = self._over + 1 if push > c.touch_force_n else 0
+        if self._over >= c.touch_ticks:
             self.touched_force_n = push
             return True
         return False

@@ -41,6 +41,7 @@ from dualmanip.semantic.grounding import (
     region_points,
     weighted_percentile,
 )
+from dualmanip.semantic.pointsets import principal_axes
 from dualmanip.semantic.segmentation import Segmenter
 from dualmanip.types import CameraFrame, FloatArray
 
@@ -263,11 +264,9 @@ def shape_up(points_object_m: FloatArray, weights: FloatArray, up_now: FloatArra
     up as it is held now), when the points are tall (:data:`TALL_RATIO`) and that axis is within
     :data:`TALL_WITHIN_DEG` of ``up_now``; else None. A figurine the fingers turned as they closed hangs
     tilted: its up is its body's axis, not the world's up as it hangs."""
-    p, w = np.asarray(points_object_m, float), np.asarray(weights, float)
-    if len(p) < 10:
+    if len(points_object_m) < 10:
         return None
-    d = p - (w @ p) / w.sum()
-    lam, vecs = np.linalg.eigh((d * w[:, None]).T @ d / w.sum())  # ascending
+    _, lam, vecs = principal_axes(points_object_m, weights)
     if lam[2] < TALL_RATIO**2 * lam[1]:
         return None
     axis = vecs[:, 2] * np.sign(vecs[:, 2] @ up_now)

@@ -149,16 +149,23 @@ def _trimmed_range(x: FloatArray, w: FloatArray) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
+def principal_axes(points: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The weighted mean of (N, 3) points, their principal variances (ascending) and axes (columns)."""
+    p, w = np.asarray(points, float), np.asarray(weights, float)
+    mean = (w @ p) / w.sum()
+    d = p - mean
+    lam, vecs = np.linalg.eigh((d * w[:, None]).T @ d / w.sum())
+    return mean, lam, vecs
+
+
 def region_frame(points: FloatArray, weights: FloatArray | None = None) -> RegionFrame:
     """The robust frame of (N, 3) points (see the module doc); ``weights`` default to 1."""
     p = np.asarray(points, float)
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < MIN_POINTS or not np.all(np.isfinite(p)):
         raise GroundingError(f"need at least {MIN_POINTS} finite (N, 3) points to estimate a frame, got {p.shape}")
     w = np.ones(len(p)) if weights is None else np.asarray(weights, float)
-    mean = (w @ p) / w.sum()
+    mean, lam, vecs = principal_axes(p, w)
     d = p - mean
-    cov = (d * w[:, None]).T @ d / w.sum()
-    lam, vecs = np.linalg.eigh(cov)  # ascending
     normal = vecs[:, 0]
     if lam[0] > FLAT_RATIO * lam[1]:
         normal = UP.copy()  # a volume (a bucket, a figurine), not a surface: its "normal" is the vertical
