@@ -79,12 +79,13 @@ def test_law_goes_no_deeper_than_the_overtravel_without_a_floor():
 
 
 # Offsets just past each fixture's lead-in (2 mm, the slots' clearance and chamfers absorb by themselves):
-# the card 3 mm along its slot (1.5 mm clearance + 1 mm chamfer a side), the fan 2.5 mm across its seat
-# (2 mm clearance a side: its edge lands on a 12 mm corner post, the fan's systematic 5.8-degree tilt).
+# the card 3-3.5 mm along its slot (1.5 mm clearance + 1 mm chamfer a side; in scene 1 the card goes in by
+# position from 3 mm), the fan 3 mm across its seat (2 mm clearance a side and 1 mm the lead-in takes: its
+# edge lands on a 12 mm corner post, the fan's systematic 5.8-degree tilt).
 OFF_THE_SLOT = [
     ("gpu-insertion", 0, (3.0, 0.0, 0.0)),
-    ("gpu-insertion", 1, (3.0, 0.0, 0.0)),
-    ("fan-placement", 0, (0.0, 2.5, 0.0)),
+    ("gpu-insertion", 1, (3.5, 0.0, 0.0)),
+    ("fan-placement", 0, (0.0, 3.0, 0.0)),
 ]
 
 

@@ -16,7 +16,7 @@ from dualmanip.robot.pick import PickPhase, PickPrimitive
 from dualmanip.robot.spec import IIWA14, ROBOTIQ_2F140
 from dualmanip.sim.robot_io import SimRobotIO, run_pick
 from dualmanip.sim.simulation import Simulation
-from dualmanip.sim.world import SceneExtras
+from dualmanip.sim.world import SceneExtras, WorldSpec
 
 BOX_3CM = SceneExtras(
     worldbody='<body name="box" pos="0.6 0.1 0.0151"><freejoint/>'
@@ -188,3 +188,38 @@ def test_rotation_vector_matches_scipy(seed, angle_rad):
     axis /= np.linalg.norm(axis)
     R = Rotation.from_rotvec(axis * angle_rad).as_matrix()
     np.testing.assert_allclose(rotation_vector(R), Rotation.from_matrix(R).as_rotvec(), atol=1e-9)
+
+
+BAR_10CM = SceneExtras(  # 10 cm across the closing axis: the pads close on it from 140 mm, the servos saturate
+    worldbody='<body name="box" pos="0.6 0.1 0.0151"><freejoint/>'
+    '<geom name="box_geom" type="box" size="0.015 0.05 0.015" mass="0.05" rgba="0.2 0.6 0.9 1"/></body>'
+)
+
+
+def _sideways_shift_mm(coupled: bool) -> float:
+    """Pick a 10 cm bar across its length, push it along the closing axis (2 N for 1 s) while the arm holds:
+    how far it moved in the gripper (mm along the closing axis)."""
+    sim = Simulation(BAR_10CM, world=WorldSpec(coupled_fingers=coupled))
+    io = SimRobotIO(sim)
+    assert run_pick(io, PickPrimitive(ArmKinematics(sim.model)), down_grasp(0.6, 0.1, 0.022)) is PickPhase.DONE
+    box = sim.id("body", "box")
+
+    def in_tcp() -> np.ndarray:
+        T = io.proprio().T_world_tcp
+        return T[:3, :3].T @ (sim.data.xpos[box] - T[:3, 3])
+
+    before, hold = in_tcp(), io.hold()
+    closing_world = io.proprio().T_world_tcp[:3, 1]
+    sim.data.xfrc_applied[box, :3] = 2.0 * closing_world
+    for _ in range(int(1.0 / sim.rates.control_dt_s)):
+        io.apply(hold)
+        sim.step_control()
+    sim.data.xfrc_applied[box, :3] = 0.0
+    return 1e3 * abs(in_tcp()[1] - before[1])
+
+
+def test_coupled_fingers_keep_a_held_part_on_the_centre_line():
+    # Two independent finger servos saturate at the grip force, so the part and fingers float sideways; the
+    # 2F-140's linkage (coupled_fingers) moves the fingers as one, mirrored, and the part stays put.
+    assert _sideways_shift_mm(coupled=False) > 3.0
+    assert _sideways_shift_mm(coupled=True) < 0.5

@@ -164,6 +164,19 @@ def robot_actuators_xml(s: IiwaSpec = IIWA14, g: GripperSpec = ROBOTIQ_2F140) ->
     return "\n".join(lines)
 
 
+def robot_equality_xml(*, coupled_fingers: bool = True) -> str:
+    """The fingers' coupling. The 2F-140 drives both fingers from one motor through its linkage, so they
+    move as one, mirrored about the gripper's centre line, and a held part cannot shift along the closing
+    axis. ``coupled_fingers=False`` leaves two independent servos: on a part 40 mm or more narrower than the
+    command (a fan, a card) each saturates at the grip force, and the pair (part and fingers) floats along
+    the closing axis under any sideways load: a 120 mm fan drifts 10 mm in the carry."""
+    if not coupled_fingers:
+        return ""
+    left, right = FINGER_JOINTS
+    return f"""
+    <joint name="finger_coupling" joint1="{left}" joint2="{right}" polycoef="0 1 0 0 0" solref="0.005 1"/>"""
+
+
 def robot_sensors_xml() -> str:
     """Force and torque between the flange and the gripper, in the gripper's (the TCP's) axes: what a
     wrist F/T sensor, or the iiwa's joint-torque estimate of the external wrench, reads."""

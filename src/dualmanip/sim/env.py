@@ -29,6 +29,7 @@ from dualmanip.sim.simulation import Simulation
 from dualmanip.sim.tasks.base import Layout, Setting, SuccessResult, Task, TaskState
 from dualmanip.sim.tasks.common import LayoutError
 from dualmanip.sim.tasks.registry import check_setting, get_task
+from dualmanip.sim.world import WorldSpec
 from dualmanip.types import CameraFrame, FloatArray, Observation
 
 LAYOUT_ATTEMPTS = 8  # layouts drawn per seed until the setting's change is valid in one
@@ -44,6 +45,9 @@ class EnvConfig:
     depth_noise: bool = True
     shadows: bool = False  # shadows double the RGB cost on software GL and no method needs them
     max_episode_s: float | None = None  # None: the task's own limit
+    # The gripper's fingers move as one, as the 2F-140's linkage makes them (robot.mjcf.robot_equality_xml);
+    # False: two independent finger servos, the cell of revisions before the coupling (grid of 277c009).
+    coupled_fingers: bool = True
 
 
 def _seed_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
@@ -73,7 +77,12 @@ class TaskEnv:
         self.seed = seed
         self.layout, self.plan = self._layout_and_change(rng_layout, rng_perturb, seed)
         self.close_renderer()
-        self.sim = Simulation(self.task.scene(self.layout), rates=self.config.rates, model_name=self.task.name)
+        self.sim = Simulation(
+            self.task.scene(self.layout),
+            world=WorldSpec(coupled_fingers=self.config.coupled_fingers),
+            rates=self.config.rates,
+            model_name=self.task.name,
+        )
         for joint, q in self.task.initial_joint_qpos(self.layout).items():
             adr = self.sim.model.jnt_qposadr[self.sim.id("joint", joint)]
             self.sim.data.qpos[adr : adr + len(q)] = q

@@ -64,6 +64,7 @@ class WorldSpec:
     timestep_s: float = 0.002
     render_width_px: int = 320
     render_height_px: int = 240
+    coupled_fingers: bool = True  # the 2F-140's fingers move as one (robot.mjcf.robot_equality_xml)
 
 
 def build_world_xml(
@@ -108,7 +109,8 @@ def build_world_xml(
     {extras.worldbody}
   </worldbody>
   <tendon>{extras.tendons}</tendon>
-  <equality>{extras.equality}</equality>
+  <equality>{robot_mjcf.robot_equality_xml(coupled_fingers=spec.coupled_fingers)}
+    {extras.equality}</equality>
   <contact>
     {robot_mjcf.robot_contact_excludes_xml()}
     {extras.contact}
