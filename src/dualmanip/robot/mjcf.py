@@ -167,9 +167,9 @@ def robot_actuators_xml(s: IiwaSpec = IIWA14, g: GripperSpec = ROBOTIQ_2F140) ->
 def robot_equality_xml(*, coupled_fingers: bool = True) -> str:
     """The fingers' coupling. The 2F-140 drives both fingers from one motor through its linkage, so they
     move as one, mirrored about the gripper's centre line, and a held part cannot shift along the closing
-    axis. ``coupled_fingers=False`` leaves two independent servos: on a part 40 mm or more narrower than the
-    command (a fan, a card) each saturates at the grip force, and the pair (part and fingers) floats along
-    the closing axis under any sideways load: a 120 mm fan drifts 10 mm in the carry."""
+    axis. ``coupled_fingers=False`` leaves two independent servos: on a part more than 40 mm wider than the
+    commanded opening (a fan, commanded shut) each saturates at the grip force, and the pair (part and
+    fingers) floats along the closing axis under any sideways load: a 120 mm fan drifts 10 mm in the carry."""
     if not coupled_fingers:
         return ""
     left, right = FINGER_JOINTS
