@@ -164,7 +164,7 @@ def robot_actuators_xml(s: IiwaSpec = IIWA14, g: GripperSpec = ROBOTIQ_2F140) ->
     return "\n".join(lines)
 
 
-def robot_equality_xml(*, coupled_fingers: bool = True) -> str:
+def robot_equality_xml(*, coupled_fingers: bool) -> str:
     """The fingers' coupling. The 2F-140 drives both fingers from one motor through its linkage, so they
     move as one, mirrored about the gripper's centre line, and a held part cannot shift along the closing
     axis. ``coupled_fingers=False`` leaves two independent servos: on a part more than 40 mm wider than the

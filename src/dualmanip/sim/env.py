@@ -47,7 +47,7 @@ class EnvConfig:
     max_episode_s: float | None = None  # None: the task's own limit
     # The gripper's fingers move as one, as the 2F-140's linkage makes them (robot.mjcf.robot_equality_xml);
     # False: two independent finger servos, the cell of revisions before the coupling (grid of 277c009).
-    coupled_fingers: bool = True
+    coupled_fingers: bool = WorldSpec.coupled_fingers
 
 
 def _seed_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
