@@ -129,8 +129,6 @@ def plan_release(
     the generator that picks the relations (default: the embedded one); a real model's call is metered as
     one (``meter``), and when it fails the embedded generator is used instead, ``note`` told why.
     ``own_up``: a tall held object is stood on its own long axis (see :func:`build_anchors`)."""
-    from dualmanip.errors import DualManipError
-
     assert obs.proprio is not None
     region_prompt, prompts = in_hand_prompts(stage)
     if not views:
