@@ -138,8 +138,8 @@ def test_home_posture_is_collision_free():
     assert sim.data.ncon == 0
 
 
-def _pick_box(seed_offset: float = 0.0):
-    sim = Simulation(BOX_3CM)
+def _pick_box(seed_offset: float = 0.0, scene: SceneExtras = BOX_3CM, world: WorldSpec = WorldSpec()):
+    sim = Simulation(scene, world=world)
     io = SimRobotIO(sim)
     prim = PickPrimitive(ArmKinematics(sim.model))
     phase = run_pick(io, prim, down_grasp(0.6, 0.1, 0.022 + seed_offset))
@@ -199,9 +199,8 @@ BAR_10CM = SceneExtras(  # 10 cm across the closing axis: the pads close on it f
 def _sideways_shift_mm(coupled: bool) -> float:
     """Pick a 10 cm bar across its length, push it along the closing axis (2 N for 1 s) while the arm holds:
     how far it moved in the gripper (mm along the closing axis)."""
-    sim = Simulation(BAR_10CM, world=WorldSpec(coupled_fingers=coupled))
-    io = SimRobotIO(sim)
-    assert run_pick(io, PickPrimitive(ArmKinematics(sim.model)), down_grasp(0.6, 0.1, 0.022)) is PickPhase.DONE
+    sim, io, _, phase = _pick_box(scene=BAR_10CM, world=WorldSpec(coupled_fingers=coupled))
+    assert phase is PickPhase.DONE
     box = sim.id("body", "box")
 
     def in_tcp() -> np.ndarray:
