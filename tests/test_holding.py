@@ -36,7 +36,7 @@ def _obs(t: float, width_m: float, object_depth_m: float, tcp_z_m: float = 0.5) 
 def test_fingers_closed_on_nothing_for_a_tenth_of_a_second_is_a_loss():
     m = HoldMonitor(_Seg(), "object", config=HoldConfig(seen_points=10**6))  # cameras out of it
     assert all(m.check(_obs(t, 0.02, 0.5)) is None for t in np.arange(0, 0.5, 0.01))  # holding 2 cm
-    said = [m.check(_obs(0.5 + k * 0.01, 0.001, 0.5)) for k in range(15)]
+    said = [m.check(_obs(0.5 + k * 0.01, 0.0002, 0.5)) for k in range(15)]  # fully closed
     first = next(i for i, w in enumerate(said) if w)
     assert 9 <= first <= 11 and "closed on nothing" in said[first]
 

@@ -25,7 +25,9 @@ from dualmanip.interaction.grasp_sampler import (
     AntipodalConfig,
     AntipodalSampler,
     AnyGraspSampler,
+    GraspCandidate,
     get_grasp_sampler,
+    lever_m,
 )
 from dualmanip.interaction.gripper_model import gripper_boxes, points_in_gripper
 from dualmanip.robot import mjcf as robot_mjcf
@@ -615,3 +617,68 @@ def test_a_low_block_seen_from_above_is_grasped_down_beside_it():
     assert ext and all(fingertip(c.T_world_grasp) < 0.012 for c in ext)
     for c in AntipodalSampler().sample(block, region, rng=np.random.default_rng(1), n_candidates=8):
         assert fingertip(c.T_world_grasp) < 0.016  # tilted ones rise to keep their corners off the table
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    yaw=st.floats(-np.pi, np.pi),
+    along=st.floats(-0.1, 0.1),
+    across=st.floats(-0.1, 0.1),
+    up=st.floats(-0.1, 0.1),
+    shift=st.tuples(*[st.floats(-1.0, 1.0)] * 3),
+)
+def test_grasp_lever_is_the_horizontal_offset_across_the_closing_axis(yaw, along, across, up, shift):
+    # Gravity turns a pinched part about the closing axis by the centre's horizontal offset across it:
+    # moving the centre along the closing axis or straight up changes nothing, and the lever is the same
+    # wherever the grasp is and whichever way it faces.
+    R = Rotation.from_euler("z", yaw).as_matrix() @ np.diag([1.0, -1.0, -1.0])  # top-down: z down
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, np.asarray(shift)
+    contacts = T[:3, 3] + np.outer([-0.02, 0.02], R[:, 1])
+    c = GraspCandidate(T, contacts, 0.07, 1.0)
+    centre = T[:3, 3] + along * R[:, 0] + across * R[:, 1] + up * np.array([0.0, 0.0, 1.0])
+    assert lever_m(c, centre) == pytest.approx(abs(along), abs=1e-9)
+
+
+class _Sampler:
+    """Offers only the candidates it was given."""
+
+    def __init__(self, cands):
+        self.cands = cands
+
+    def sample(self, object_points, region_mask, *, rng, n_candidates=16):
+        return list(self.cands)
+
+
+class _AcceptAll:
+    """A checker that approves every grasp (initial_grasp's order is what is under test)."""
+
+    def check(self, T_world_grasp, opening_m, **_):
+        return FeasibilityVerdict(True, (), {c: True for c in CHECKS}, None, None, T_world_grasp, opening_m, "")
+
+
+def test_a_pinch_far_from_the_centre_is_tried_after_the_regions_extent_grasps():
+    # An upright board seen from one side: the only antipodal pair the sampler finds is at its far end
+    # (a card's bracket, 70 mm from its centre). Its weight would turn it in the pads: the region's
+    # extent grasp over the middle is tried first; without a lever limit the pinch at the end is.
+    import types
+
+    from dualmanip.methods.semantic_job import initial_grasp
+
+    r = np.random.default_rng(0)
+    board = np.column_stack([r.uniform(0.42, 0.58, 3000), r.normal(0.1, 0.002, 3000), r.uniform(0.02, 0.1, 3000)])
+    region = board[:, 2] > 0.09
+    T_end = down_grasp(0.57, 0.1, 0.095)
+    end = GraspCandidate(T_end, T_end[:3, 3] + np.outer([-0.002, 0.002], T_end[:3, 1]), 0.04, 0.9)
+    snap = types.SimpleNamespace(view=types.SimpleNamespace(points_m=board, in_region=region), scene_m=board)
+
+    def first(max_lever_m):
+        g, _, tried, _ = initial_grasp(
+            snap, _AcceptAll(), np.zeros(7), r, sampler=_Sampler([end]), max_lever_m=max_lever_m
+        )
+        return g, tried
+
+    g, tried = first(0.03)
+    assert g is not end and tried == 1
+    assert abs(g.T_world_grasp[0, 3] - board[:, 0].mean()) < 0.03
+    assert first(None)[0] is end

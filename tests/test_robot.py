@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from conftest import down_grasp
 from dualmanip.errors import InvalidInputError, WorkspaceError
 from dualmanip.geometry import rotation_angle_rad
-from dualmanip.robot.gripper import GraspState
+from dualmanip.robot.gripper import GraspDetector, GraspState
 from dualmanip.robot.io import RobotCommand
 from dualmanip.robot.kinematics import ArmKinematics, Workspace
 from dualmanip.robot.motion import CartesianServo, JointTrajectory
@@ -166,7 +166,13 @@ def test_empty_close_says_no_object():
     phase = run_pick(io, prim, down_grasp(0.6, -0.1, 0.05))
     assert phase is PickPhase.FAILED
     assert prim.failure_reason == "gripper closed on nothing"
-    assert io.proprio().gripper_width_m < 0.004
+    assert io.proprio().gripper_width_m < GraspDetector().empty_width_m
+
+
+def test_a_thin_board_pinched_alone_is_held():
+    # A memory module that slid in the pads until they pinch its 1.3 mm board alone (no chips) is still
+    # held: the gripper reads 1.3 mm, not the ~0 of a close on nothing.
+    assert GraspDetector().classify(width_m=0.0013, finger_speed_m_s=0.0, commanded_opening_m=0.0) is GraspState.HOLDING
 
 
 def test_same_seed_same_trajectory_bit_for_bit():

@@ -260,6 +260,15 @@ class AntipodalSampler:
         return int(hit.sum()) > self.config.collision_tolerance_points or not between_pads(local, opening).any()
 
 
+def lever_m(candidate: GraspCandidate, centre_world_m: FloatArray) -> float:
+    """The arm by which an object's weight turns it in the pads of ``candidate``: the horizontal offset of
+    its centre (``centre_world_m``, e.g. its seen points' centroid) from the contacts' midpoint, across
+    the closing axis (gravity's torque about that axis is weight x lever; the pads' friction holds a few
+    centimetres of it)."""
+    r = np.asarray(centre_world_m, float) - candidate.contacts_world_m.mean(axis=0)
+    return abs(float(np.cross(r, [0.0, 0.0, 1.0]) @ candidate.T_world_grasp[:3, 1]))
+
+
 def _dedupe(cands: list[GraspCandidate], n: int, dist_m: float, angle_rad: float) -> list[GraspCandidate]:
     kept: list[GraspCandidate] = []
     for cand in cands:

@@ -237,7 +237,9 @@ class InteractionMethod:
 
         def job() -> SemanticResult:
             plan = self._replan(images) if images else self.plan
-            g, v, tried, rej = initial_grasp(snap, checker, q_seed, rng, sampler=sampler)
+            g, v, tried, rej = initial_grasp(
+                snap, checker, q_seed, rng, sampler=sampler, max_lever_m=self.config.max_grasp_lever_m
+            )
             return SemanticResult(plan, snap, g, v, tried, rej)
 
         return job
@@ -352,7 +354,7 @@ class InteractionMethod:
                 self.entry,
                 self.ctx.rates.control_dt_s,
             )
-        pick = PickPrimitive(self.kin)
+        pick = PickPrimitive(self.kin, detector=self.config.grasp_detector)
         dt = self.ctx.rates.control_dt_s
         attempts = 0
         while True:
@@ -455,5 +457,5 @@ class InteractionMethod:
             open_speed_m_s=GENTLE_OPEN_SPEED_M_S if self.config.gentle_release else None,
             own_up=self.config.own_up,
         )
-        monitor = HoldMonitor(self.ctx.segmenter, self.object_prompt)
+        monitor = HoldMonitor(self.ctx.segmenter, self.object_prompt, detector=self.config.grasp_detector)
         return (yield from place_steps(obs, how, pick.q_cmd, monitor=monitor))

@@ -10,6 +10,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from dualmanip.interaction.feasibility import FeasibilityConfig
+from dualmanip.robot.gripper import GraspDetector
 from dualmanip.types import FloatArray
 
 
@@ -48,6 +49,12 @@ class InteractionConfig:
     deadband_m: float = 0.012
     deadband_deg: float = 12.0
     feasibility: FeasibilityConfig = field(default_factory=_default_feasibility)
+    # The initial grasp: candidates whose pinch lies farther than this from the object's seen centroid,
+    # across the closing axis (the lever its weight turns it by in the pads), are tried last, after the
+    # region's extent grasps when no other is left (methods/semantic_job.py, initial_grasp). None: off.
+    max_grasp_lever_m: float | None = 0.03
+    # How the pick and the hold watch read the fingers (holding, or closed on nothing).
+    grasp_detector: GraspDetector = field(default_factory=GraspDetector)
     # True: a plain placement (not an insertion) is lowered from its planned release until the wrist feels
     # the support take the object, then let go (robot/touch_down.py); False: let go at the planned pose.
     touch_down: bool = False

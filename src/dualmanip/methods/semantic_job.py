@@ -17,7 +17,7 @@ import numpy as np
 
 from dualmanip.errors import DualManipError
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityVerdict
-from dualmanip.interaction.grasp_sampler import AntipodalSampler, GraspCandidate, GraspSampler, rests_low
+from dualmanip.interaction.grasp_sampler import AntipodalSampler, GraspCandidate, GraspSampler, lever_m, rests_low
 from dualmanip.methods.perception import ObjectView, object_view
 from dualmanip.scene import Catalogue
 from dualmanip.semantic.grounding import Grounding, ground
@@ -121,22 +121,32 @@ def initial_grasp(
     *,
     n_candidates: int = 48,
     sampler: GraspSampler | None = None,
+    max_lever_m: float | None = None,
 ) -> tuple[GraspCandidate, FeasibilityVerdict, int, tuple[str, ...]]:
     """Best feasible grasp among the sampler's candidates (default: the embedded antipodal sampler) whose
-    contacts lie in the grounded region."""
+    contacts lie in the grounded region. ``max_lever_m``: candidates whose pinch lies farther than this
+    from the object's centre (:func:`~dualmanip.interaction.grasp_sampler.lever_m`) are tried last, after
+    the region's extent grasps when no other is left (None: every candidate by its score)."""
     v = snap.view
     if len(v.points_m) < 32 or v.in_region.sum() < 8:
         raise SemanticFailure(
             f"the object or its grasp region is not visible ({len(v.points_m)} points, {int(v.in_region.sum())} in the region)"
         )
     cands = (sampler or AntipodalSampler()).sample(v.points_m, v.in_region, rng=rng, n_candidates=n_candidates)
-    if not cands:
-        # Thin or single-sided views (a lying snake seen from above and one side) show no antipodal pair:
-        # fall back to top-down grasps across the region's long axis, sized by its visible extent.
-        cands = extent_grasps(v.points_m, v.in_region)
+    centre = v.points_m.mean(axis=0)  # the seen object's centroid stands in for its centre of mass
+
+    def balanced(c: GraspCandidate) -> bool:
+        return max_lever_m is None or lever_m(c, centre) <= max_lever_m
+
+    ordered = sorted(cands, key=lambda c: (not balanced(c), -c.score))
+    if not any(balanced(c) for c in cands):
+        # Thin or single-sided views (a lying snake seen from above and one side; an upright card seen from
+        # one side, whose only pairs are its bracket's two edges) show no balanced antipodal pair: top-down
+        # grasps across the region's long axis, sized by its visible extent, come first.
+        ordered = [*sorted(extent_grasps(v.points_m, v.in_region), key=lambda c: -c.score), *ordered]
     reasons: list[str] = []
     refused_by: list[str] = []
-    for i, c in enumerate(sorted(cands, key=lambda c: -c.score)):
+    for i, c in enumerate(ordered):
         verdict = checker.check(
             c.T_world_grasp,
             c.opening_m,
@@ -151,7 +161,9 @@ def initial_grasp(
         refused_by.append(next((k for k, ok in verdict.checks.items() if not ok), "infeasible"))
     # the most frequent reason, ties to the first met (a set's order would change with the process's hash seed)
     common = Counter(reasons).most_common(1)[0][0] if reasons else "no candidates in the region"
-    raise NoFeasibleGrasp(f"no feasible grasp among {len(cands)} candidates (most common: {common})", tuple(refused_by))
+    raise NoFeasibleGrasp(
+        f"no feasible grasp among {len(ordered)} candidates (most common: {common})", tuple(refused_by)
+    )
 
 
 def extent_grasps(

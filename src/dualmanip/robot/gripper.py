@@ -20,7 +20,10 @@ class GraspState(enum.Enum):
 
 @dataclass(frozen=True)
 class GraspDetector:
-    empty_width_m: float = 0.004  # a closed gripper reads below this when nothing is held
+    # A closed gripper reads below this when nothing is held: about 0 closed on nothing (the simulated
+    # 2F-140 reads < 0.01 mm; one count of the real one's position register is 0.55 mm), while a memory
+    # module's 1.3 mm board, pinched alone, reads 1.3 mm and is held.
+    empty_width_m: float = 0.0008
     still_speed_m_s: float = 0.005
     closed_command_m: float = 0.002  # commands at or below this mean "close"
 

@@ -42,7 +42,7 @@ from dualmanip.sim.world import SceneExtras
 from dualmanip.types import FloatArray
 
 RAM_HEIGHT_M = 0.03125
-CHIP_M = 0.0016  # chip package on each side: 4.5 mm in all, so the gripper (empty below 4 mm) feels it
+CHIP_M = 0.0016  # chip package on each side: 4.5 mm in all
 # The stand: a foot plate and a DIMM-like groove a little looser than the real slot.
 STAND_SLOT = SlotSpec(RAM_LENGTH_M + 0.004, RAM_PCB_M + 0.0025, 0.008, 0.025, end_m=0.004, tower_m=0.018)
 INSERTION = Insertion("memory module", "ram", RAM_SLOT_BODY, "RAM slot", DIMM_SLOT, RAM_LENGTH_M, RAM_PCB_M, True)
