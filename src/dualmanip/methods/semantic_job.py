@@ -19,6 +19,7 @@ from dualmanip.errors import DualManipError
 from dualmanip.interaction.feasibility import FeasibilityChecker, FeasibilityVerdict
 from dualmanip.interaction.grasp_sampler import AntipodalSampler, GraspCandidate, GraspSampler, lever_m, rests_low
 from dualmanip.methods.perception import ObjectView, object_view
+from dualmanip.methods.rules import InteractionConfig
 from dualmanip.scene import Catalogue
 from dualmanip.semantic.grounding import Grounding, ground
 from dualmanip.semantic.plan import Plan, Stage
@@ -121,12 +122,13 @@ def initial_grasp(
     *,
     n_candidates: int = 48,
     sampler: GraspSampler | None = None,
-    max_lever_m: float | None = None,
+    max_lever_m: float | None = InteractionConfig.max_grasp_lever_m,
 ) -> tuple[GraspCandidate, FeasibilityVerdict, int, tuple[str, ...]]:
     """Best feasible grasp among the sampler's candidates (default: the embedded antipodal sampler) whose
     contacts lie in the grounded region. ``max_lever_m``: candidates whose pinch lies farther than this
     from the object's centre (:func:`~dualmanip.interaction.grasp_sampler.lever_m`) are tried last, after
-    the region's extent grasps when no other is left (None: every candidate by its score)."""
+    the region's extent grasps when no other is left (default: the interaction module's,
+    :attr:`InteractionConfig.max_grasp_lever_m`; None: every candidate by its score)."""
     v = snap.view
     if len(v.points_m) < 32 or v.in_region.sum() < 8:
         raise SemanticFailure(
@@ -134,16 +136,14 @@ def initial_grasp(
         )
     cands = (sampler or AntipodalSampler()).sample(v.points_m, v.in_region, rng=rng, n_candidates=n_candidates)
     centre = v.points_m.mean(axis=0)  # the seen object's centroid stands in for its centre of mass
-
-    def balanced(c: GraspCandidate) -> bool:
-        return max_lever_m is None or lever_m(c, centre) <= max_lever_m
-
-    ordered = sorted(cands, key=lambda c: (not balanced(c), -c.score))
-    if not any(balanced(c) for c in cands):
-        # Thin or single-sided views (a lying snake seen from above and one side; an upright card seen from
-        # one side, whose only pairs are its bracket's two edges) show no balanced antipodal pair: top-down
-        # grasps across the region's long axis, sized by its visible extent, come first.
-        ordered = [*sorted(extent_grasps(v.points_m, v.in_region), key=lambda c: -c.score), *ordered]
+    near: list[GraspCandidate] = []
+    far: list[GraspCandidate] = []
+    for c in sorted(cands, key=lambda c: -c.score):
+        (far if max_lever_m is not None and lever_m(c, centre) > max_lever_m else near).append(c)
+    # Thin or single-sided views (a lying snake seen from above and one side; an upright card seen from one
+    # side, whose only pairs are its bracket's two edges) show no balanced antipodal pair: top-down grasps
+    # across the region's long axis, sized by its visible extent, come first.
+    ordered = [*near, *([] if near else extent_grasps(v.points_m, v.in_region)), *far]
     reasons: list[str] = []
     refused_by: list[str] = []
     for i, c in enumerate(ordered):
